@@ -1,0 +1,28 @@
+"""Shared pytest configuration and fixtures for the orientation_controller tests."""
+
+import os
+import random
+
+import pytest
+
+# Isolate the ROS 2 traffic of this test run, before any test initialises rclpy:
+# discovery stays on this machine, and a random domain keeps parallel runs (and any
+# other ROS 2 graph on the machine) from talking to each other.
+ROS_DOMAIN_ID_RANGE = (1, 101)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(*ROS_DOMAIN_ID_RANGE))
+# Settings that would widen discovery again or conflict with the two above.
+for _name in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS'):
+    os.environ.pop(_name, None)
+
+
+def pytest_report_header(config):
+    """Show the ROS settings of this run, so that a failure can be reproduced."""
+    return 'ROS_DOMAIN_ID={} ROS_AUTOMATIC_DISCOVERY_RANGE={}'.format(
+        os.environ['ROS_DOMAIN_ID'], os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+
+
+@pytest.fixture
+def ros_env():
+    """Return a copy of the environment for subprocesses that join this run's ROS graph."""
+    return dict(os.environ)
