@@ -1,0 +1,226 @@
+"""
+The control law w = w_d + K eps of eq. (21), as a pure step function.
+
+``control_step`` reads an immutable ``ControlSettings`` and the inputs of one control cycle,
+and returns a ``Command``. The one piece of state it needs, the side of the error axis chosen
+on the previous cycle (hysteresis near pi), goes in as an argument and comes back in the
+result, so the function stays pure. Conventions are those of ``so3``.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from orientation_controller import so3
+
+FRAMES = ('world', 'body')
+
+# The largest pi_hysteresis: a band wider than this would hold the long way round for
+# errors that are nowhere near the ambiguity at pi.
+MAX_PI_HYSTERESIS = 0.5
+
+# The sampled loop with one sample of delay oscillates from lambda_max(K) T = 0.25 and is
+# unstable from 1 (NOTES.md, item 6).
+STABILITY_HINT_RATIO = 0.25
+
+# Relative asymmetry accepted in a 9-number K: what a YAML file that prints its numbers
+# to 10 significant digits can introduce. The accepted K is symmetrised.
+_SYMMETRY_TOLERANCE = 1e-9
+
+Vector3 = Tuple[float, float, float]
+Quaternion = Tuple[float, float, float, float]
+
+
+def gain_matrix_from_values(values):
+    """
+    Return K as a row-major 9-tuple from 3 numbers (a diagonal) or 9 (a row-major matrix).
+
+    K must be symmetric positive definite (eq. 21). Raises ValueError with the reason: wrong
+    length, non-finite, not symmetric, not positive definite.
+    """
+    try:
+        k = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise ValueError('gains must be a list of 3 or 9 numbers') from None
+    if len(k) not in (3, 9):
+        raise ValueError(f'gains must have 3 (diagonal) or 9 (row-major) entries, got {len(k)}')
+    if not all(map(math.isfinite, k)):
+        raise ValueError('gains must be finite')
+    if len(k) == 3:
+        if min(k) <= 0.0:
+            raise ValueError(f'diagonal gains must be positive, got {k}')
+        return (k[0], 0.0, 0.0, 0.0, k[1], 0.0, 0.0, 0.0, k[2])
+    K = np.array(k).reshape(3, 3)
+    asymmetry = np.abs(K - K.T).max()
+    if asymmetry > _SYMMETRY_TOLERANCE * np.abs(K).max():
+        raise ValueError(f'gain matrix is not symmetric: max |K - K^T| = {asymmetry:.3g}')
+    K = 0.5 * (K + K.T)
+    smallest = np.linalg.eigvalsh(K)[0]
+    if smallest <= 0.0:
+        raise ValueError(
+            f'gain matrix is not positive definite: smallest eigenvalue {smallest:.3g}')
+    return tuple(K.ravel().tolist())
+
+
+def _nonnegative(name, value):
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f'{name} must be finite and >= 0, got {value}')
+    return value
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """
+    Validated, immutable settings of the control law.
+
+    gains: K as 3 (diagonal) or 9 (row-major SPD) numbers, stored as a row-major 9-tuple.
+    max_angular_velocity: norm limit of the command in rad/s; 0 means none.
+    error_deadband: rad; below this error angle the feedback term K eps is zero.
+    pi_hysteresis: rad; above pi - pi_hysteresis the error axis keeps the previous side.
+    command_frame: 'world' publishes w, 'body' publishes R^T w.
+    desired_twist_frame: 'world' uses w_d as given, 'body' means it is expressed in the
+        desired frame and becomes R_d w_d.
+    """
+
+    gains: Tuple[float, ...] = (1.0, 1.0, 1.0)
+    max_angular_velocity: float = 0.0
+    error_deadband: float = 0.0
+    pi_hysteresis: float = 0.05
+    command_frame: str = 'world'
+    desired_twist_frame: str = 'world'
+    lambda_max: float = field(init=False)
+
+    def __post_init__(self):
+        """Validate every field; raise ValueError with the reason."""
+        gains = gain_matrix_from_values(self.gains)
+        object.__setattr__(self, 'gains', gains)
+        object.__setattr__(
+            self, 'max_angular_velocity',
+            _nonnegative('max_angular_velocity', self.max_angular_velocity))
+        object.__setattr__(
+            self, 'error_deadband', _nonnegative('error_deadband', self.error_deadband))
+        hysteresis = _nonnegative('pi_hysteresis', self.pi_hysteresis)
+        if hysteresis > MAX_PI_HYSTERESIS:
+            raise ValueError(f'pi_hysteresis must be <= {MAX_PI_HYSTERESIS}, got {hysteresis}')
+        object.__setattr__(self, 'pi_hysteresis', hysteresis)
+        for name in ('command_frame', 'desired_twist_frame'):
+            if getattr(self, name) not in FRAMES:
+                raise ValueError(
+                    f'{name} must be one of {FRAMES}, got {getattr(self, name)!r}')
+        object.__setattr__(
+            self, 'lambda_max',
+            float(np.linalg.eigvalsh(np.array(gains).reshape(3, 3))[-1]))
+
+
+class Command(NamedTuple):
+    """
+    The result of one control step.
+
+    angular_velocity: the command, in command_frame.
+    error: eps, the orientation error vector in the world frame; its norm exceeds pi only
+        while the hysteresis holds the long way round.
+    error_angle: |error|.
+    saturated: whether max_angular_velocity scaled the command down.
+    axis: the unit error axis used, to pass to the next step (None until there is one).
+    """
+
+    angular_velocity: Vector3
+    error: Vector3
+    error_angle: float
+    saturated: bool
+    axis: Optional[Vector3]
+
+
+def rotate(q, v):
+    """Return R(q) v for a unit quaternion q = (x, y, z, w): v + 2 w (u x v) + 2 u x (u x v)."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty,
+            vy + w * ty + z * tx - x * tz,
+            vz + w * tz + x * ty - y * tx)
+
+
+def error_vector_from_quaternions(q_desired, q_actual):
+    """
+    Return eps = vee(log(R_d R^T)), eqs. (19) and (8), from unit quaternions.
+
+    E = R_d R^T is formed as the matrix of the quaternion product q_d q^-1, which is the same
+    rotation at one quaternion-to-matrix conversion instead of two and a matrix product.
+    """
+    x, y, z, w = q_actual
+    error = so3.quaternion_multiply(q_desired, (-x, -y, -z, w))
+    return so3.rotation_vector_from_matrix9(so3.matrix9_from_unit_quaternion(*error))
+
+
+def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=None):
+    """
+    Return the Command w = w_d + K eps of eq. (21) for one control cycle.
+
+    q_actual, q_desired: unit quaternions (x, y, z, w) of R and R_d.
+    w_desired: the feed-forward w_d, in settings.desired_twist_frame.
+    axis: Command.axis of the previous step, or None.
+
+    Near pi the log map jumps from eps to -eps (NOTES.md, item 5). When the error angle
+    exceeds pi - pi_hysteresis and the new axis points against the previous one, the step
+    keeps the previous side: it uses the same rotation the long way round,
+    eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
+    Raises ValueError when the command is not finite (inputs of absurd magnitude).
+    """
+    ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
+    alpha = math.hypot(ex, ey, ez)
+    if alpha > 0.0:
+        if (axis is not None and alpha > math.pi - settings.pi_hysteresis
+                and ex * axis[0] + ey * axis[1] + ez * axis[2] < 0.0):
+            f = (alpha - 2.0 * math.pi) / alpha
+            ex, ey, ez = f * ex, f * ey, f * ez
+            alpha = 2.0 * math.pi - alpha
+        axis = (ex / alpha, ey / alpha, ez / alpha)
+
+    if settings.desired_twist_frame == 'body':
+        w_desired = rotate(q_desired, w_desired)
+    wx, wy, wz = w_desired
+    if alpha >= settings.error_deadband:
+        k = settings.gains
+        wx += k[0] * ex + k[1] * ey + k[2] * ez
+        wy += k[3] * ex + k[4] * ey + k[5] * ez
+        wz += k[6] * ex + k[7] * ey + k[8] * ez
+
+    norm = math.hypot(wx, wy, wz)
+    if not math.isfinite(norm):
+        raise ValueError('command is not finite')
+    limit = settings.max_angular_velocity
+    saturated = 0.0 < limit < norm
+    if saturated:
+        s = limit / norm
+        wx, wy, wz = s * wx, s * wy, s * wz
+
+    w = (wx, wy, wz)
+    if settings.command_frame == 'body':
+        x, y, z, qw = q_actual
+        w = rotate((-x, -y, -z, qw), w)
+    return Command(w, (ex, ey, ez), alpha, saturated, axis)
+
+
+def stability_hint(settings, control_rate):
+    """
+    Return a warning when lambda_max(K) / control_rate >= 0.25, else None.
+
+    With a zero-order hold and one sample of delay, K = k I gives x[n+1] = x[n] - k T x[n-1]:
+    it oscillates from k T = 0.25 and is unstable from k T = 1 (NOTES.md, item 6).
+    control_rate 0 (one step per pose message) gives None: the rate is the input's.
+    """
+    if control_rate <= 0.0:
+        return None
+    ratio = settings.lambda_max / control_rate
+    if ratio < STABILITY_HINT_RATIO:
+        return None
+    verdict = 'unstable' if ratio >= 1.0 else 'oscillatory'
+    return (f'lambda_max(K) / control_rate = {ratio:.3g} >= {STABILITY_HINT_RATIO}: '
+            f'the sampled loop is {verdict}; lower the gains or raise control_rate above '
+            f'{settings.lambda_max / STABILITY_HINT_RATIO:.3g} Hz')
