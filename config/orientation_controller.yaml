@@ -1,0 +1,32 @@
+# Parameters of the orientation_controller node. Every parameter is set here, with its
+# default; `ros2 param set` changes any of them while the node runs. Doubles must be
+# written as doubles (1.0, not 1).
+/**:
+  ros__parameters:
+    # K of w = w_d + K eps, in 1/s: 3 numbers (a positive diagonal) or 9 (a row-major
+    # symmetric positive definite matrix). For K = k I the error decays as exp(-k t).
+    gains: [1.0, 1.0, 1.0]
+    # Hz, 0.0 to 5000.0. 0.0 computes once per actual_pose message (lowest latency).
+    # Keep lambda_max(K) / control_rate below 0.25: above it the sampled loop oscillates.
+    control_rate: 100.0
+    # rad/s, limit on the norm of the command (its direction is kept); 0.0 = none.
+    max_angular_velocity: 0.0
+    # rad; below this error angle the feedback K eps is zero (w_d still applies).
+    error_deadband: 0.0
+    # rad, 0.0 to 0.5; above pi - pi_hysteresis the error axis keeps its previous side,
+    # so measurement noise at 180 degrees cannot flip the command.
+    pi_hysteresis: 0.05
+    # s; actual_pose or desired_pose older than this (receive time) stops the controller
+    # with one zero command. 0.0 = never stale. Publish the target at a steady rate.
+    pose_timeout: 0.5
+    # s; a desired_twist older than this is ignored (w_d = 0). 0.0 = never stale.
+    twist_timeout: 0.5
+    # When set, inputs whose non-empty header.frame_id differs are rejected. When empty,
+    # actual_pose and desired_pose must still agree with each other.
+    frame_id: ''
+    # Frame of the published command: world (w) or body (R^T w).
+    command_frame: world
+    # Frame of w_d on desired_twist: world, or body (the desired frame; becomes R_d w_d).
+    desired_twist_frame: world
+    # Publish geometry_msgs/TwistStamped instead of geometry_msgs/Twist on cmd_vel.
+    stamped_command: false

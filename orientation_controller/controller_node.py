@@ -1,0 +1,384 @@
+"""
+The orientation_controller node: ROS topics and parameters around control_law.control_step.
+
+Subscribes to actual_pose, desired_pose and desired_twist, publishes cmd_vel, ~/error and
+/diagnostics. See the README for the interface and config/orientation_controller.yaml for
+the parameters.
+"""
+
+from collections import Counter
+from dataclasses import dataclass
+import math
+import sys
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from orientation_controller import control_law, conversions
+from orientation_controller.parameters import (
+    check_finite, declare_from_specs, ParameterSpec, values_with_changes)
+from orientation_controller.runtime import run_node
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+MAX_CONTROL_RATE = 5000.0
+
+PARAMETERS = (
+    ParameterSpec(
+        'gains', [1.0, 1.0, 1.0],
+        'K of w = w_d + K eps: 3 numbers (a positive diagonal) or 9 (a row-major symmetric '
+        'positive definite matrix), in 1/s',
+        constraints='3 entries > 0, or 9 entries of a symmetric positive definite matrix'),
+    ParameterSpec(
+        'control_rate', 100.0,
+        'Hz; 0 computes once per actual_pose message (lowest latency)',
+        (0.0, MAX_CONTROL_RATE)),
+    ParameterSpec(
+        'max_angular_velocity', 0.0,
+        'rad/s limit on the norm of the command, which keeps its direction; 0 = none',
+        (0.0, 1000.0)),
+    ParameterSpec(
+        'error_deadband', 0.0,
+        'rad; below this error angle the feedback K eps is zero (w_d still applies)',
+        (0.0, math.pi)),
+    ParameterSpec(
+        'pi_hysteresis', 0.05,
+        'rad; above pi - pi_hysteresis the error axis keeps the side of the previous step',
+        (0.0, control_law.MAX_PI_HYSTERESIS)),
+    ParameterSpec(
+        'pose_timeout', 0.5,
+        's; actual_pose or desired_pose older than this (receive time) stops the '
+        'controller with one zero command; 0 = never stale',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'twist_timeout', 0.5,
+        's; a desired_twist older than this is ignored (w_d = 0); 0 = never stale',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'frame_id', '',
+        'when set, inputs whose non-empty header.frame_id differs are rejected; when empty, '
+        'actual_pose and desired_pose must agree with each other'),
+    ParameterSpec(
+        'command_frame', 'world', 'frame of the published command: world or body',
+        constraints='world or body'),
+    ParameterSpec(
+        'desired_twist_frame', 'world',
+        'frame of w_d on desired_twist: world, or body (the desired frame)',
+        constraints='world or body'),
+    ParameterSpec(
+        'stamped_command', False, 'publish geometry_msgs/TwistStamped instead of Twist'),
+)
+
+WAITING, ACTIVE, STALE, FAULT = 'waiting', 'active', 'stale', 'fault'
+NON_FINITE_COMMAND = 'non_finite_command'
+INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
+
+# In event-driven mode (control_rate 0) a watchdog notices inputs that stop arriving; at
+# 20 Hz the zero command follows the pose timeout within 50 ms.
+WATCHDOG_PERIOD = 0.05
+
+_ZERO = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The validated parameters of the node; control holds those of the control law."""
+
+    control: control_law.ControlSettings
+    control_rate: float
+    pose_timeout: float
+    twist_timeout: float
+    frame_id: str
+    stamped_command: bool
+
+    @classmethod
+    def from_values(cls, values):
+        """Return the config of a {parameter name: value} dict; raise ValueError why not."""
+        for name, value in values.items():
+            check_finite(name, value)
+        control = control_law.ControlSettings(
+            gains=list(values['gains']),
+            max_angular_velocity=values['max_angular_velocity'],
+            error_deadband=values['error_deadband'],
+            pi_hysteresis=values['pi_hysteresis'],
+            command_frame=values['command_frame'],
+            desired_twist_frame=values['desired_twist_frame'])
+        for name in ('control_rate', 'pose_timeout', 'twist_timeout'):
+            if values[name] < 0.0:
+                raise ValueError(f'{name} must be >= 0, got {values[name]}')
+        if values['control_rate'] > MAX_CONTROL_RATE:
+            raise ValueError(f'control_rate must be <= {MAX_CONTROL_RATE}')
+        return cls(control, values['control_rate'], values['pose_timeout'],
+                   values['twist_timeout'], values['frame_id'], values['stamped_command'])
+
+
+class OrientationController(Node):
+    """Orientation feedback w = w_d + K eps (eq. 21) between pose topics and cmd_vel."""
+
+    def __init__(self, **kwargs):
+        """Declare the parameters, validate them, and create topics and timers."""
+        super().__init__('orientation_controller', **kwargs)
+        self._config = ControllerConfig.from_values(declare_from_specs(self, PARAMETERS))
+        self._pending = None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._actual = self._desired = self._twist = None
+        self._actual_ns = self._desired_ns = self._twist_ns = None
+        self._frames = {'actual_pose': '', 'desired_pose': ''}
+        self._state, self._detail = WAITING, 'waiting for actual_pose, desired_pose'
+        self._axis = None
+        self._last = None
+        self._published = 0
+        self._rejected = Counter()
+        self._rejected_reported = 0
+
+        best_effort = QoSProfile(
+            depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(PoseStamped, 'actual_pose', self._on_actual_pose, best_effort)
+        self.create_subscription(PoseStamped, 'desired_pose', self._on_desired_pose, reliable)
+        self.create_subscription(
+            TwistStamped, 'desired_twist', self._on_desired_twist, reliable)
+        self._error_pub = self.create_publisher(Vector3Stamped, '~/error', 10)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._error_msg = Vector3Stamped()
+        self._cmd_pub = None
+        self._control_timer = None
+        self._make_command_publisher(self._config.stamped_command)
+        self._make_control_timer(self._config.control_rate)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self._warn_stability()
+
+    # Parameters -------------------------------------------------------------------------
+
+    def _validate_parameters(self, parameters):
+        try:
+            values = values_with_changes(self, PARAMETERS, parameters)
+            config = ControllerConfig.from_values(values)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        if config.stamped_command != self._config.stamped_command:
+            # Done here rather than after the change so that a failure can refuse it: one
+            # process cannot hold cmd_vel with two message types (Fast DDS refuses it).
+            try:
+                self._make_command_publisher(config.stamped_command)
+            except _rclpy.RCLError as error:
+                self._make_command_publisher(self._config.stamped_command)
+                return SetParametersResult(
+                    successful=False, reason=f'cannot change the type of cmd_vel: {error}')
+        self._pending = config
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters):
+        old, self._config = self._config, self._pending
+        if old.control_rate != self._config.control_rate:
+            self._make_control_timer(self._config.control_rate)
+        self._warn_stability()
+
+    def _make_command_publisher(self, stamped):
+        if self._cmd_pub is not None:
+            self.destroy_publisher(self._cmd_pub)
+            self._cmd_pub = None
+        msg_type = TwistStamped if stamped else Twist
+        self._cmd_pub = self.create_publisher(msg_type, 'cmd_vel', 10)
+        self._cmd_msg = msg_type()
+        self._cmd_twist = self._cmd_msg.twist if stamped else self._cmd_msg
+
+    def _make_control_timer(self, rate):
+        if self._control_timer is not None:
+            self.destroy_timer(self._control_timer)
+        if rate > 0.0:
+            self._control_timer = self.create_timer(1.0 / rate, self._tick)
+        else:
+            self._control_timer = self.create_timer(WATCHDOG_PERIOD, self._watchdog)
+
+    def _warn_stability(self):
+        hint = control_law.stability_hint(self._config.control, self._config.control_rate)
+        if hint:
+            self.get_logger().warning(hint)
+
+    # Inputs -----------------------------------------------------------------------------
+
+    def _reject(self, topic, error):
+        self._rejected[f'{topic}/{error.reason}'] += 1
+        self.get_logger().warning(
+            f'rejected {topic}: {error} ({self._rejected[f"{topic}/{error.reason}"]} so far)',
+            throttle_duration_sec=1.0)
+
+    def _accept_pose(self, topic, other, msg):
+        """Return the unit quaternion of a PoseStamped on topic, or None when rejected."""
+        frame_id = msg.header.frame_id
+        try:
+            conversions.check_frame_id(frame_id, self._config.frame_id or self._frames[other])
+            q = conversions.quaternion_from_pose_msg(msg.pose)
+        except conversions.RejectedMessage as error:
+            self._reject(topic, error)
+            return None
+        self._frames[topic] = frame_id
+        return q
+
+    def _on_actual_pose(self, msg):
+        now = self.get_clock().now().nanoseconds
+        q = self._accept_pose('actual_pose', 'desired_pose', msg)
+        if q is None:
+            return
+        self._actual, self._actual_ns = q, now
+        if self._config.control_rate == 0.0:
+            self._step(now)
+
+    def _on_desired_pose(self, msg):
+        q = self._accept_pose('desired_pose', 'actual_pose', msg)
+        if q is not None:
+            self._desired, self._desired_ns = q, self.get_clock().now().nanoseconds
+
+    def _on_desired_twist(self, msg):
+        try:
+            conversions.check_frame_id(msg.header.frame_id, self._config.frame_id)
+            self._twist = conversions.angular_velocity_from_twist_msg(msg.twist)
+        except conversions.RejectedMessage as error:
+            self._reject('desired_twist', error)
+            return
+        self._twist_ns = self.get_clock().now().nanoseconds
+
+    # Control ----------------------------------------------------------------------------
+
+    def _tick(self):
+        self._step(self.get_clock().now().nanoseconds)
+
+    def _watchdog(self):
+        now = self.get_clock().now().nanoseconds
+        if self._state == ACTIVE and self._input_problem(now) is not None:
+            self._step(now)
+
+    def _input_problem(self, now):
+        """Return None when both poses are fresh, else (state, what is wrong)."""
+        missing = [topic for topic, t in (('actual_pose', self._actual_ns),
+                                          ('desired_pose', self._desired_ns)) if t is None]
+        if missing:
+            return WAITING, 'waiting for ' + ', '.join(missing)
+        timeout = self._config.pose_timeout
+        if timeout > 0.0:
+            ages = (('actual_pose', (now - self._actual_ns) * 1e-9),
+                    ('desired_pose', (now - self._desired_ns) * 1e-9))
+            stale = [f'{topic} ({age:.3g} s old)' for topic, age in ages if age > timeout]
+            if stale:
+                return STALE, 'stale: ' + ', '.join(stale)
+        return None
+
+    def _step(self, now):
+        problem = self._input_problem(now)
+        if problem is not None:
+            self._halt(*problem)
+            return
+        config = self._config
+        twist_fresh = self._twist_ns is not None and (
+            config.twist_timeout == 0.0 or (now - self._twist_ns) * 1e-9 <= config.twist_timeout)
+        try:
+            command = control_law.control_step(
+                config.control, self._actual, self._desired,
+                self._twist if twist_fresh else _ZERO, self._axis)
+        except ValueError as error:
+            self._rejected[f'command/{NON_FINITE_COMMAND}'] += 1
+            self.get_logger().error(f'no command: {error}', throttle_duration_sec=1.0)
+            self._halt(FAULT, str(error))
+            return
+        self._state, self._detail = ACTIVE, 'active'
+        self._axis = command.axis
+        self._last = command
+        self._publish_command(command.angular_velocity, now)
+        error_msg = self._error_msg
+        error_msg.header.stamp = self._stamp(now)
+        error_msg.header.frame_id = config.frame_id or self._frames['actual_pose']
+        error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = command.error
+        self._error_pub.publish(error_msg)
+
+    def _halt(self, state, detail):
+        """Enter a state without output; leaving ACTIVE publishes one zero command."""
+        if self._state == ACTIVE:
+            self._publish_command(_ZERO, self.get_clock().now().nanoseconds)
+            self._axis = None
+            self.get_logger().warning(f'halted: {detail}')
+        self._state, self._detail = state, detail
+
+    @staticmethod
+    def _stamp(now):
+        sec, nanosec = divmod(now, 1_000_000_000)
+        return Time(sec=sec, nanosec=nanosec)
+
+    def _publish_command(self, w, now):
+        twist = self._cmd_twist
+        twist.angular.x, twist.angular.y, twist.angular.z = w
+        if self._config.stamped_command:
+            self._cmd_msg.header.stamp = self._stamp(now)
+            self._cmd_msg.header.frame_id = self._config.frame_id or self._frames['actual_pose']
+        self._cmd_pub.publish(self._cmd_msg)
+        self._published += 1
+
+    def halt_for_shutdown(self, timeout_sec=1.0):
+        """Publish one zero command and wait until reliable subscribers acknowledge it."""
+        self._publish_command(_ZERO, self.get_clock().now().nanoseconds)
+        self._state, self._detail = WAITING, 'shut down'
+        self._cmd_pub.wait_for_all_acked(Duration(seconds=timeout_sec))
+
+    # Diagnostics ------------------------------------------------------------------------
+
+    def diagnostic_status(self):
+        """Return the DiagnosticStatus that /diagnostics carries once a second."""
+        config = self._config
+        hint = control_law.stability_hint(config.control, config.control_rate)
+        rejected = sum(self._rejected.values())
+        publishers = self.count_publishers(self._cmd_pub.topic_name)
+        level, message = DiagnosticStatus.OK, self._detail
+        if self._state in (STALE, FAULT):
+            level = DiagnosticStatus.ERROR
+        elif self._state == WAITING:
+            level = DiagnosticStatus.WARN
+        if publishers > 1:
+            level = max(level, DiagnosticStatus.WARN)
+            message += f'; {publishers} publishers on {self._cmd_pub.topic_name}'
+        if rejected > self._rejected_reported:
+            level = max(level, DiagnosticStatus.WARN)
+            message += f'; {rejected - self._rejected_reported} inputs rejected'
+        if hint:
+            level = max(level, DiagnosticStatus.WARN)
+            message += '; gains too high for the rate'
+        self._rejected_reported = rejected
+        last = self._last
+        values = {
+            'state': self._state,
+            'error_angle': f'{last.error_angle:.6g}' if last else 'none',
+            'saturated': str(bool(last and last.saturated)),
+            'gains': ', '.join(f'{k:g}' for k in config.control.gains),
+            'control_rate': f'{config.control_rate:g}',
+            'stability_hint': hint or 'ok',
+            'commands_published': str(self._published),
+            'cmd_vel_publishers': str(publishers),
+        }
+        for topic in INPUT_TOPICS:
+            for reason in conversions.REASONS:
+                values[f'rejected/{topic}/{reason}'] = str(self._rejected[f'{topic}/{reason}'])
+        values[f'rejected/command/{NON_FINITE_COMMAND}'] = str(
+            self._rejected[f'command/{NON_FINITE_COMMAND}'])
+        return DiagnosticStatus(
+            level=level, name=f'{self.get_name()}: orientation control', message=message,
+            hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def _publish_diagnostics(self):
+        msg = DiagnosticArray(status=[self.diagnostic_status()])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(msg)
+
+
+def main(args=None):
+    """Run the orientation_controller node."""
+    sys.exit(run_node(
+        OrientationController, args, before_exit=OrientationController.halt_for_shutdown))
+
+
+if __name__ == '__main__':
+    main()

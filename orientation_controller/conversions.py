@@ -1,0 +1,95 @@
+"""
+The only place where geometry_msgs meets the math: messages to float tuples and back.
+
+Inputs are checked here, so nothing non-finite reaches the control law. A message that
+cannot be used raises ``RejectedMessage``, a ``ValueError`` whose ``reason`` is the key the
+node counts it under.
+"""
+
+import math
+
+from geometry_msgs.msg import Quaternion, Twist, TwistStamped, Vector3
+
+from orientation_controller import so3
+
+NON_FINITE = 'non_finite'
+ZERO_NORM_QUATERNION = 'zero_norm_quaternion'
+FRAME_MISMATCH = 'frame_mismatch'
+REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH)
+
+
+class RejectedMessage(ValueError):
+    """A message that must not reach the control law; ``reason`` is one of REASONS."""
+
+    def __init__(self, reason, message):
+        super().__init__(message)
+        self.reason = reason
+
+
+def quaternion_from_pose_msg(msg):
+    """
+    Return the unit quaternion (x, y, z, w) of a geometry_msgs/Pose.
+
+    Raises RejectedMessage: NON_FINITE when any field, position included, is NaN or inf;
+    ZERO_NORM_QUATERNION when the quaternion's norm is below so3.QUATERNION_MIN_NORM.
+    Other norms are normalised.
+    """
+    p, o = msg.position, msg.orientation
+    x, y, z, w = o.x, o.y, o.z, o.w
+    if not math.isfinite(p.x + p.y + p.z + x + y + z + w):
+        # A sum of finite floats can still overflow to inf; check one by one before refusing.
+        if not all(map(math.isfinite, (p.x, p.y, p.z, x, y, z, w))):
+            raise RejectedMessage(NON_FINITE, 'pose has a non-finite field')
+    try:
+        return so3.unit_quaternion_from_floats(x, y, z, w)
+    except ValueError as error:
+        raise RejectedMessage(ZERO_NORM_QUATERNION, str(error)) from None
+
+
+def angular_velocity_from_twist_msg(msg):
+    """
+    Return the angular part (x, y, z) of a geometry_msgs/Twist.
+
+    Raises RejectedMessage(NON_FINITE) when any field, linear included, is NaN or inf.
+    """
+    v, a = msg.linear, msg.angular
+    values = (v.x, v.y, v.z, a.x, a.y, a.z)
+    if not all(map(math.isfinite, values)):
+        raise RejectedMessage(NON_FINITE, 'twist has a non-finite field')
+    return values[3:]
+
+
+def check_frame_id(frame_id, expected):
+    """
+    Raise RejectedMessage(FRAME_MISMATCH) when both frame ids are set and differ.
+
+    An empty frame_id on either side is not checked: it names no frame to disagree with.
+    """
+    if frame_id and expected and frame_id != expected:
+        shown = frame_id if len(frame_id) <= 64 else frame_id[:61] + '...'
+        raise RejectedMessage(FRAME_MISMATCH, f'frame_id {shown!r} is not {expected!r}')
+
+
+def vector3_msg_from_tuple(v):
+    """Return a geometry_msgs/Vector3 with components v = (x, y, z)."""
+    return Vector3(x=v[0], y=v[1], z=v[2])
+
+
+def quaternion_msg_from_tuple(q):
+    """Return a geometry_msgs/Quaternion with components q = (x, y, z, w)."""
+    return Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
+
+
+def twist_msg_from_angular_velocity(w, stamp=None, frame_id=''):
+    """
+    Return a Twist with angular part w and zero linear part; a TwistStamped given a stamp.
+
+    stamp is a builtin_interfaces/Time, frame_id the header's frame.
+    """
+    twist = Twist(angular=vector3_msg_from_tuple(w))
+    if stamp is None:
+        return twist
+    msg = TwistStamped(twist=twist)
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    return msg
