@@ -1,0 +1,198 @@
+"""
+The mock_plant node: a rigid body that integrates the commanded angular velocity.
+
+It subscribes to cmd_vel and publishes actual_pose, closing the loop around the
+orientation_controller for the tests and the demo. See config/mock_plant.yaml.
+"""
+
+from collections import Counter
+import math
+import sys
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+import numpy as np
+from orientation_controller import conversions, so3
+from orientation_controller.parameters import (
+    check_finite, declare_from_specs, ParameterSpec, values_with_changes)
+from orientation_controller.runtime import run_node
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+PARAMETERS = (
+    ParameterSpec(
+        'initial_orientation', [0.0, 0.0, 0.0, 1.0],
+        'quaternion (x, y, z, w) of the body at start and after ~/reset; normalised',
+        constraints='4 finite numbers of norm >= 1e-6'),
+    ParameterSpec('rate', 200.0, 'Hz at which actual_pose is published', (1.0, 5000.0),
+                  read_only=True),
+    ParameterSpec(
+        'command_frame', 'world',
+        'frame of the cmd_vel angular velocity: world (R <- exp(S(w dt)) R) or body '
+        '(R <- R exp(S(w dt)))', constraints='world or body'),
+    ParameterSpec(
+        'command_timeout', 0.5,
+        's; with no command for this long the body stops (w = 0); 0 = never',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'max_angular_velocity', 0.0,
+        "rad/s, the actuator's limit on the norm of w, which keeps its direction; 0 = none",
+        (0.0, 1000.0)),
+    ParameterSpec(
+        'orientation_noise', 0.0,
+        'rad, standard deviation of each component of a random rotation vector applied to '
+        'the published orientation only, never to the state', (0.0, math.pi)),
+    ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
+    ParameterSpec('frame_id', 'world', 'header.frame_id of actual_pose'),
+    ParameterSpec(
+        'stamped_command', False,
+        'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
+        read_only=True),
+)
+
+_ZERO = (0.0, 0.0, 0.0)
+
+
+def integrate(q, w, dt, command_frame):
+    """
+    Return q after holding the angular velocity w for dt seconds (zero-order hold, eq. 6).
+
+    world: R <- exp(S(w dt)) R; body: R <- R exp(S(w dt)). Renormalised, so rounding
+    cannot accumulate in the norm.
+    """
+    step = so3.quaternion_from_rotation_vector(w[0] * dt, w[1] * dt, w[2] * dt)
+    if command_frame == 'world':
+        q = so3.quaternion_multiply(step, q)
+    else:
+        q = so3.quaternion_multiply(q, step)
+    return so3.unit_quaternion_from_floats(*q)
+
+
+class MockPlant(Node):
+    """A body whose orientation follows the commanded angular velocity exactly."""
+
+    def __init__(self, **kwargs):
+        """Declare the parameters, then start publishing actual_pose."""
+        super().__init__('mock_plant', **kwargs)
+        values = declare_from_specs(self, PARAMETERS)
+        self._check(values)
+        self._values = values
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self._rng = np.random.default_rng(values['seed'])
+        self._q = so3.unit_quaternion_from_floats(*values['initial_orientation'])
+        self._w = _ZERO
+        now = self.get_clock().now().nanoseconds
+        self._t_state = now
+        self._t_command = None
+        self._rejected = Counter()
+
+        msg_type = TwistStamped if values['stamped_command'] else Twist
+        self.create_subscription(msg_type, 'cmd_vel', self._on_command, 10)
+        self._pose_pub = self.create_publisher(
+            PoseStamped, 'actual_pose',
+            QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.BEST_EFFORT))
+        self._pose_msg = PoseStamped()
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_timer(1.0 / values['rate'], self._tick)
+
+    def orientation_at(self, now_ns):
+        """
+        Return the true orientation (x, y, z, w) at now_ns on the node clock, without noise.
+
+        The held command is integrated from the last update to now_ns; the state is not
+        changed. Call it from the thread that spins the node.
+        """
+        dt = (now_ns - self._t_state) * 1e-9
+        if self._w == _ZERO or dt <= 0.0:
+            return self._q
+        timeout = self._values['command_timeout']
+        if timeout > 0.0:
+            dt = min(dt, (self._t_command - self._t_state) * 1e-9 + timeout)
+        return integrate(self._q, self._w, max(dt, 0.0), self._values['command_frame'])
+
+    @staticmethod
+    def _check(values):
+        for name, value in values.items():
+            check_finite(name, value)
+        so3.check_quaternion(list(values['initial_orientation']))
+        if values['command_frame'] not in ('world', 'body'):
+            raise ValueError(
+                f"command_frame must be 'world' or 'body', got {values['command_frame']!r}")
+
+    def _validate_parameters(self, parameters):
+        try:
+            values = values_with_changes(self, PARAMETERS, parameters)
+            self._check(values)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self._advance(self.get_clock().now().nanoseconds)
+        self._values = values
+        return SetParametersResult(successful=True)
+
+    def _advance(self, now):
+        """Integrate the held command from the last update to now, or to its expiry."""
+        start, self._t_state = self._t_state, now
+        if self._w == _ZERO or now <= start:
+            return
+        end, expired = now, False
+        timeout = self._values['command_timeout']
+        if timeout > 0.0:
+            expiry = self._t_command + int(timeout * 1e9)
+            if expiry <= now:
+                end, expired = max(start, expiry), True
+        if end > start:
+            self._q = integrate(self._q, self._w, (end - start) * 1e-9,
+                                self._values['command_frame'])
+        if expired:
+            self._w = _ZERO
+
+    def _on_command(self, msg):
+        now = self.get_clock().now().nanoseconds
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        try:
+            w = conversions.angular_velocity_from_twist_msg(twist)
+        except conversions.RejectedMessage as error:
+            self._rejected[error.reason] += 1
+            self.get_logger().warning(
+                f'rejected cmd_vel: {error} ({self._rejected[error.reason]} so far)',
+                throttle_duration_sec=1.0)
+            return
+        self._advance(now)
+        limit = self._values['max_angular_velocity']
+        norm = math.hypot(*w)
+        if 0.0 < limit < norm:
+            w = tuple(c * limit / norm for c in w)
+        self._w, self._t_command = w, now
+
+    def _on_reset(self, request, response):
+        self._advance(self.get_clock().now().nanoseconds)
+        self._q = so3.unit_quaternion_from_floats(*self._values['initial_orientation'])
+        self._w = _ZERO
+        response.success, response.message = True, 'orientation reset'
+        return response
+
+    def _tick(self):
+        now = self.get_clock().now()
+        self._advance(now.nanoseconds)
+        q = self._q
+        sigma = self._values['orientation_noise']
+        if sigma > 0.0:
+            noise = so3.quaternion_from_rotation_vector(*self._rng.normal(0.0, sigma, 3))
+            q = so3.quaternion_multiply(noise, q)
+        msg = self._pose_msg
+        msg.header.stamp = now.to_msg()
+        msg.header.frame_id = self._values['frame_id']
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = q
+        self._pose_pub.publish(msg)
+
+
+def main(args=None):
+    """Run the mock_plant node."""
+    sys.exit(run_node(MockPlant, args))
+
+
+if __name__ == '__main__':
+    main()
