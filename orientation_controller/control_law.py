@@ -40,6 +40,8 @@ def gain_matrix_from_values(values):
     K must be symmetric positive definite (eq. 21). Raises ValueError with the reason: wrong
     length, non-finite, not symmetric, not positive definite.
     """
+    if isinstance(values, str):
+        raise ValueError('gains must be a list of 3 or 9 numbers, not a string')
     try:
         k = [float(v) for v in values]
     except (TypeError, ValueError):
@@ -204,6 +206,9 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     if settings.command_frame == 'body':
         x, y, z, qw = q_actual
         w = rotate((-x, -y, -z, qw), w)
+        # The rotation keeps the norm, but its intermediate products can overflow near 1e308.
+        if not math.isfinite(w[0] + w[1] + w[2]):
+            raise ValueError('command is not finite')
     return Command(w, (ex, ey, ez), alpha, saturated, axis)
 
 
