@@ -1,0 +1,791 @@
+"""
+Black-box tests for orientation_controller.control_law, written from its specification.
+
+The law is w = w_d + K eps with eps = vee(log(R_d R^T)) (eq. 21 of the article in
+../shared/seed/, as corrected by NOTES.md). Quaternions are (x, y, z, w) and angular
+velocities are spatial (world frame). scipy.spatial.transform.Rotation serves as the
+test-only oracle.
+"""
+
+import dataclasses
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+from orientation_controller import control_law, so3
+import pytest
+from scipy.spatial.transform import Rotation
+
+
+IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)
+QUARTER_TURN_Z = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))
+QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+ZERO = (0.0, 0.0, 0.0)
+
+# lambda_max = 3 (eigenvector (1, 1, 0) / sqrt(2)) while the largest diagonal entry is 2.
+COUPLED_GAINS = (2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 1.0)
+COUPLED_LAMBDA_MAX = 3.0
+
+# log(R_d R^T) from scipy is compared with the module away from pi only: at pi the sign of
+# the axis is a free choice, and within 1e-6 of it the two may legitimately differ.
+NEAR_PI_EXCLUSION = 1e-6
+
+FRAME_COMBINATIONS = [(c, d) for c in control_law.FRAMES for d in control_law.FRAMES]
+
+
+def _unit(vector):
+    """Return the vector scaled to unit Euclidean norm."""
+    vector = np.asarray(vector, dtype=float)
+    return vector / np.linalg.norm(vector)
+
+
+def _matrix(quaternion):
+    """Return the oracle's rotation matrix of a quaternion (x, y, z, w)."""
+    return Rotation.from_quat(quaternion).as_matrix()
+
+
+def _quaternion(rotation):
+    """Return a scipy Rotation as a tuple (x, y, z, w) of floats."""
+    return tuple(rotation.as_quat().tolist())
+
+
+def _random_spd(rng, lambda_max=None):
+    """Return a random symmetric positive definite 3x3 matrix A A^T + 0.1 I."""
+    a = rng.standard_normal((3, 3))
+    k = a @ a.T + 0.1 * np.eye(3)
+    k = 0.5 * (k + k.T)
+    if lambda_max is not None:
+        k *= lambda_max / np.linalg.eigvalsh(k)[-1]
+    return k
+
+
+def _gain_matrix(config):
+    """Return the gains of a ControlSettings as a 3x3 array."""
+    return np.array(config.gains).reshape(3, 3)
+
+
+def _oracle_error(q_desired, q_actual):
+    """Return vee(log(R_d R^T)) computed by scipy from the two matrices."""
+    return Rotation.from_matrix(_matrix(q_desired) @ _matrix(q_actual).T).as_rotvec()
+
+
+def _random_pose_pairs(seed, count):
+    """Return count pairs (q_actual, q_desired) whose error angle is not near pi."""
+    actual = Rotation.random(count, random_state=seed)
+    desired = Rotation.random(count, random_state=seed + 1)
+    pairs = []
+    for r, r_d in zip(actual, desired):
+        angle = (r_d * r.inv()).magnitude()
+        if abs(angle - math.pi) > NEAR_PI_EXCLUSION:
+            pairs.append((_quaternion(r), _quaternion(r_d)))
+    return pairs
+
+
+def _pose_with_error(q_desired, error_rotation_vector):
+    """Return q_actual such that R_d R^T = exp(error_rotation_vector): R = E^T R_d."""
+    error = Rotation.from_rotvec(error_rotation_vector)
+    return _quaternion(error.inv() * Rotation.from_quat(q_desired))
+
+
+def _as_quaternion(matrix):
+    """Return the unit quaternion of a rotation matrix, for the closed-loop simulations."""
+    # scipy's conversion costs about 40 us a call; the simulations make tens of thousands.
+    return tuple(so3.quaternion_from_matrix(matrix).tolist())
+
+
+def _simulate_zoh(config, r, r_d, w_d, dt, steps):
+    """
+    Run the sampled closed loop and return the error angle at every sample.
+
+    Each period holds the command computed from the current R and R_d, and integrates it
+    exactly: R <- exp(w dt) R, R_d <- exp(w_d dt) R_d (world-frame angular velocities).
+    """
+    desired_step = so3.exp(np.asarray(w_d) * dt)
+    axis = None
+    angles = []
+    for _ in range(steps):
+        command = control_law.control_step(
+            config, _as_quaternion(r), _as_quaternion(r_d), w_d, axis=axis)
+        axis = command.axis
+        angles.append(command.error_angle)
+        r = so3.exp(np.array(command.angular_velocity) * dt) @ r
+        r_d = desired_step @ r_d
+    angles.append(control_law.control_step(
+        config, _as_quaternion(r), _as_quaternion(r_d), w_d, axis=axis).error_angle)
+    return np.array(angles)
+
+
+def _simulate_continuous(config, r, r_d, w_d, dt, steps):
+    """
+    Integrate the continuous closed loop and return the error angle at every sample.
+
+    The explicit midpoint rule on SO(3): the command at t + dt / 2 is computed at
+    R_mid = exp(w(t) dt / 2) R and R_d(t + dt / 2), then R <- exp(w_mid dt) R. Its global
+    error is O(dt^2), where the zero-order hold's is O(dt).
+    """
+    half_step = so3.exp(np.asarray(w_d) * 0.5 * dt)
+    desired_step = so3.exp(np.asarray(w_d) * dt)
+    axis = None
+    angles = []
+    for _ in range(steps):
+        start = control_law.control_step(
+            config, _as_quaternion(r), _as_quaternion(r_d), w_d, axis=axis)
+        axis = start.axis
+        angles.append(start.error_angle)
+        r_mid = so3.exp(np.array(start.angular_velocity) * 0.5 * dt) @ r
+        middle = control_law.control_step(
+            config, _as_quaternion(r_mid), _as_quaternion(half_step @ r_d), w_d, axis=axis)
+        r = so3.exp(np.array(middle.angular_velocity) * dt) @ r
+        r_d = desired_step @ r_d
+    angles.append(control_law.control_step(
+        config, _as_quaternion(r), _as_quaternion(r_d), w_d, axis=axis).error_angle)
+    return np.array(angles)
+
+
+def _assert_close(actual, expected, tolerance):
+    """Assert |actual - expected| <= tolerance (max norm), showing both otherwise."""
+    actual = np.asarray(actual, dtype=float)
+    expected = np.asarray(expected, dtype=float)
+    error = np.max(np.abs(actual - expected))
+    assert error <= tolerance, f'{actual} != {expected}: error {error:.3e} > {tolerance:.1e}'
+
+
+# --- Validation of the gains and the settings -----------------------------------------------
+
+INVALID_GAINS = [
+    ([1.0, 2.0], r'3 \(diagonal\) or 9 \(row-major\) entries, got 2'),
+    ([1.0] * 4, r'3 \(diagonal\) or 9 \(row-major\) entries, got 4'),
+    ([], r'3 \(diagonal\) or 9 \(row-major\) entries, got 0'),
+    (None, 'must be a list of 3 or 9 numbers'),
+    (2.0, 'must be a list of 3 or 9 numbers'),
+    (['a', 'b', 'c'], 'must be a list of 3 or 9 numbers'),
+    ([1.0, math.nan, 1.0], 'gains must be finite'),
+    ([1.0, 1.0, math.inf], 'gains must be finite'),
+    ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -math.inf], 'gains must be finite'),
+    ([1.0, 0.0, 1.0], 'diagonal gains must be positive'),
+    ([1.0, -2.0, 1.0], 'diagonal gains must be positive'),
+    ([1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not symmetric'),
+    ([1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not positive definite'),
+    ([0.0] * 9, 'gain matrix is not positive definite'),
+]
+
+
+def test_gain_matrix_from_diagonal_values():
+    """Three gains become the row-major diagonal matrix."""
+    assert control_law.gain_matrix_from_values([1.0, 2, 3.5]) == (
+        1.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 3.5)
+
+
+def test_gain_matrix_from_symmetric_matrix_values():
+    """Nine gains of a symmetric positive definite matrix are kept in row-major order."""
+    assert control_law.gain_matrix_from_values(COUPLED_GAINS) == COUPLED_GAINS
+
+
+def test_gain_matrix_symmetrises_rounding_asymmetry():
+    """An asymmetry at the 1e-12 relative level is accepted and symmetrised."""
+    values = list(COUPLED_GAINS)
+    values[1] += 1e-12
+    k = np.array(control_law.gain_matrix_from_values(values)).reshape(3, 3)
+    np.testing.assert_array_equal(k, k.T)
+    _assert_close(k, np.array(COUPLED_GAINS).reshape(3, 3), 1e-12)
+
+
+@pytest.mark.parametrize('values, message', INVALID_GAINS)
+def test_gain_matrix_rejects_invalid_values(values, message):
+    """Gains of the wrong length, non-finite, asymmetric or indefinite raise ValueError."""
+    with pytest.raises(ValueError, match=message):
+        control_law.gain_matrix_from_values(values)
+
+
+@pytest.mark.parametrize('values, message', INVALID_GAINS)
+def test_control_settings_rejects_invalid_gains(values, message):
+    """The settings validate their gains with the same reasons."""
+    with pytest.raises(ValueError, match=message):
+        control_law.ControlSettings(gains=values)
+
+
+@pytest.mark.parametrize('name, value, message', [
+    ('max_angular_velocity', -1.0, 'max_angular_velocity must be finite and >= 0'),
+    ('max_angular_velocity', math.nan, 'max_angular_velocity must be finite and >= 0'),
+    ('max_angular_velocity', math.inf, 'max_angular_velocity must be finite and >= 0'),
+    ('error_deadband', -1e-9, 'error_deadband must be finite and >= 0'),
+    ('error_deadband', math.nan, 'error_deadband must be finite and >= 0'),
+    ('error_deadband', math.inf, 'error_deadband must be finite and >= 0'),
+    ('pi_hysteresis', -0.01, 'pi_hysteresis must be finite and >= 0'),
+    ('pi_hysteresis', math.nan, 'pi_hysteresis must be finite and >= 0'),
+    ('pi_hysteresis', math.inf, 'pi_hysteresis must be finite and >= 0'),
+    ('pi_hysteresis', control_law.MAX_PI_HYSTERESIS + 1e-9, 'pi_hysteresis must be <= 0.5'),
+    ('command_frame', 'map', 'command_frame must be one of'),
+    ('command_frame', 'Body', 'command_frame must be one of'),
+    ('desired_twist_frame', 'desired', 'desired_twist_frame must be one of'),
+    ('desired_twist_frame', '', 'desired_twist_frame must be one of'),
+])
+def test_control_settings_rejects_invalid_scalars(name, value, message):
+    """Negative or non-finite limits, a too wide hysteresis and unknown frames raise."""
+    with pytest.raises(ValueError, match=message):
+        control_law.ControlSettings(**{name: value})
+
+
+def test_control_settings_accepts_boundary_values():
+    """Zero limits, the widest hysteresis and both frame names are valid."""
+    config = control_law.ControlSettings(
+        gains=(1, 2, 3), max_angular_velocity=0, error_deadband=0,
+        pi_hysteresis=control_law.MAX_PI_HYSTERESIS, command_frame='body',
+        desired_twist_frame='body')
+    assert config.gains == (1.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 3.0)
+    assert config.max_angular_velocity == 0.0
+    assert config.error_deadband == 0.0
+    assert config.pi_hysteresis == control_law.MAX_PI_HYSTERESIS
+    assert config.lambda_max == 3.0
+
+
+def test_control_settings_lambda_max_is_largest_eigenvalue():
+    """lambda_max is the largest eigenvalue of K, not its largest diagonal entry."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS)
+    assert config.lambda_max == pytest.approx(COUPLED_LAMBDA_MAX, rel=1e-14)
+
+
+@pytest.mark.parametrize('name, value', [
+    ('gains', (1.0, 1.0, 1.0)),
+    ('max_angular_velocity', 1.0),
+    ('error_deadband', 0.1),
+    ('pi_hysteresis', 0.1),
+    ('command_frame', 'body'),
+    ('desired_twist_frame', 'body'),
+    ('lambda_max', 1.0),
+])
+def test_control_settings_is_immutable(name, value):
+    """Assigning to any field of ControlSettings raises."""
+    config = control_law.ControlSettings()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(config, name, value)
+
+
+# --- Hand-derived reference cases -----------------------------------------------------------
+
+def test_reference_desired_quarter_turn_about_z():
+    """R = I, R_d = Rz(90 deg) give eps = (0, 0, pi/2) and w = K eps."""
+    config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0))
+    command = control_law.control_step(config, IDENTITY_QUATERNION, QUARTER_TURN_Z)
+    _assert_close(command.error, (0.0, 0.0, math.pi / 2), 1e-15)
+    assert command.error_angle == pytest.approx(math.pi / 2, abs=1e-15)
+    _assert_close(command.angular_velocity, (0.0, 0.0, 3.0 * math.pi / 2), 1e-15)
+    _assert_close(command.axis, (0.0, 0.0, 1.0), 1e-15)
+    assert not command.saturated
+
+
+def test_reference_actual_quarter_turn_about_x():
+    """R = Rx(90 deg), R_d = I give eps = (-pi/2, 0, 0)."""
+    config = control_law.ControlSettings(gains=(2.0, 1.0, 1.0))
+    command = control_law.control_step(config, QUARTER_TURN_X, IDENTITY_QUATERNION)
+    _assert_close(command.error, (-math.pi / 2, 0.0, 0.0), 1e-15)
+    _assert_close(command.angular_velocity, (-math.pi, 0.0, 0.0), 1e-15)
+    _assert_close(command.axis, (-1.0, 0.0, 0.0), 1e-15)
+
+
+def test_reference_non_diagonal_gain():
+    """A coupled K turns an error about z into a command with an x component: w = K eps."""
+    config = control_law.ControlSettings(gains=(2.0, 0.0, 0.5, 0.0, 1.0, 0.0, 0.5, 0.0, 3.0))
+    command = control_law.control_step(config, IDENTITY_QUATERNION, QUARTER_TURN_Z)
+    _assert_close(command.angular_velocity, (0.25 * math.pi, 0.0, 1.5 * math.pi), 1e-15)
+
+
+def test_reference_with_feed_forward():
+    """The feed-forward adds to the feedback: w = w_d + K eps."""
+    config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0))
+    command = control_law.control_step(
+        config, IDENTITY_QUATERNION, QUARTER_TURN_Z, (0.1, -0.2, 0.3))
+    _assert_close(command.angular_velocity, (0.1, -0.2, 0.3 + 1.5 * math.pi), 1e-15)
+
+
+def test_reference_zero_error_gives_feed_forward():
+    """With R = R_d the error is zero, there is no axis, and the command is w_d."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS)
+    q = _quaternion(Rotation.random(random_state=3))
+    command = control_law.control_step(config, q, q, (0.4, -0.5, 0.6))
+    assert command.error_angle == 0.0
+    assert command.axis is None
+    _assert_close(command.error, ZERO, 0.0)
+    _assert_close(command.angular_velocity, (0.4, -0.5, 0.6), 1e-15)
+
+
+# --- Random cases against the oracle --------------------------------------------------------
+
+def test_error_matches_scipy_rotation_vector():
+    """The error eps is scipy's rotation vector of R_d R^T to 1e-12 on random poses."""
+    config = control_law.ControlSettings()
+    for q, q_d in _random_pose_pairs(seed=0, count=300):
+        command = control_law.control_step(config, q, q_d)
+        expected = _oracle_error(q_d, q)
+        _assert_close(command.error, expected, 1e-12)
+        assert command.error_angle == pytest.approx(np.linalg.norm(expected), abs=1e-12)
+        assert 0.0 <= command.error_angle <= math.pi
+
+
+def test_error_vector_from_quaternions_matches_scipy():
+    """error_vector_from_quaternions(q_d, q) is vee(log(R_d R^T)) on random poses."""
+    for q, q_d in _random_pose_pairs(seed=10, count=100):
+        _assert_close(
+            control_law.error_vector_from_quaternions(q_d, q), _oracle_error(q_d, q), 1e-12)
+
+
+def test_command_matches_feedback_law_on_random_inputs():
+    """The command is w_d + K eps for random SPD K, random w_d and random poses."""
+    rng = np.random.default_rng(0)
+    for q, q_d in _random_pose_pairs(seed=20, count=100):
+        k = _random_spd(rng)
+        w_d = rng.uniform(-5.0, 5.0, 3)
+        config = control_law.ControlSettings(gains=tuple(k.ravel()))
+        command = control_law.control_step(config, q, q_d, tuple(w_d))
+        expected = w_d + _gain_matrix(config) @ _oracle_error(q_d, q)
+        _assert_close(command.angular_velocity, expected, 1e-11 * (1.0 + np.abs(k).max()))
+
+
+def test_quaternion_sign_does_not_change_command():
+    """Negating q or q_d (the same rotations) gives exactly the same command."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS)
+    for q, q_d in _random_pose_pairs(seed=30, count=50):
+        reference = control_law.control_step(config, q, q_d, (0.1, 0.2, 0.3))
+        for q_1, q_2 in [(tuple(-c for c in q), q_d), (q, tuple(-c for c in q_d))]:
+            assert control_law.control_step(config, q_1, q_2, (0.1, 0.2, 0.3)) == reference
+
+
+def test_rotate_matches_scipy():
+    """rotate(q, v) equals R(q) v on random unit quaternions and vectors."""
+    rng = np.random.default_rng(0)
+    rotations = Rotation.random(200, random_state=0)
+    for rotation, v in zip(rotations, rng.uniform(-10.0, 10.0, (200, 3))):
+        _assert_close(
+            control_law.rotate(_quaternion(rotation), tuple(v)), rotation.as_matrix() @ v,
+            1e-13 * np.linalg.norm(v))
+
+
+# --- Saturation -----------------------------------------------------------------------------
+
+def test_saturation_keeps_direction():
+    """A command above the limit is scaled as a whole to the limit, never clipped per axis."""
+    rng = np.random.default_rng(1)
+    for q, q_d in _random_pose_pairs(seed=40, count=50):
+        w_d = tuple(rng.uniform(-5.0, 5.0, 3))
+        gains = tuple(_random_spd(rng, lambda_max=4.0).ravel())
+        free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d, w_d)
+        free_w = np.array(free.angular_velocity)
+        limit = 0.5 * np.linalg.norm(free_w)
+        config = control_law.ControlSettings(gains=gains, max_angular_velocity=limit)
+        command = control_law.control_step(config, q, q_d, w_d)
+        w = np.array(command.angular_velocity)
+        assert command.saturated
+        assert np.linalg.norm(w) == pytest.approx(limit, rel=1e-14)
+        _assert_close(w, free_w * (limit / np.linalg.norm(free_w)), 1e-14 * limit)
+        assert command.error == free.error
+
+
+def test_saturation_is_not_per_axis_clipping():
+    """(3, 0.5, 0) limited to 1 becomes (3, 0.5, 0) / |.|, not (1, 0.5, 0)."""
+    config = control_law.ControlSettings(max_angular_velocity=1.0)
+    command = control_law.control_step(
+        config, IDENTITY_QUATERNION, IDENTITY_QUATERNION, (3.0, 0.5, 0.0))
+    _assert_close(command.angular_velocity, np.array([3.0, 0.5, 0.0]) / math.hypot(3.0, 0.5),
+                  1e-15)
+    assert command.saturated
+
+
+def test_saturation_flag_only_when_scaled():
+    """The flag is false below or exactly at the limit, and the command is then unchanged."""
+    w_d = (3.0, 4.0, 0.0)
+    for limit in (5.0, 5.0 + 1e-9, 100.0):
+        config = control_law.ControlSettings(max_angular_velocity=limit)
+        command = control_law.control_step(config, QUARTER_TURN_X, QUARTER_TURN_X, w_d)
+        assert not command.saturated
+        _assert_close(command.angular_velocity, w_d, 0.0)
+    config = control_law.ControlSettings(max_angular_velocity=5.0 - 1e-9)
+    assert control_law.control_step(config, QUARTER_TURN_X, QUARTER_TURN_X, w_d).saturated
+
+
+def test_zero_max_angular_velocity_means_no_limit():
+    """max_angular_velocity = 0 never scales, however large the command."""
+    config = control_law.ControlSettings(gains=(1e6, 1e6, 1e6), max_angular_velocity=0.0)
+    command = control_law.control_step(
+        config, IDENTITY_QUATERNION, QUARTER_TURN_Z, (1e3, 0.0, 0.0))
+    assert not command.saturated
+    _assert_close(command.angular_velocity, (1e3, 0.0, 1e6 * math.pi / 2), 1e-9)
+
+
+def test_saturation_in_body_frame_limits_the_norm():
+    """The limit applies to the norm, which the body-frame rotation preserves."""
+    config = control_law.ControlSettings(
+        gains=(5.0, 5.0, 5.0), max_angular_velocity=0.7, command_frame='body')
+    for q, q_d in _random_pose_pairs(seed=50, count=20):
+        command = control_law.control_step(config, q, q_d, (1.0, 2.0, 3.0))
+        assert command.saturated
+        assert np.linalg.norm(command.angular_velocity) == pytest.approx(0.7, rel=1e-14)
+
+
+# --- Deadband -------------------------------------------------------------------------------
+
+def test_deadband_suppresses_feedback_below_threshold():
+    """Below error_deadband the command is the feed-forward alone; the error is reported."""
+    q_d = _quaternion(Rotation.random(random_state=5))
+    q = _pose_with_error(q_d, 0.01 * _unit([1.0, -2.0, 0.5]))
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, error_deadband=0.02)
+    command = control_law.control_step(config, q, q_d, (0.1, 0.2, -0.3))
+    assert command.angular_velocity == (0.1, 0.2, -0.3)
+    assert command.error_angle == pytest.approx(0.01, rel=1e-9)
+    _assert_close(command.error, 0.01 * _unit([1.0, -2.0, 0.5]), 1e-12)
+
+
+def test_deadband_keeps_feedback_at_and_above_threshold():
+    """At or above error_deadband the command is the normal w_d + K eps."""
+    q_d = _quaternion(Rotation.random(random_state=6))
+    q = _pose_with_error(q_d, 0.03 * _unit([0.3, 0.4, -1.0]))
+    no_deadband = control_law.ControlSettings(gains=COUPLED_GAINS)
+    reference = control_law.control_step(no_deadband, q, q_d, (0.1, 0.2, -0.3))
+    expected = np.array([0.1, 0.2, -0.3]) + _gain_matrix(no_deadband) @ (
+        np.array(reference.error))
+    _assert_close(reference.angular_velocity, expected, 1e-15)
+    for deadband in (0.02, reference.error_angle):
+        config = control_law.ControlSettings(gains=COUPLED_GAINS, error_deadband=deadband)
+        assert control_law.control_step(config, q, q_d, (0.1, 0.2, -0.3)) == reference
+
+
+# --- Frames ---------------------------------------------------------------------------------
+
+def test_command_frame_body_reference():
+    """With R = Rz(90 deg) a world command (w_x, 0, 0) is (0, -w_x, 0) in the body frame."""
+    config = control_law.ControlSettings(command_frame='body')
+    command = control_law.control_step(
+        config, QUARTER_TURN_Z, QUARTER_TURN_Z, (1.0, 0.0, 0.0))
+    _assert_close(command.angular_velocity, (0.0, -1.0, 0.0), 1e-15)
+
+
+def test_desired_twist_frame_body_reference():
+    """With R_d = Rz(90 deg) a desired-frame w_d = (1, 0, 0) is (0, 1, 0) in the world."""
+    config = control_law.ControlSettings(desired_twist_frame='body')
+    command = control_law.control_step(
+        config, QUARTER_TURN_Z, QUARTER_TURN_Z, (1.0, 0.0, 0.0))
+    _assert_close(command.angular_velocity, (0.0, 1.0, 0.0), 1e-15)
+
+
+def test_command_frame_option():
+    """command_frame 'world' publishes w and 'body' publishes R^T w."""
+    rng = np.random.default_rng(2)
+    for q, q_d in _random_pose_pairs(seed=60, count=50):
+        w_d = tuple(rng.uniform(-5.0, 5.0, 3))
+        world = control_law.ControlSettings(gains=COUPLED_GAINS, command_frame='world')
+        body = control_law.ControlSettings(gains=COUPLED_GAINS, command_frame='body')
+        w = np.array(control_law.control_step(world, q, q_d, w_d).angular_velocity)
+        expected = np.array(w_d) + _gain_matrix(world) @ _oracle_error(q_d, q)
+        _assert_close(w, expected, 1e-12)
+        _assert_close(control_law.control_step(body, q, q_d, w_d).angular_velocity,
+                      _matrix(q).T @ expected, 1e-12)
+
+
+def test_desired_twist_frame_option():
+    """desired_twist_frame 'world' uses w_d as given and 'body' uses R_d w_d."""
+    rng = np.random.default_rng(3)
+    for q, q_d in _random_pose_pairs(seed=70, count=50):
+        w_d = rng.uniform(-5.0, 5.0, 3)
+        feedback = _gain_matrix(control_law.ControlSettings(gains=COUPLED_GAINS)) @ (
+            _oracle_error(q_d, q))
+        for frame, feed_forward in [('world', w_d), ('body', _matrix(q_d) @ w_d)]:
+            config = control_law.ControlSettings(gains=COUPLED_GAINS, desired_twist_frame=frame)
+            command = control_law.control_step(config, q, q_d, tuple(w_d))
+            _assert_close(command.angular_velocity, feed_forward + feedback, 1e-12)
+
+
+@pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
+def test_frame_combinations_match_matrix_formulas(command_frame, desired_twist_frame):
+    """Each frame combination gives (R^T or I) ((R_d or I) w_d + K eps)."""
+    rng = np.random.default_rng(4)
+    for q, q_d in _random_pose_pairs(seed=80, count=50):
+        k = _random_spd(rng)
+        w_d = rng.uniform(-5.0, 5.0, 3)
+        config = control_law.ControlSettings(
+            gains=tuple(k.ravel()), command_frame=command_frame,
+            desired_twist_frame=desired_twist_frame)
+        r, r_d = _matrix(q), _matrix(q_d)
+        feed_forward = r_d @ w_d if desired_twist_frame == 'body' else w_d
+        w = feed_forward + _gain_matrix(config) @ _oracle_error(q_d, q)
+        expected = r.T @ w if command_frame == 'body' else w
+        command = control_law.control_step(config, q, q_d, tuple(w_d))
+        _assert_close(command.angular_velocity, expected, 1e-11 * (1.0 + np.abs(k).max()))
+        _assert_close(command.error, _oracle_error(q_d, q), 1e-12)
+
+
+# --- Closed loop: Lyapunov property and exponential decay -----------------------------------
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+@pytest.mark.parametrize('initial_angle', [0.5, 2.0, 3.0])
+def test_error_norm_is_non_increasing_in_closed_loop(seed, initial_angle):
+    """With random SPD K and constant w_d, |eps| never grows from one sample to the next."""
+    rng = np.random.default_rng(seed)
+    k = _random_spd(rng, lambda_max=2.0)
+    w_d = tuple(rng.uniform(-2.0, 2.0, 3).tolist())
+    config = control_law.ControlSettings(gains=tuple(k.ravel()))
+    r_d = Rotation.random(random_state=seed).as_matrix()
+    r = so3.exp(-initial_angle * _unit(rng.standard_normal(3))) @ r_d
+    angles = _simulate_zoh(config, r, r_d, w_d, dt=0.01, steps=300)
+    assert angles[0] == pytest.approx(initial_angle, abs=1e-12)
+    # 1e-12 of slack absorbs the rounding of one integration step and one log map.
+    increase = np.diff(angles).max()
+    assert increase <= 1e-12, f'|eps| grew by {increase:.3e}'
+    assert angles[-1] < 0.9 * angles[0]
+
+
+@pytest.mark.parametrize('w_d', [ZERO, (0.0, 0.0, 1.0), (0.0, 0.0, -3.0)])
+def test_scalar_gain_decay_matches_discrete_law(w_d):
+    """For K = k I under a zero-order hold, alpha[n] = (1 - k dt)^n alpha[0] to 1e-9."""
+    # The discrete law is exact when w_d commutes with eps: here w_d is zero or along the
+    # error axis z. Otherwise it holds to first order only (NOTES.md, item 6).
+    k, dt, steps = 2.0, 1e-4, 10000
+    config = control_law.ControlSettings(gains=(k, k, k))
+    r_d = Rotation.random(random_state=7).as_matrix()
+    r = so3.exp((0.0, 0.0, -2.0)) @ r_d
+    angles = _simulate_zoh(config, r, r_d, w_d, dt=dt, steps=steps)
+    expected = 2.0 * (1.0 - k * dt) ** np.arange(steps + 1)
+    relative = np.abs(angles / expected - 1.0).max()
+    assert relative <= 1e-9, f'relative error {relative:.3e}'
+
+
+@pytest.mark.parametrize('w_d', [ZERO, (0.0, 0.0, 1.0), (1.0, -2.0, 0.5)])
+def test_scalar_gain_decay_matches_continuous_law(w_d):
+    """For K = k I, alpha(t) = alpha(0) exp(-k t) to 1e-6 relative, with or without w_d."""
+    # The midpoint rule's error is O((k dt)^2): below 3e-7 here at dt = 2.5e-4, where a
+    # zero-order hold would be off by k^2 t dt / 2 = 5e-4 at t = 1 s.
+    k, dt, steps = 2.0, 2.5e-4, 4000
+    config = control_law.ControlSettings(gains=(k, k, k))
+    r_d = Rotation.random(random_state=8).as_matrix()
+    r = so3.exp(-2.0 * _unit([0.3, -0.4, 0.866])) @ r_d
+    angles = _simulate_continuous(config, r, r_d, w_d, dt=dt, steps=steps)
+    expected = 2.0 * np.exp(-k * dt * np.arange(steps + 1))
+    relative = np.abs(angles / expected - 1.0).max()
+    assert relative <= 1e-6, f'relative error {relative:.3e}'
+    assert angles[-1] == pytest.approx(0.2707, abs=1e-4)
+
+
+# --- Hysteresis near pi ---------------------------------------------------------------------
+
+def _flipping_sequence(seed, count, delta=1e-6):
+    """
+    Return (a, q_desired, [q_actual]) with error angle pi - delta about a, -a, a, ...
+
+    The odd samples are equally the rotations by pi + delta about a: the error sits at
+    pi -+ delta about a fixed axis while the log map's axis flips every sample.
+    """
+    rng = np.random.default_rng(seed)
+    axis = _unit(rng.standard_normal(3))
+    q_d = _quaternion(Rotation.random(random_state=seed))
+    sign = [1.0 if n % 2 == 0 else -1.0 for n in range(count)]
+    actual = [_pose_with_error(q_d, s * (math.pi - delta) * axis) for s in sign]
+    return axis, q_d, actual
+
+
+def _run_sequence(config, q_d, actual, thread=True):
+    """Return the commands of a pose sequence, threading the axis state when asked."""
+    commands = []
+    axis = None
+    for q in actual:
+        command = control_law.control_step(config, q, q_d, axis=axis)
+        commands.append(command)
+        if thread:
+            axis = command.axis
+    return commands
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_hysteresis_keeps_command_direction_near_pi(seed):
+    """A log-map axis flipping every sample at pi -+ 1e-6 gives commands that agree."""
+    axis, q_d, actual = _flipping_sequence(seed, count=20)
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, pi_hysteresis=0.05)
+    commands = _run_sequence(config, q_d, actual)
+    first = np.array(commands[0].angular_velocity)
+    dots = [float(np.dot(first, c.angular_velocity)) for c in commands]
+    assert min(dots) > 0.0, dots
+    for command in commands:
+        _assert_close(command.axis, axis, 1e-9)
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_hysteresis_holds_the_same_rotation_the_long_way(seed):
+    """A held error is the same rotation the long way round: |eps| = 2 pi - alpha."""
+    axis, q_d, actual = _flipping_sequence(seed, count=6)
+    config = control_law.ControlSettings(pi_hysteresis=0.05)
+    commands = _run_sequence(config, q_d, actual)
+    for q, command in zip(actual[1::2], commands[1::2]):
+        log_error = _oracle_error(q_d, q)
+        alpha = np.linalg.norm(log_error)
+        assert command.error_angle == pytest.approx(2.0 * math.pi - alpha, abs=1e-12)
+        assert command.error_angle == pytest.approx(math.pi + 1e-6, abs=1e-12)
+        _assert_close(command.error, (math.pi + 1e-6) * axis, 1e-9)
+        error_rotation = Rotation.from_matrix(_matrix(q_d) @ _matrix(q).T)
+        difference = Rotation.from_rotvec(command.error) * error_rotation.inv()
+        assert difference.magnitude() < 1e-9
+    for q, command in zip(actual[0::2], commands[0::2]):
+        _assert_close(command.error, _oracle_error(q_d, q), 1e-9)
+
+
+def test_hysteresis_disabled_follows_log_map():
+    """With pi_hysteresis = 0 the command direction flips with the log map's axis."""
+    _, q_d, actual = _flipping_sequence(seed=0, count=10)
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, pi_hysteresis=0.0)
+    commands = _run_sequence(config, q_d, actual)
+    first = np.array(commands[0].angular_velocity)
+    for n, (q, command) in enumerate(zip(actual, commands)):
+        assert (np.dot(first, command.angular_velocity) > 0.0) == (n % 2 == 0)
+        _assert_close(command.error, _oracle_error(q_d, q), 1e-9)
+        assert command.error_angle <= math.pi
+
+
+def test_hysteresis_without_previous_axis_follows_log_map():
+    """With axis=None on every step the hysteresis has no side to keep."""
+    _, q_d, actual = _flipping_sequence(seed=1, count=10)
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, pi_hysteresis=0.05)
+    commands = _run_sequence(config, q_d, actual, thread=False)
+    first = np.array(commands[0].angular_velocity)
+    for n, (q, command) in enumerate(zip(actual, commands)):
+        assert (np.dot(first, command.angular_velocity) > 0.0) == (n % 2 == 0)
+        _assert_close(command.error, _oracle_error(q_d, q), 1e-9)
+
+
+def test_hysteresis_applies_only_within_band():
+    """An opposite previous axis is kept above pi - pi_hysteresis, and ignored below it."""
+    q_d = _quaternion(Rotation.random(random_state=9))
+    axis = _unit([1.0, 2.0, -0.5])
+    config = control_law.ControlSettings(pi_hysteresis=0.05)
+    inside = _pose_with_error(q_d, -(math.pi - 0.04) * axis)
+    held = control_law.control_step(config, inside, q_d, axis=tuple(axis))
+    _assert_close(held.error, (math.pi + 0.04) * axis, 1e-9)
+    outside = _pose_with_error(q_d, -(math.pi - 0.06) * axis)
+    free = control_law.control_step(config, outside, q_d, axis=tuple(axis))
+    _assert_close(free.error, -(math.pi - 0.06) * axis, 1e-9)
+    _assert_close(free.axis, -axis, 1e-9)
+
+
+# --- Stability hint -------------------------------------------------------------------------
+
+def test_stability_hint_thresholds():
+    """The hint is None below lambda_max / rate = 0.25, oscillatory from it, unstable from 1."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS)
+    lambda_max = config.lambda_max
+    assert control_law.stability_hint(config, 20.0) is None
+    assert control_law.stability_hint(config, 4.0 * lambda_max * (1.0 + 1e-9)) is None
+    for rate in (4.0 * lambda_max, 10.0, 2.0 * lambda_max, lambda_max * (1.0 + 1e-9)):
+        hint = control_law.stability_hint(config, rate)
+        assert hint is not None and 'oscillatory' in hint and 'unstable' not in hint, rate
+    for rate in (lambda_max, 2.5, 0.1):
+        hint = control_law.stability_hint(config, rate)
+        assert hint is not None and 'unstable' in hint, rate
+
+
+def test_stability_hint_uses_largest_eigenvalue():
+    """At rate 10 the coupled K (lambda_max 3, largest diagonal 2) is flagged."""
+    assert 2.0 / 10.0 < control_law.STABILITY_HINT_RATIO <= COUPLED_LAMBDA_MAX / 10.0
+    config = control_law.ControlSettings(gains=COUPLED_GAINS)
+    assert 'oscillatory' in control_law.stability_hint(config, 10.0)
+    diagonal = control_law.ControlSettings(gains=(2.0, 2.0, 1.0))
+    assert control_law.stability_hint(diagonal, 10.0) is None
+
+
+def test_stability_hint_none_for_zero_rate():
+    """control_rate 0 (one step per pose message) gives no hint."""
+    config = control_law.ControlSettings(gains=(1e6, 1e6, 1e6))
+    assert control_law.stability_hint(config, 0.0) is None
+
+
+# --- Non-finite commands --------------------------------------------------------------------
+
+@pytest.mark.parametrize('w_d, kwargs', [
+    ((math.inf, 0.0, 0.0), {}),
+    ((0.0, math.nan, 0.0), {}),
+    ((1.7e308, 1.7e308, 0.0), {}),
+    ((1.7e308, 0.0, 0.0), {'gains': (1e308, 1.0, 1.0)}),
+    ((0.0, 0.0, -math.inf), {'max_angular_velocity': 1.0}),
+    ((math.nan, 0.0, 0.0), {'desired_twist_frame': 'body'}),
+])
+def test_control_step_rejects_non_finite_command(w_d, kwargs):
+    """A command that is not finite, or whose norm overflows, raises ValueError."""
+    config = control_law.ControlSettings(**kwargs)
+    q_d = _quaternion(Rotation.from_rotvec([0.6, 0.0, 0.0]))
+    with pytest.raises(ValueError, match='command is not finite'):
+        control_law.control_step(config, IDENTITY_QUATERNION, q_d, w_d)
+
+
+@pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
+def test_control_step_outputs_are_finite_or_raise(command_frame, desired_twist_frame):
+    """A w_d of finite norm near the float limit gives finite outputs or ValueError."""
+    config = control_law.ControlSettings(
+        command_frame=command_frame, desired_twist_frame=desired_twist_frame)
+    q = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+    for w_d in [(1e308, 0.0, 1e308), (1e308, 1e308, 0.0), (0.0, 1.2e308, -1.2e308)]:
+        try:
+            command = control_law.control_step(config, q, q, w_d)
+        except ValueError:
+            continue
+        assert all(map(math.isfinite, command.angular_velocity)), (w_d, command)
+
+
+# --- Properties -----------------------------------------------------------------------------
+
+def _normalised(values):
+    """Return a 4-tuple scaled to unit norm."""
+    norm = math.hypot(*values)
+    return tuple(v / norm for v in values)
+
+
+def _spd_from_entries(entries):
+    """Return the row-major 9-tuple of A A^T + 0.1 I for the 9 entries of A."""
+    a = np.array(entries).reshape(3, 3)
+    k = a @ a.T + 0.1 * np.eye(3)
+    return tuple((0.5 * (k + k.T)).ravel().tolist())
+
+
+unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
+    lambda q: math.hypot(*q) > 0.1).map(_normalised)
+feed_forwards = st.tuples(*[st.floats(-10.0, 10.0)] * 3)
+previous_axes = st.one_of(st.none(), st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(
+    lambda a: math.hypot(*a) > 0.1).map(lambda a: tuple(_unit(a).tolist())))
+gain_values = st.one_of(
+    st.tuples(*[st.floats(0.01, 100.0)] * 3),
+    st.lists(st.floats(-5.0, 5.0), min_size=9, max_size=9).map(_spd_from_entries))
+frames = st.sampled_from(control_law.FRAMES)
+
+
+def _control_settings(max_angular_velocity):
+    """Return a strategy of valid ControlSettings with the given limit strategy."""
+    return st.builds(
+        control_law.ControlSettings, gains=gain_values,
+        max_angular_velocity=max_angular_velocity, error_deadband=st.floats(0.0, 1.0),
+        pi_hysteresis=st.floats(0.0, control_law.MAX_PI_HYSTERESIS),
+        command_frame=frames, desired_twist_frame=frames)
+
+
+@settings(deadline=None, max_examples=200)
+@given(config=_control_settings(st.floats(0.0, 50.0)), q=unit_quaternions,
+       q_d=unit_quaternions, w_d=feed_forwards, axis=previous_axes)
+def test_command_is_finite_for_valid_inputs(config, q, q_d, w_d, axis):
+    """Every output of control_step is finite for valid settings and bounded inputs."""
+    command = control_law.control_step(config, q, q_d, w_d, axis=axis)
+    assert all(map(math.isfinite, command.angular_velocity))
+    assert all(map(math.isfinite, command.error))
+    assert math.isfinite(command.error_angle)
+    assert command.error_angle == pytest.approx(math.hypot(*command.error), abs=1e-12)
+    assert command.error_angle <= 2.0 * math.pi
+    if axis is None:
+        assert command.error_angle <= math.pi
+    if command.axis is not None:
+        assert all(map(math.isfinite, command.axis))
+        assert math.hypot(*command.axis) == pytest.approx(1.0, abs=1e-12)
+
+
+@settings(deadline=None, max_examples=200)
+@given(config=_control_settings(st.floats(1e-3, 50.0)), q=unit_quaternions,
+       q_d=unit_quaternions, w_d=feed_forwards, axis=previous_axes)
+def test_saturated_command_norm_is_bounded(config, q, q_d, w_d, axis):
+    """With saturation on, |w| <= max_angular_velocity (1 + 1e-12) in either frame."""
+    command = control_law.control_step(config, q, q_d, w_d, axis=axis)
+    norm = math.hypot(*command.angular_velocity)
+    assert norm <= config.max_angular_velocity * (1.0 + 1e-12)
+    if not command.saturated:
+        unlimited = dataclasses.replace(config, max_angular_velocity=0.0)
+        assert command == control_law.control_step(unlimited, q, q_d, w_d, axis=axis)
