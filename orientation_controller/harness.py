@@ -38,6 +38,25 @@ TARGET_RATE = 50.0
 TRUE_ERROR_RATE = 100.0
 
 
+def decay_deviation(times, angles, k, duration, max_delay, delay_steps=40):
+    """
+    Compare a recorded error angle with the decay alpha(0) exp(-k t) of eq. (22).
+
+    times, angles: the record, from the first sample of the step on. The theory is
+    alpha(0) exp(-k max(0, t - t0 - d)), with a delay d in [0, max_delay] fitted to minimise
+    the largest deviation over t - t0 <= duration. Returns (largest deviation / alpha(0), d).
+    """
+    t0, a0 = times[0], angles[0]
+    window = [(t - t0, a) for t, a in zip(times, angles) if t - t0 <= duration]
+    best = None
+    for i in range(delay_steps + 1):
+        d = max_delay * i / delay_steps
+        deviation = max(abs(a - a0 * math.exp(-k * max(0.0, t - d))) for t, a in window)
+        if best is None or deviation < best[0]:
+            best = (deviation, d)
+    return best[0] / a0, best[1]
+
+
 def _overrides(values):
     return [Parameter(name, value=value) for name, value in (values or {}).items()]
 
@@ -52,7 +71,7 @@ class TargetPublisher(Node):
 
     def __init__(self, frame_id='world', rate=TARGET_RATE, **kwargs):
         """Create the publishers; nothing is published until set_target."""
-        super().__init__('target_publisher', **kwargs)
+        super().__init__('target_publisher', start_parameter_services=False, **kwargs)
         self._frame_id = frame_id
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._pose_pub = self.create_publisher(PoseStamped, 'desired_pose', reliable)
@@ -143,7 +162,7 @@ class Harness:
             self.plant = MockPlant(parameter_overrides=_overrides(self._plant_values), **kwargs)
             self.target = TargetPublisher(
                 frame_id=self._frame_id, rate=self._target_rate, **kwargs)
-            self._probe = Node('harness_probe', **kwargs)
+            self._probe = Node('harness_probe', start_parameter_services=False, **kwargs)
         except BaseException:
             self._shutdown()
             raise
