@@ -104,13 +104,30 @@ class MockPlant(Node):
         The held command is integrated from the last update to now_ns; the state is not
         changed. Call it from the thread that spins the node.
         """
-        dt = (now_ns - self._t_state) * 1e-9
-        if self._w == _ZERO or dt <= 0.0:
-            return self._q
+        return self._integrated(now_ns)[0]
+
+    def _integrated(self, now):
+        """
+        Return (q, expired): the state integrated to now, and whether the command expired.
+
+        The command is held until now or until command_timeout after it arrived, whichever
+        is first, and limited to the current max_angular_velocity.
+        """
+        start = self._t_state
+        if self._w == _ZERO or now <= start:
+            return self._q, False
+        end, expired = now, False
         timeout = self._values['command_timeout']
         if timeout > 0.0:
-            dt = min(dt, (self._t_command - self._t_state) * 1e-9 + timeout)
-        return integrate(self._q, self._w, max(dt, 0.0), self._values['command_frame'])
+            expiry = self._t_command + int(timeout * 1e9)
+            if expiry <= now:
+                end, expired = max(start, expiry), True
+        w, limit = self._w, self._values['max_angular_velocity']
+        norm = math.hypot(*w)
+        if 0.0 < limit < norm:
+            w = tuple(c * limit / norm for c in w)
+        q = integrate(self._q, w, (end - start) * 1e-9, self._values['command_frame'])
+        return q, expired
 
     @staticmethod
     def _check(values):
@@ -132,19 +149,11 @@ class MockPlant(Node):
         return SetParametersResult(successful=True)
 
     def _advance(self, now):
-        """Integrate the held command from the last update to now, or to its expiry."""
-        start, self._t_state = self._t_state, now
-        if self._w == _ZERO or now <= start:
+        """Move the state to now; a clock that steps back is held, not integrated twice."""
+        if now <= self._t_state:
             return
-        end, expired = now, False
-        timeout = self._values['command_timeout']
-        if timeout > 0.0:
-            expiry = self._t_command + int(timeout * 1e9)
-            if expiry <= now:
-                end, expired = max(start, expiry), True
-        if end > start:
-            self._q = integrate(self._q, self._w, (end - start) * 1e-9,
-                                self._values['command_frame'])
+        self._q, expired = self._integrated(now)
+        self._t_state = now
         if expired:
             self._w = _ZERO
 
@@ -160,10 +169,6 @@ class MockPlant(Node):
                 throttle_duration_sec=1.0)
             return
         self._advance(now)
-        limit = self._values['max_angular_velocity']
-        norm = math.hypot(*w)
-        if 0.0 < limit < norm:
-            w = tuple(c * limit / norm for c in w)
         self._w, self._t_command = w, now
 
     def _on_reset(self, request, response):
