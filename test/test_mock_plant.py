@@ -1,0 +1,635 @@
+"""
+Node-level tests of the mock_plant node, written from its specification (issue 5).
+
+The plant runs on one rclpy Context and a probe node on another, each with its own
+executor; the test thread spins both in bounded loops. Every plant gets a namespace of its
+own, so concurrent runs that share a ROS domain cannot feed it commands. Deadlines only
+bound the waiting: no assertion depends on how fast anything runs. Orientations are
+compared through their published header stamps, which are the node-clock times the state
+was integrated to, so the zero-order hold can be checked to rounding.
+scipy.spatial.transform.Rotation is the oracle.
+"""
+
+import math
+from pathlib import Path
+import time
+import uuid
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+import numpy as np
+from orientation_controller import mock_plant_node
+from orientation_controller.mock_plant_node import integrate, MockPlant
+import pytest
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import SetParameters
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from scipy.spatial.transform import Rotation
+from std_srvs.srv import Trigger
+import yaml
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mock_plant.yaml'
+NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
+READ_ONLY = {'rate', 'seed', 'stamped_command'}
+
+WAIT = 10.0
+EXACT = 1e-9
+HOLD_NS = 400_000_000
+
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+
+
+def _ns(stamp):
+    """Return a builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _unit(q):
+    """Return q scaled to unit norm, as a float64 array."""
+    q = np.asarray(q, dtype=float)
+    return q / np.linalg.norm(q)
+
+
+def _quaternion_distance(actual, expected):
+    """Return the distance of actual to the nearer of expected and -expected."""
+    actual, expected = np.asarray(actual, dtype=float), np.asarray(expected, dtype=float)
+    return min(np.linalg.norm(actual - expected), np.linalg.norm(actual + expected))
+
+
+def _relative_rotation_vector(q1, q2, frame):
+    """Return the rotation vector of R2 R1^T (world) or R1^T R2 (body)."""
+    r1, r2 = Rotation.from_quat(q1), Rotation.from_quat(q2)
+    relative = r2 * r1.inv() if frame == 'world' else r1.inv() * r2
+    return relative.as_rotvec()
+
+
+def _zoh_error(pose1, pose2, w, frame):
+    """Return |log(relative rotation) - w (t2 - t1)| of two (stamp_ns, q, frame_id) poses."""
+    dt = (pose2[0] - pose1[0]) * 1e-9
+    expected = np.asarray(w, dtype=float) * dt
+    return float(np.linalg.norm(_relative_rotation_vector(pose1[1], pose2[1], frame) - expected))
+
+
+def _parameter_values(node):
+    """Return {name: value} of the plant's parameters, arrays as lists."""
+    values = {name: node.get_parameter(name).value for name in NAMES}
+    values['initial_orientation'] = list(values['initial_orientation'])
+    return values
+
+
+def _angle(q):
+    """Return the rotation angle of a quaternion, in [0, pi]."""
+    return float(Rotation.from_quat(q).magnitude())
+
+
+def spin_until(rigs, condition, what, timeout=WAIT):
+    """Spin the executors of the rigs in turn until condition() holds; fail after timeout."""
+    executors = [e for rig in rigs for e in (rig.plant_executor, rig.probe_executor)]
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out after {timeout} s waiting for {what}')
+        for executor in executors:
+            executor.spin_once(timeout_sec=0.005 if len(executors) <= 2 else 0.001)
+
+
+class Rig:
+    """A MockPlant in a namespace of its own and a probe node, on separate contexts."""
+
+    def __init__(self, plant_context, probe_context, parameters=None, namespace=None):
+        """Create the plant, the probe and their executors; nothing is spun yet."""
+        self.namespace = namespace or '/t' + uuid.uuid4().hex[:12]
+        overrides = [Parameter(name, value=value) for name, value in (parameters or {}).items()]
+        self.plant = MockPlant(
+            context=plant_context, namespace=self.namespace, parameter_overrides=overrides)
+        self.plant_executor = SingleThreadedExecutor(context=plant_context)
+        self.plant_executor.add_node(self.plant)
+        self.stamped = bool((parameters or {}).get('stamped_command', False))
+        self.probe = Node('probe', context=probe_context)
+        self.probe_executor = SingleThreadedExecutor(context=probe_context)
+        self.probe_executor.add_node(self.probe)
+        self.fqn = self.plant.get_fully_qualified_name()
+        prefix = self.namespace.rstrip('/')
+        self.cmd_topic = f'{prefix}/cmd_vel'
+        self.pose_topic = f'{prefix}/actual_pose'
+        self.cmd_pub = self.probe.create_publisher(
+            TwistStamped if self.stamped else Twist, self.cmd_topic, 10)
+        self.poses = []
+        self.pose_sub = self.probe.create_subscription(
+            PoseStamped, self.pose_topic, self._on_pose,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.parameter_client = self.probe.create_client(
+            SetParameters, f'{self.fqn}/set_parameters')
+        self.reset_client = self.probe.create_client(Trigger, f'{self.fqn}/reset')
+
+    def _on_pose(self, msg):
+        o = msg.pose.orientation
+        self.poses.append((_ns(msg.header.stamp), (o.x, o.y, o.z, o.w), msg.header.frame_id))
+
+    def destroy(self):
+        """Destroy the nodes and shut the executors down."""
+        self.plant_executor.shutdown()
+        self.probe_executor.shutdown()
+        self.probe.destroy_node()
+        self.plant.destroy_node()
+
+    def spin_until(self, condition, what, timeout=WAIT):
+        """Spin plant and probe alternately until condition() holds; fail after timeout."""
+        spin_until([self], condition, what, timeout)
+
+    def spin_for(self, seconds):
+        """Spin plant and probe alternately for about the given time."""
+        end = time.monotonic() + seconds
+        self.spin_until(lambda: time.monotonic() > end, 'the end of a pause', seconds + WAIT)
+
+    def connected(self):
+        """Return whether cmd_vel and actual_pose have matched and a pose has arrived."""
+        return (self.cmd_pub.get_subscription_count() >= 1
+                and self.plant.count_publishers(self.cmd_topic) >= 1
+                and self.pose_sub.get_publisher_count() >= 1
+                and bool(self.poses))
+
+    def connect(self):
+        """Wait until connected; return the rig."""
+        self.spin_until(self.connected, 'cmd_vel and actual_pose to connect')
+        return self
+
+    def send(self, angular, linear=(0.0, 0.0, 0.0)):
+        """Publish one command with the given angular and linear parts."""
+        twist = Twist()
+        twist.linear.x, twist.linear.y, twist.linear.z = (float(c) for c in linear)
+        twist.angular.x, twist.angular.y, twist.angular.z = (float(c) for c in angular)
+        if self.stamped:
+            msg = TwistStamped(twist=twist)
+            msg.header.stamp = self.probe.get_clock().now().to_msg()
+            msg.header.frame_id = 'world'
+            self.cmd_pub.publish(msg)
+        else:
+            self.cmd_pub.publish(twist)
+
+    def plant_now(self):
+        """Return the plant's clock, in nanoseconds."""
+        return self.plant.get_clock().now().nanoseconds
+
+    def poses_after(self, t_ns):
+        """Return the received poses stamped strictly after t_ns."""
+        return [pose for pose in self.poses if pose[0] > t_ns]
+
+    def wait_for_poses_after(self, t_ns, count, what):
+        """Wait until count poses stamped after t_ns have arrived; return them."""
+        self.spin_until(lambda: len(self.poses_after(t_ns)) >= count, what)
+        return self.poses_after(t_ns)
+
+    def wait_for_motion(self, reference):
+        """Wait for the first pose whose orientation differs from reference; return it."""
+        def moved():
+            return [pose for pose in self.poses if pose[1] != reference]
+
+        self.spin_until(moved, 'the orientation to change')
+        return moved()[0]
+
+    def hold_window(self, start, duration_ns=HOLD_NS, count=10):
+        """Wait until poses span duration_ns after start; return start and the later ones."""
+        self.spin_until(
+            lambda: (len(self.poses_after(start[0])) >= count
+                     and self.poses[-1][0] >= start[0] + duration_ns),
+            'poses spanning the hold')
+        return [start] + self.poses_after(start[0])
+
+    def call(self, client, request, what):
+        """Call a service of the plant from the probe and return the response."""
+        self.spin_until(client.service_is_ready, f'the {what} service')
+        future = client.call_async(request)
+        self.spin_until(future.done, f'the {what} response')
+        return future.result()
+
+    def set_parameter(self, name, value):
+        """Set one plant parameter through its set_parameters service; return the result."""
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return self.call(self.parameter_client, request, 'set_parameters').results[0]
+
+    def reset(self):
+        """Call ~/reset and return the response."""
+        return self.call(self.reset_client, Trigger.Request(), 'reset')
+
+
+@pytest.fixture
+def contexts():
+    """Yield a plant context and a probe context, each initialised and shut down."""
+    plant_context, probe_context = Context(), Context()
+    rclpy.init(context=plant_context, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(context=probe_context, signal_handler_options=SignalHandlerOptions.NO)
+    yield plant_context, probe_context
+    rclpy.shutdown(context=probe_context)
+    rclpy.shutdown(context=plant_context)
+
+
+@pytest.fixture
+def make_rig(contexts):
+    """Return a factory of Rigs on the test's contexts; they are destroyed afterwards."""
+    rigs = []
+
+    def make(parameters=None, namespace=None):
+        rig = Rig(*contexts, parameters=parameters, namespace=namespace)
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.destroy()
+
+
+def _random_cases(count, seed):
+    """Return (q, w, dt) cases: random unit and non-unit q, rotations up to about 3 rad."""
+    rng = np.random.default_rng(seed)
+    cases = [(IDENTITY, (0.0, 0.0, 0.0), 0.1), (QUARTER_TURN_X, (0.0, 0.0, 1e-7), 1e-3)]
+    for _ in range(count):
+        q = rng.standard_normal(4) * rng.uniform(0.5, 2.0)
+        w = rng.standard_normal(3) * rng.choice([1e-6, 1e-2, 1.0, 3.0])
+        dt = rng.uniform(0.0, 1.0)
+        cases.append((tuple(q), tuple(w), dt))
+    return cases
+
+
+@pytest.mark.parametrize('frame', ['world', 'body'])
+def test_integrate_matches_scipy_composition_of_exponential(frame):
+    """World integration is exp(S(w dt)) R and body R exp(S(w dt)), as in scipy, to 1e-14."""
+    for q, w, dt in _random_cases(200, seed=5):
+        step = Rotation.from_rotvec(np.asarray(w) * dt)
+        r = Rotation.from_quat(q)
+        expected = (step * r if frame == 'world' else r * step).as_quat()
+        actual = integrate(q, w, dt, frame)
+        assert _quaternion_distance(actual, expected) <= 1e-14, (q, w, dt)
+        assert abs(np.linalg.norm(actual) - 1.0) <= 1e-15, (q, w, dt)
+
+
+@pytest.mark.parametrize('frame', ['world', 'body'])
+def test_integrate_many_small_steps_equal_one_step_for_constant_w(frame):
+    """Integrating a constant w in 1000 steps gives the single step of the whole time."""
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        q = tuple(_unit(rng.standard_normal(4)))
+        w = tuple(rng.standard_normal(3))
+        total = rng.uniform(0.1, 1.0)
+        stepped = q
+        for _ in range(1000):
+            stepped = integrate(stepped, w, total / 1000, frame)
+        assert _quaternion_distance(stepped, integrate(q, w, total, frame)) <= 1e-12
+
+
+def test_actual_pose_is_best_effort_and_carries_frame_id(make_rig):
+    """actual_pose is a best-effort PoseStamped stamped in order with header.frame_id set."""
+    rig = make_rig({'frame_id': 'plant_frame'}).connect()
+    poses = rig.wait_for_poses_after(rig.poses[0][0], 10, 'poses')
+    infos = rig.probe.get_publishers_info_by_topic(rig.pose_topic)
+    assert [info.topic_type for info in infos] == ['geometry_msgs/msg/PoseStamped']
+    assert infos[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert {pose[2] for pose in rig.poses} == {'plant_frame'}
+    stamps = [pose[0] for pose in poses]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert all(q == IDENTITY for _, q, _ in rig.poses)
+
+
+def test_default_rate_is_200_hz(make_rig):
+    """The rate parameter defaults to 200 Hz."""
+    assert make_rig().plant.get_parameter('rate').value == 200.0
+
+
+@pytest.mark.parametrize('frame, initial, w', [
+    ('world', IDENTITY, (0.0, 0.0, 0.5)),
+    ('world', QUARTER_TURN_X, (0.3, -0.2, 0.4)),
+    ('body', QUARTER_TURN_X, (0.3, -0.2, 0.4)),
+])
+def test_held_command_rotates_by_exp_of_w_times_stamp_difference(make_rig, frame, initial, w):
+    """
+    Between two poses of a held command the rotation is exp(S(w (t2 - t1))), to 1e-9 rad.
+
+    World: R2 R1^T; body: R1^T R2. With a non-trivial start the other frame's relation
+    must fail, so the test tells the frames apart.
+    """
+    rig = make_rig({'command_frame': frame, 'command_timeout': 0.0,
+                    'initial_orientation': list(initial)}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]))
+    for pose1, pose2 in zip(window, window[1:]):
+        assert _zoh_error(pose1, pose2, w, frame) <= EXACT
+    assert _zoh_error(window[0], window[-1], w, frame) <= EXACT
+    if initial != IDENTITY:
+        other = 'body' if frame == 'world' else 'world'
+        assert _zoh_error(window[0], window[-1], w, other) > 1e-3
+
+
+def test_stamped_command_follows_twist_stamped(make_rig):
+    """With stamped_command true the plant integrates TwistStamped commands exactly."""
+    w = (0.0, 0.4, 0.0)
+    rig = make_rig({'stamped_command': True, 'command_timeout': 0.0}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]))
+    assert _zoh_error(window[0], window[-1], w, 'world') <= EXACT
+    assert _angle(window[-1][1]) > 0.0
+
+
+def test_command_timeout_stops_body_after_exactly_the_timeout(make_rig):
+    """
+    One command held past command_timeout rotates by |w| timeout, then stops.
+
+    The command is received at t_c before the first moved pose t_m; every pose stamped after
+    t_m + timeout is past the expiry.
+    """
+    rig = make_rig({'command_timeout': 0.2}).connect()
+    rig.send((0.0, 0.0, 0.5))
+    moved = rig.wait_for_motion(IDENTITY)
+    expired = rig.wait_for_poses_after(moved[0] + 200_000_000, 20, 'poses after the expiry')
+    assert {q for _, q, _ in expired} == {expired[0][1]}
+    rotation_vector = Rotation.from_quat(expired[0][1]).as_rotvec()
+    assert np.linalg.norm(rotation_vector - (0.0, 0.0, 0.1)) <= EXACT
+
+
+def test_max_angular_velocity_limits_the_norm_and_keeps_the_direction(make_rig):
+    """A command of norm 10 under a limit of 1 rad/s rotates at 1 rad/s about its axis."""
+    rig = make_rig({'max_angular_velocity': 1.0, 'command_timeout': 0.0}).connect()
+    rig.send((6.0, 0.0, 8.0))
+    window = rig.hold_window(rig.wait_for_motion(IDENTITY))
+    for pose1, pose2 in zip(window, window[1:]):
+        assert _zoh_error(pose1, pose2, (0.6, 0.0, 0.8), 'world') <= EXACT
+    assert _zoh_error(window[0], window[-1], (0.6, 0.0, 0.8), 'world') <= EXACT
+
+
+def test_zero_max_angular_velocity_means_no_limit(make_rig):
+    """With max_angular_velocity 0 a command of norm 10 rotates at 10 rad/s."""
+    w = (6.0, 0.0, 8.0)
+    rig = make_rig({'max_angular_velocity': 0.0, 'command_timeout': 0.0}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(IDENTITY), duration_ns=100_000_000)
+    for pose1, pose2 in zip(window, window[1:]):
+        if pose2[0] - pose1[0] < 200_000_000:
+            assert _zoh_error(pose1, pose2, w, 'world') <= EXACT
+
+
+NON_FINITE_COMMANDS = [
+    (part, index, value)
+    for part in ('linear', 'angular') for index in range(3)
+    for value in (math.nan, math.inf, -math.inf)]
+
+
+def test_non_finite_commands_are_rejected_and_leave_the_state_unchanged(make_rig):
+    """
+    A command with NaN or inf in any field changes neither the orientation nor the motion.
+
+    Each rejected command would otherwise spin the body about z; a valid command about x
+    sent after them (same publisher, reliable, in order) proves they were all processed,
+    and the orientation must then be a pure rotation about x from the initial one.
+    """
+    rig = make_rig({'command_timeout': 0.0}).connect()
+    for part, index, value in NON_FINITE_COMMANDS:
+        fields = {'linear': [0.0, 0.0, 0.0], 'angular': [0.0, 0.0, 1.0]}
+        fields[part][index] = value
+        rig.send(fields['angular'], fields['linear'])
+        rig.spin_for(0.02)
+    rig.spin_for(0.1)
+    assert all(q == IDENTITY for _, q, _ in rig.poses)
+    rig.send((0.3, 0.0, 0.0))
+    window = rig.hold_window(rig.wait_for_motion(IDENTITY), duration_ns=100_000_000)
+    assert all(np.all(np.isfinite(q)) for _, q, _ in rig.poses)
+    for _, q, _ in window:
+        rotation_vector = Rotation.from_quat(q).as_rotvec()
+        assert rotation_vector[0] > 0.0
+        assert np.linalg.norm(rotation_vector[1:]) <= 1e-12
+
+
+def test_reset_service_restores_initial_orientation(make_rig):
+    """After rotating, ~/reset makes the next pose the normalised initial_orientation, at rest."""
+    initial = [0.0, 0.0, 2.0, 2.0]
+    rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}).connect()
+    rig.send((0.4, 0.0, 0.0))
+    rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
+    assert _quaternion_distance(rig.poses[-1][1], _unit(initial)) > 0.02
+    response = rig.reset()
+    after = rig.plant_now()
+    assert response.success
+    later = rig.wait_for_poses_after(after, 20, 'poses after the reset')
+    assert np.max(np.abs(np.asarray(later[0][1]) - _unit(initial))) <= 1e-12
+    assert {q for _, q, _ in later} == {later[0][1]}
+
+
+def test_reset_service_is_advertised_at_mock_plant_reset(make_rig):
+    """In the root namespace the reset service is /mock_plant/reset, a std_srvs/Trigger."""
+    rig = make_rig(namespace='/')
+
+    def advertised():
+        return dict(rig.probe.get_service_names_and_types()).get('/mock_plant/reset')
+
+    rig.spin_until(advertised, '/mock_plant/reset in the graph')
+    assert advertised() == ['std_srvs/srv/Trigger']
+    assert rig.reset().success
+
+
+def test_parameters_have_descriptions_and_ranges(make_rig):
+    """Every parameter has a description, doubles and seed a range, and the right read_only."""
+    plant = make_rig().plant
+    assert sorted(NAMES) == sorted([
+        'initial_orientation', 'rate', 'command_frame', 'command_timeout',
+        'max_angular_velocity', 'orientation_noise', 'seed', 'frame_id', 'stamped_command'])
+    for descriptor in plant.describe_parameters(NAMES):
+        name = descriptor.name
+        assert descriptor.description.strip(), name
+        assert descriptor.read_only == (name in READ_ONLY), name
+        if descriptor.type == ParameterType.PARAMETER_DOUBLE:
+            ranges = descriptor.floating_point_range
+            assert len(ranges) == 1 and ranges[0].from_value < ranges[0].to_value, name
+        if descriptor.type == ParameterType.PARAMETER_INTEGER:
+            ranges = descriptor.integer_range
+            assert len(ranges) == 1 and ranges[0].from_value < ranges[0].to_value, name
+    types = {d.name: d.type for d in plant.describe_parameters(NAMES)}
+    assert types['initial_orientation'] == ParameterType.PARAMETER_DOUBLE_ARRAY
+    assert {name for name, t in types.items() if t == ParameterType.PARAMETER_DOUBLE} == {
+        'rate', 'command_timeout', 'max_angular_velocity', 'orientation_noise'}
+
+
+@pytest.mark.parametrize('name, value', [
+    ('command_frame', 'sideways'),
+    ('command_timeout', -1.0),
+    ('command_timeout', math.nan),
+    ('rate', math.nan),
+    ('rate', 0.0),
+    ('max_angular_velocity', math.inf),
+    ('orientation_noise', -0.1),
+    ('initial_orientation', [0.0, 0.0, 0.0, 0.0]),
+    ('initial_orientation', [math.nan, 0.0, 0.0, 1.0]),
+    ('initial_orientation', [0.0, 0.0, 1.0]),
+])
+def test_bad_startup_value_makes_construction_raise(contexts, name, value):
+    """A bad start-up parameter value makes MockPlant() raise instead of starting."""
+    with pytest.raises((ValueError, ParameterException)):
+        MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12],
+                  parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_invalid_live_changes_are_refused_with_a_reason(make_rig):
+    """Unknown command_frame, NaN, a negative timeout or a zero quaternion are refused."""
+    rig = make_rig()
+    refused = [
+        ('command_frame', 'sideways'),
+        ('command_timeout', -1.0),
+        ('command_timeout', math.nan),
+        ('max_angular_velocity', math.nan),
+        ('orientation_noise', math.nan),
+        ('initial_orientation', [0.0, 0.0, 0.0, 0.0]),
+        ('initial_orientation', [0.0, math.inf, 0.0, 1.0]),
+    ]
+    before = _parameter_values(rig.plant)
+    for name, value in refused:
+        result = rig.set_parameter(name, value)
+        assert not result.successful, (name, value)
+        assert result.reason, (name, value)
+    assert _parameter_values(rig.plant) == before
+
+
+@pytest.mark.parametrize('name, value', [
+    ('rate', 100.0), ('seed', 3), ('stamped_command', True)])
+def test_read_only_parameters_refuse_a_live_change(make_rig, name, value):
+    """rate, seed and stamped_command cannot be changed on a running plant."""
+    rig = make_rig()
+    before = rig.plant.get_parameter(name).value
+    result = rig.set_parameter(name, value)
+    assert not result.successful
+    assert result.reason
+    assert rig.plant.get_parameter(name).value == before
+
+
+def test_live_command_frame_change_applies_to_the_held_command(make_rig):
+    """Switching command_frame from world to body makes the held w act on the right."""
+    w = (0.0, 0.0, 0.5)
+    rig = make_rig({'initial_orientation': list(QUARTER_TURN_X),
+                    'command_timeout': 0.0}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
+    assert _zoh_error(window[0], window[-1], w, 'world') <= EXACT
+    assert rig.set_parameter('command_frame', 'body').successful
+    after = rig.plant_now()
+    later = rig.hold_window(rig.wait_for_poses_after(after, 1, 'a pose')[0])
+    assert _zoh_error(later[0], later[-1], w, 'body') <= EXACT
+    assert _zoh_error(later[0], later[-1], w, 'world') > 1e-3
+
+
+def test_live_command_timeout_change_stops_the_held_command(make_rig):
+    """
+    With command_timeout 0 a command is held indefinitely; a live timeout then stops it.
+
+    The hold lasts longer than the default 0.5 s timeout before the change.
+    """
+    w = (0.0, 0.0, 0.5)
+    rig = make_rig({'command_timeout': 0.0}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(IDENTITY), duration_ns=700_000_000)
+    assert _zoh_error(window[-2], window[-1], w, 'world') <= EXACT
+    assert window[-2][1] != window[-1][1]
+    assert rig.set_parameter('command_timeout', 0.1).successful
+    later = rig.wait_for_poses_after(rig.plant_now(), 20, 'poses after the change')
+    assert {q for _, q, _ in later} == {later[0][1]}
+
+
+def test_live_max_angular_velocity_change_limits_the_held_command(make_rig):
+    """Lowering max_angular_velocity limits the body's rate under the command it holds."""
+    rig = make_rig({'command_timeout': 0.0}).connect()
+    rig.send((0.0, 0.0, 2.0))
+    rig.hold_window(rig.wait_for_motion(IDENTITY), duration_ns=50_000_000)
+    assert rig.set_parameter('max_angular_velocity', 0.5).successful
+    after = rig.plant_now()
+    later = rig.hold_window(rig.wait_for_poses_after(after, 1, 'a pose')[0])
+    assert _zoh_error(later[0], later[-1], (0.0, 0.0, 0.5), 'world') <= EXACT
+
+
+def test_live_max_angular_velocity_change_limits_later_commands(make_rig):
+    """After max_angular_velocity is set live, a new command of norm 2 turns at 0.5 rad/s."""
+    rig = make_rig({'command_timeout': 0.0}).connect()
+    assert rig.set_parameter('max_angular_velocity', 0.5).successful
+    rig.send((0.0, 2.0, 0.0))
+    window = rig.hold_window(rig.wait_for_motion(IDENTITY))
+    assert _zoh_error(window[0], window[-1], (0.0, 0.5, 0.0), 'world') <= EXACT
+
+
+def test_orientation_noise_scatters_published_poses_but_not_the_state(make_rig):
+    """
+    With noise 0.01 rad the poses scatter with an RMS angle of about 0.01 sqrt(3).
+
+    The true orientation, orientation_at(now), stays exactly the initial one at rest.
+    """
+    initial = _unit([0.1, 0.2, 0.3, 0.9])
+    rig = make_rig({'orientation_noise': 0.01, 'initial_orientation': list(initial)}).connect()
+    poses = rig.wait_for_poses_after(rig.poses[0][0], 200, 'noisy poses')
+    truth = Rotation.from_quat(initial)
+    errors = np.array([(Rotation.from_quat(q) * truth.inv()).as_rotvec() for _, q, _ in poses])
+    rms = math.sqrt(np.mean(np.sum(errors ** 2, axis=1)))
+    assert 0.5 * 0.01 * math.sqrt(3.0) < rms < 1.5 * 0.01 * math.sqrt(3.0)
+    assert np.linalg.norm(np.mean(errors, axis=0)) < 0.005
+    assert len({q for _, q, _ in poses}) == len(poses)
+    state = rig.plant.orientation_at(rig.plant_now())
+    assert np.max(np.abs(np.asarray(state) - initial)) <= 1e-15
+
+
+def test_live_orientation_noise_change_applies(make_rig):
+    """Setting orientation_noise live starts the scatter; setting it back to 0 ends it."""
+    rig = make_rig().connect()
+    assert rig.set_parameter('orientation_noise', 0.01).successful
+    noisy = rig.wait_for_poses_after(rig.plant_now(), 20, 'noisy poses')
+    assert len({q for _, q, _ in noisy}) == len(noisy)
+    assert all(0.0 < _angle(q) < 0.2 for _, q, _ in noisy)
+    assert rig.set_parameter('orientation_noise', 0.0).successful
+    quiet = rig.wait_for_poses_after(rig.plant_now(), 20, 'quiet poses')
+    assert all(q == IDENTITY for _, q, _ in quiet)
+
+
+def test_same_seed_gives_the_same_noise_sequence(make_rig):
+    """
+    Two plants with seed 7 publish the same noisy sequence; a plant with seed 8 does not.
+
+    The plants start together and tick at the same rate; best effort may drop samples, so
+    the poses common to both seed-7 plants must come in the same order, and be many.
+    """
+    noise = {'orientation_noise': 0.01}
+    rigs = [make_rig({**noise, 'seed': seed}) for seed in (7, 7, 8)]
+    spin_until(rigs, lambda: all(len(rig.poses) >= 100 for rig in rigs), '100 poses each')
+    a, b, c = ([q for _, q, _ in rig.poses] for rig in rigs)
+    common_a = [q for q in a if q in frozenset(b)]
+    common_b = [q for q in b if q in frozenset(a)]
+    assert len(common_a) >= 20
+    assert common_a == common_b
+    assert not set(a) & set(c)
+
+
+def _config():
+    """Return the parameters that config/mock_plant.yaml sets."""
+    with open(CONFIG) as stream:
+        return yaml.safe_load(stream)['/**']['ros__parameters']
+
+
+def test_config_file_sets_every_declared_parameter_and_nothing_else():
+    """config/mock_plant.yaml sets exactly the parameters in mock_plant_node.PARAMETERS."""
+    assert sorted(_config()) == sorted(NAMES)
+
+
+def test_config_file_values_are_the_declared_defaults():
+    """config/mock_plant.yaml sets every parameter to its declared default, of its type."""
+    config = _config()
+    for spec in mock_plant_node.PARAMETERS:
+        assert config[spec.name] == spec.default, spec.name
+        assert type(config[spec.name]) is type(spec.default), spec.name
+
+
+def test_config_file_loads_as_params_file(contexts):
+    """The plant starts with --params-file config/mock_plant.yaml and takes its values."""
+    plant = MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12],
+                      cli_args=['--ros-args', '--params-file', str(CONFIG)])
+    try:
+        assert _parameter_values(plant) == _config()
+    finally:
+        plant.destroy_node()
