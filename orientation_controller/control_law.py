@@ -126,7 +126,8 @@ class Command(NamedTuple):
         while the hysteresis holds the long way round.
     error_angle: |error|.
     saturated: whether max_angular_velocity scaled the command down.
-    axis: the unit error axis used, to pass to the next step (None until there is one).
+    axis: the unit error axis used while the error is within pi_hysteresis of pi, to pass
+        to the next step; None outside that band.
     """
 
     angular_velocity: Vector3
@@ -169,20 +170,23 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     axis: Command.axis of the previous step, or None.
 
     Near pi the log map jumps from eps to -eps (NOTES.md, item 5). When the error angle
-    exceeds pi - pi_hysteresis and the new axis points against the previous one, the step
-    keeps the previous side: it uses the same rotation the long way round,
-    eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
+    exceeds pi - pi_hysteresis and the new axis points against the one the previous step
+    used in that band, the step keeps the previous side: it uses the same rotation the long
+    way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
     Raises ValueError when the command is not finite (inputs of absurd magnitude).
     """
     ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
     alpha = math.hypot(ex, ey, ez)
-    if alpha > 0.0:
-        if (axis is not None and alpha > math.pi - settings.pi_hysteresis
-                and ex * axis[0] + ey * axis[1] + ez * axis[2] < 0.0):
+    if alpha > math.pi - settings.pi_hysteresis:
+        if axis is not None and ex * axis[0] + ey * axis[1] + ez * axis[2] < 0.0:
             f = (alpha - 2.0 * math.pi) / alpha
             ex, ey, ez = f * ex, f * ey, f * ez
             alpha = 2.0 * math.pi - alpha
         axis = (ex / alpha, ey / alpha, ez / alpha)
+    else:
+        # Outside the band there is no side to keep: a later step that lands near pi from
+        # a small error (a new target) must not be sent the long way round.
+        axis = None
 
     if settings.desired_twist_frame == 'body':
         w_desired = rotate(q_desired, w_desired)

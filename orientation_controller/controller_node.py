@@ -250,9 +250,9 @@ class OrientationController(Node):
         self._step(self.get_clock().now().nanoseconds)
 
     def _watchdog(self):
-        now = self.get_clock().now().nanoseconds
-        if self._state == ACTIVE and self._input_problem(now) is not None:
-            self._step(now)
+        problem = self._input_problem(self.get_clock().now().nanoseconds)
+        if problem is not None:
+            self._halt(*problem)
 
     def _input_problem(self, now):
         """Return None when both poses are fresh, else (state, what is wrong)."""
@@ -327,7 +327,11 @@ class OrientationController(Node):
     # Diagnostics ------------------------------------------------------------------------
 
     def diagnostic_status(self):
-        """Return the DiagnosticStatus that /diagnostics carries once a second."""
+        """
+        Return the DiagnosticStatus that /diagnostics carries once a second.
+
+        Rejections raise the level to WARN when they rose since the last published status.
+        """
         config = self._config
         hint = control_law.stability_hint(config.control, config.control_rate)
         rejected = sum(self._rejected.values())
@@ -346,7 +350,6 @@ class OrientationController(Node):
         if hint:
             level = max(level, DiagnosticStatus.WARN)
             message += '; gains too high for the rate'
-        self._rejected_reported = rejected
         last = self._last
         values = {
             'state': self._state,
@@ -372,6 +375,7 @@ class OrientationController(Node):
         msg = DiagnosticArray(status=[self.diagnostic_status()])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
+        self._rejected_reported = sum(self._rejected.values())
 
 
 def main(args=None):

@@ -147,6 +147,11 @@ def unit_quaternion_from_floats(x, y, z, w):
     math.hypot scales internally, so norms of 1e-300 or 1e300 neither underflow nor overflow.
     """
     n = math.hypot(x, y, z, w)
+    if n == math.inf and all(map(math.isfinite, (x, y, z, w))):
+        # Finite components whose norm overflows: divide by the largest first.
+        m = max(abs(x), abs(y), abs(z), abs(w))
+        x, y, z, w = x / m, y / m, z / m, w / m
+        n = math.hypot(x, y, z, w)
     if not math.isfinite(n):
         raise ValueError('quaternion is not finite')
     if n < QUATERNION_MIN_NORM:

@@ -265,13 +265,13 @@ def test_control_settings_is_immutable(name, value):
 # --- Hand-derived reference cases -----------------------------------------------------------
 
 def test_reference_desired_quarter_turn_about_z():
-    """R = I, R_d = Rz(90 deg) give eps = (0, 0, pi/2) and w = K eps."""
+    """R = I, R_d = Rz(90 deg) give eps = (0, 0, pi/2), w = K eps, and no side to keep."""
     config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0))
     command = control_law.control_step(config, IDENTITY_QUATERNION, QUARTER_TURN_Z)
     _assert_close(command.error, (0.0, 0.0, math.pi / 2), 1e-15)
     assert command.error_angle == pytest.approx(math.pi / 2, abs=1e-15)
     _assert_close(command.angular_velocity, (0.0, 0.0, 3.0 * math.pi / 2), 1e-15)
-    _assert_close(command.axis, (0.0, 0.0, 1.0), 1e-15)
+    assert command.axis is None
     assert not command.saturated
 
 
@@ -281,7 +281,7 @@ def test_reference_actual_quarter_turn_about_x():
     command = control_law.control_step(config, QUARTER_TURN_X, IDENTITY_QUATERNION)
     _assert_close(command.error, (-math.pi / 2, 0.0, 0.0), 1e-15)
     _assert_close(command.angular_velocity, (-math.pi, 0.0, 0.0), 1e-15)
-    _assert_close(command.axis, (-1.0, 0.0, 0.0), 1e-15)
+    assert command.axis is None
 
 
 def test_reference_non_diagonal_gain():
@@ -659,7 +659,19 @@ def test_hysteresis_applies_only_within_band():
     outside = _pose_with_error(q_d, -(math.pi - 0.06) * axis)
     free = control_law.control_step(config, outside, q_d, axis=tuple(axis))
     _assert_close(free.error, -(math.pi - 0.06) * axis, 1e-9)
-    _assert_close(free.axis, -axis, 1e-9)
+    assert free.axis is None
+
+
+def test_hysteresis_forgets_the_side_once_the_error_leaves_the_band():
+    """A new target near pi after a small error is not sent the long way round."""
+    q_d = _quaternion(Rotation.random(random_state=10))
+    axis = _unit([0.3, -1.0, 0.2])
+    config = control_law.ControlSettings(pi_hysteresis=0.05)
+    small = control_law.control_step(config, _pose_with_error(q_d, 1e-3 * axis), q_d)
+    assert small.axis is None
+    step = control_law.control_step(
+        config, _pose_with_error(q_d, -(math.pi - 0.02) * axis), q_d, axis=small.axis)
+    assert step.error_angle == pytest.approx(math.pi - 0.02, abs=1e-9)
 
 
 # --- Stability hint -------------------------------------------------------------------------

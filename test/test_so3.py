@@ -596,6 +596,13 @@ def test_check_quaternion_divides_by_the_norm(scale):
         assert np.linalg.norm(result - quaternion) <= 1e-14
 
 
+def test_check_quaternion_normalises_components_whose_norm_overflows():
+    """Test that (1e308, 1e308, 1e308, 1e308), finite but of overflowing norm, is normalised."""
+    np.testing.assert_allclose(
+        so3.check_quaternion([1e308, -1e308, 1e308, 1e308]), [0.5, -0.5, 0.5, 0.5],
+        rtol=0, atol=1e-15)
+
+
 def test_check_quaternion_keeps_the_sign_of_w():
     """Test that check_quaternion only normalises and does not flip a negative w."""
     np.testing.assert_allclose(
