@@ -13,6 +13,7 @@ background thread, so a harness neither needs nor disturbs ``rclpy.init()``; lea
 ``with`` block destroys the nodes, stops the thread and shuts the context down.
 """
 
+import gc
 import math
 import threading
 import time
@@ -179,6 +180,9 @@ class Harness:
         self.executor = SingleThreadedExecutor(context=self.context)
         for node in self.nodes:
             self.executor.add_node(node)
+        # As in runtime.run_node: the test process's objects are kept out of the collections
+        # that would otherwise stall the loop's thread.
+        gc.freeze()
         self._running = True
         self._thread = threading.Thread(target=self._spin, name='harness', daemon=True)
         self._thread.start()

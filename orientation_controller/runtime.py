@@ -1,5 +1,6 @@
 """Process entry point shared by the nodes: signals, spinning and the exit status."""
 
+import gc
 import signal
 
 import rclpy
@@ -31,6 +32,9 @@ def run_node(node_factory, args=None, before_exit=None):
         rclpy.logging.get_logger('startup').fatal(f'invalid parameters: {error}')
         rclpy.try_shutdown()
         return 1
+    # What start-up allocated lives as long as the process: moved out of the collector's
+    # reach, it no longer lengthens the collections that would stall the control loop.
+    gc.freeze()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

@@ -22,6 +22,13 @@ CONTROL_RATE = 100.0
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 CONVERGED = 1e-3
 
+# The decay, tracking and monotonicity checks compare a real-time loop with theory. These
+# machines stall a plain 1 ms sleep loop by up to ~40 ms, and the harness's executor thread
+# by up to ~110 ms (measured), during which the plant keeps integrating the last command. A
+# stall that lands in the first time constant can alone push a run past the bound, so each
+# such test gets one more run; it fails when two runs in a row miss.
+stall_tolerant = pytest.mark.flaky(reruns=1)
+
 
 def quaternion_about(axis, angle):
     """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
@@ -37,6 +44,7 @@ def converge(h, timeout):
     return h.wait_for(done, timeout)
 
 
+@stall_tolerant
 @pytest.mark.parametrize('k', [1.0, 2.0])
 @pytest.mark.parametrize('alpha0', [0.5, 2.0, 3.0])
 def test_regulation_error_decays_as_exp_minus_k_t(k, alpha0):
@@ -53,6 +61,7 @@ def test_regulation_error_decays_as_exp_minus_k_t(k, alpha0):
     assert deviation <= 0.05, f'max deviation {deviation:.3g} alpha(0) at delay {delay:.3g} s'
 
 
+@stall_tolerant
 def test_anisotropic_gains_error_never_increases():
     """With K = diag(1, 3, 6) the error angle is non-increasing (Lyapunov, NOTES item 4)."""
     with Harness(controller={'gains': [1.0, 3.0, 6.0], 'control_rate': CONTROL_RATE}) as h:
@@ -65,6 +74,7 @@ def test_anisotropic_gains_error_never_increases():
     assert increases.max() <= 1e-12, f'largest increase {increases.max():.3g} rad'
 
 
+@stall_tolerant
 @pytest.mark.parametrize('feed_forward', [True, False])
 def test_tracking_needs_feed_forward(feed_forward):
     """A rotating target is tracked to below 1e-3 rad with w_d, and lags by |w_d| / k without."""
@@ -109,6 +119,7 @@ def _decay(command_frame, q0, q_target, k=2.0):
         return h.error_history()
 
 
+@stall_tolerant
 def test_body_frame_gives_the_same_error_curve_as_world_frame():
     """Controller and plant both in body frame follow the same decay as both in world frame."""
     k = 2.0

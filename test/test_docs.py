@@ -1,0 +1,45 @@
+"""The README says what the code does: its example runs, its tables match the declarations."""
+
+from pathlib import Path
+import re
+
+from orientation_controller import controller_node, mock_plant_node
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / 'README.md').read_text()
+
+
+def _table_rows(heading):
+    """Return {name: default cell} of the parameter table under a README heading."""
+    section = README.split(heading, 1)[1].split('\n###', 1)[0].split('\n## ', 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip('|').split('|')]
+        if len(cells) == 5 and cells[0].startswith('`'):
+            rows[cells[0].strip('`')] = cells[2].strip('`')
+    return rows
+
+
+@pytest.mark.parametrize('heading, specs', [
+    ('### The `orientation_controller` node', controller_node.PARAMETERS),
+    ('### The `mock_plant` node', mock_plant_node.PARAMETERS),
+])
+def test_readme_parameter_tables_list_every_parameter_with_its_default(heading, specs):
+    """Each README parameter table names exactly the declared parameters, with their defaults."""
+    rows = _table_rows(heading)
+    assert set(rows) == {spec.name for spec in specs}
+    for spec in specs:
+        assert yaml.safe_load(rows[spec.name]) == spec.default, spec.name
+
+
+def test_readme_harness_example_runs():
+    """The harness example in the README is a passing test."""
+    code = re.search(r'```python\n(.*?)```', README, re.S).group(1)
+    namespace = {}
+    exec(compile(code, 'README.md', 'exec'), namespace)
+    tests = [f for name, f in namespace.items() if name.startswith('test_')]
+    assert tests
+    for test in tests:
+        test()
