@@ -203,8 +203,8 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     limit = settings.max_angular_velocity
     saturated = 0.0 < limit < norm
     if saturated:
-        s = limit / norm
-        wx, wy, wz = s * wx, s * wy, s * wz
+        # Divided first: limit / norm itself underflows for commands 1e308 times the limit.
+        wx, wy, wz = wx / norm * limit, wy / norm * limit, wz / norm * limit
 
     w = (wx, wy, wz)
     if settings.command_frame == 'body':

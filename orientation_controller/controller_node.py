@@ -16,10 +16,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
-    check_finite, declare_from_specs, ParameterSpec, values_with_changes)
+    check_value, declare_from_specs, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -98,7 +99,7 @@ class ControllerConfig:
     def from_values(cls, values):
         """Return the config of a {parameter name: value} dict; raise ValueError why not."""
         for name, value in values.items():
-            check_finite(name, value)
+            check_value(name, value)
         control = control_law.ControlSettings(
             gains=list(values['gains']),
             max_angular_velocity=values['max_angular_velocity'],

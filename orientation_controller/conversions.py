@@ -66,8 +66,13 @@ def check_frame_id(frame_id, expected):
     An empty frame_id on either side is not checked: it names no frame to disagree with.
     """
     if frame_id and expected and frame_id != expected:
-        shown = frame_id if len(frame_id) <= 64 else frame_id[:61] + '...'
-        raise RejectedMessage(FRAME_MISMATCH, f'frame_id {shown!r} is not {expected!r}')
+        raise RejectedMessage(
+            FRAME_MISMATCH, f'frame_id {_shortened(frame_id)!r} is not {_shortened(expected)!r}')
+
+
+def _shortened(text, limit=64):
+    """Return text, cut to limit characters for a log line: frame ids come from messages."""
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def vector3_msg_from_tuple(v):

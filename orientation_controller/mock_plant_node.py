@@ -13,7 +13,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 import numpy as np
 from orientation_controller import conversions, so3
 from orientation_controller.parameters import (
-    check_finite, declare_from_specs, ParameterSpec, values_with_changes)
+    check_value, declare_from_specs, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -132,7 +132,7 @@ class MockPlant(Node):
     @staticmethod
     def _check(values):
         for name, value in values.items():
-            check_finite(name, value)
+            check_value(name, value)
         so3.check_quaternion(list(values['initial_orientation']))
         if values['command_frame'] not in ('world', 'body'):
             raise ValueError(

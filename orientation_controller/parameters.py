@@ -63,8 +63,15 @@ def values_with_changes(node, specs, parameters):
     return values
 
 
-def check_finite(name, value):
-    """Return value, or raise ValueError when it is a non-finite float."""
+def check_value(name, value):
+    """
+    Return value, or raise ValueError when it is missing or a non-finite float.
+
+    rclpy lets a start-up override without a type (an empty list in YAML, `-p gains:=[]`)
+    through to a typed parameter as None.
+    """
+    if value is None:
+        raise ValueError(f'{name} has no value (an empty list is not a value of its type)')
     if isinstance(value, float) and not math.isfinite(value):
         raise ValueError(f'{name} must be finite, got {value}')
     return value
