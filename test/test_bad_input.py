@@ -1,0 +1,1026 @@
+"""
+Bad-input tests of the orientation_controller node: malformed messages and parameters.
+
+One node under test, in the namespace /bad_input, serves the whole module; a probe node
+(publishers of the inputs, subscribers of cmd_vel, ~/error and /diagnostics, clients of the
+parameter services) lives in a second rclpy Context of this process, and the two are spun
+alternately in bounded loops. Each test starts from the same parameters and inputs. The
+node runs event-driven (control_rate 0.0: one command per actual_pose), so every command
+can be compared with control_law.control_step on the same normalised inputs. Start-up
+refusals run the installed executable on a bad parameter file, several processes at once.
+"""
+
+import math
+import os
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+import numpy as np
+from orientation_controller import control_law, conversions, so3
+from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config' / 'orientation_controller.yaml'
+EXECUTABLE = Path(sys.executable).parent / 'orientation_controller'
+NODE_NAME = 'orientation_controller'
+NAMESPACE = '/bad_input'
+TOLERANCE = 1e-12
+ZERO = (0.0, 0.0, 0.0)
+NAN = float('nan')
+INF = float('inf')
+SUBNORMAL = 5e-324
+LONG_FRAME = 'f' * 10_000
+REASONS = conversions.REASONS
+
+WAIT = 5.0  # s, for what takes milliseconds: discovery, a message, a service call
+DIAGNOSTICS_WAIT = 2.5  # s, for a /diagnostics message (published at 1 Hz)
+STALE_WAIT = 3.0  # s, for the zero command of a pose that stopped (timeout 0.3 s)
+PROCESS_WAIT = 60.0  # s, for a batch of executables to start and exit
+PARALLEL_PROCESSES = 6
+FEED_PERIOD = 0.02  # s, between the messages of a topic that is fed continuously
+ROUND_WAIT = 0.5  # s, for the command of one actual_pose before another is sent
+BURST = 10_000
+BURST_SPIN_EVERY = 10  # messages published between two turns of each executor
+LIMIT = 2.0  # rad/s, max_angular_velocity of the saturated cases
+
+
+def rotation(rotation_vector, q=(0.0, 0.0, 0.0, 1.0)):
+    """Return the quaternion of exp(S(rotation_vector)) R(q)."""
+    return so3.quaternion_multiply(so3.quaternion_from_rotation_vector(*rotation_vector), q)
+
+
+# Q_DESIRED and Q_DESIRED_2 are 1 rad from Q_ACTUAL, far from the ambiguity at pi; the
+# tests that change one input use Q_ACTUAL_2, Q_DESIRED_2 or W_D_2.
+Q_ACTUAL = rotation((0.3, -0.2, 0.1))
+Q_DESIRED = rotation((2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0), Q_ACTUAL)
+Q_ACTUAL_2 = rotation((-0.5, 0.4, 0.2))
+Q_DESIRED_2 = rotation((0.0, 0.6, 0.8), Q_ACTUAL)
+W_D = (0.1, 0.2, -0.3)
+W_D_2 = (-0.4, 0.05, 0.25)
+
+# The settings every test starts from. The commands of the inputs above have norms of
+# 2.8 to 5.4 rad/s, so LIMIT saturates all of them.
+BASELINE = {
+    'gains': [2.0, 3.0, 4.0],
+    'control_rate': 0.0,
+    'max_angular_velocity': 0.0,
+    'error_deadband': 0.01,
+    'pi_hysteresis': 0.1,
+    'pose_timeout': 0.0,
+    'twist_timeout': 0.0,
+    'frame_id': 'world',
+    'command_frame': 'world',
+    'desired_twist_frame': 'world',
+    'stamped_command': False,
+}
+PARAMETER_NAMES = tuple(BASELINE)
+LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
+                  'command_frame', 'desired_twist_frame')
+
+POSE_FIELDS = ('position.x', 'position.y', 'position.z',
+               'orientation.x', 'orientation.y', 'orientation.z', 'orientation.w')
+TWIST_FIELDS = ('linear.x', 'linear.y', 'linear.z', 'angular.x', 'angular.y', 'angular.z')
+FIELD_CASES = ([('actual_pose', f) for f in POSE_FIELDS]
+               + [('desired_pose', f) for f in POSE_FIELDS]
+               + [('desired_twist', f) for f in TWIST_FIELDS])
+NON_FINITE_VALUES = {'nan': NAN, 'inf': INF, '-inf': -INF}
+POSE_TOPICS = ('actual_pose', 'desired_pose')
+
+
+def limits(*values):
+    """Return a parametrize mark over max_angular_velocity with readable ids."""
+    return pytest.mark.parametrize(
+        'limit', values, ids=['limited' if v else 'unlimited' for v in values])
+
+
+def settings_of(values):
+    """Return the ControlSettings of node parameter values."""
+    return control_law.ControlSettings(**{k: values[k] for k in LAW_PARAMETERS})
+
+
+def unit(q):
+    """Return q / |q| as a tuple of floats, without overflow for huge components."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.abs(q).max()
+    return tuple((q / np.linalg.norm(q)).tolist())
+
+
+def stamp_of(ns):
+    """Return the builtin_interfaces/Time of ns nanoseconds."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
+    """Return a PoseStamped with orientation q = (x, y, z, w)."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = (float(c) for c in position)
+    o.x, o.y, o.z, o.w = (float(c) for c in q)
+    return msg
+
+
+def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
+    """Return a TwistStamped with the given angular and linear parts."""
+    msg = TwistStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    a, v = msg.twist.angular, msg.twist.linear
+    a.x, a.y, a.z = (float(c) for c in angular)
+    v.x, v.y, v.z = (float(c) for c in linear)
+    return msg
+
+
+def valid_msg(topic, **kwargs):
+    """Return the baseline message of an input topic: Q_ACTUAL, Q_DESIRED or W_D."""
+    if topic == 'desired_twist':
+        return twist_msg(W_D, **kwargs)
+    return pose_msg(Q_ACTUAL if topic == 'actual_pose' else Q_DESIRED, **kwargs)
+
+
+def with_field(msg, field, value):
+    """Set a field of a PoseStamped's pose or a TwistStamped's twist, e.g. 'position.x'."""
+    parent, name = field.split('.')
+    setattr(getattr(msg.pose if isinstance(msg, PoseStamped) else msg.twist, parent),
+            name, value)
+    return msg
+
+
+def angular(msg):
+    """Return the angular part of a Twist as a tuple."""
+    return (msg.angular.x, msg.angular.y, msg.angular.z)
+
+
+def key_values(status):
+    """Return the key/values of a DiagnosticStatus as a dict."""
+    return {kv.key: kv.value for kv in status.values}
+
+
+def is_close(actual, expected):
+    """Return whether two vectors agree componentwise to TOLERANCE."""
+    return all(abs(a - e) <= TOLERANCE for a, e in zip(actual, expected))
+
+
+def parameter_msg(name, value):
+    """
+    Return the rcl_interfaces/Parameter of a value; an empty list is a double array.
+
+    (In a parameter file an empty list has no type: the node gets a parameter not set.)
+    """
+    if isinstance(value, list) and not value:
+        return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
+    return Parameter(name, value=value).to_parameter_msg()
+
+
+def make_context():
+    """Return a newly initialised rclpy Context without signal handlers."""
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+class Rig:
+    """An OrientationController and its probe on two Contexts of their own, spun alternately."""
+
+    def __init__(self, namespace, values):
+        """Start the node with parameter overrides `values` and wait for discovery."""
+        self.values = dict(values)
+        self.fed = []
+        self.contexts = [make_context(), make_context()]
+        self.node = OrientationController(
+            context=self.contexts[0], namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+        self.executor = SingleThreadedExecutor(context=self.contexts[0])
+        self.executor.add_node(self.node)
+
+        probe = self.probe = Node('bad_input_probe', namespace=namespace,
+                                  context=self.contexts[1], start_parameter_services=False)
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.publishers = {
+            'actual_pose': probe.create_publisher(PoseStamped, 'actual_pose', best_effort),
+            'desired_pose': probe.create_publisher(PoseStamped, 'desired_pose', reliable),
+            'desired_twist': probe.create_publisher(TwistStamped, 'desired_twist', reliable),
+        }
+        self.commands = []
+        self.errors = []
+        self.diagnostics = []
+        outputs = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.subscriptions = [
+            probe.create_subscription(Twist, 'cmd_vel', self.commands.append, outputs),
+            probe.create_subscription(
+                Vector3Stamped, f'{NODE_NAME}/error', self.errors.append, outputs),
+            probe.create_subscription(
+                DiagnosticArray, '/diagnostics', self._on_diagnostics, outputs)]
+        prefix = f'{namespace}/{NODE_NAME}'
+        self.set_client = probe.create_client(SetParameters, f'{prefix}/set_parameters')
+        self.get_client = probe.create_client(GetParameters, f'{prefix}/get_parameters')
+        self.probe_executor = SingleThreadedExecutor(context=self.contexts[1])
+        self.probe_executor.add_node(probe)
+        assert self.spin_until(self._connected), 'node and probe did not discover each other'
+
+    def destroy(self):
+        """Destroy both nodes and shut their contexts down."""
+        self.probe_executor.shutdown()
+        self.probe.destroy_node()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        for context in self.contexts:
+            context.try_shutdown()
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.hardware_id == self.node.get_fully_qualified_name():
+                self.diagnostics.append(status)
+
+    def _connected(self):
+        return (all(p.get_subscription_count() >= 1 for p in self.publishers.values())
+                and all(s.get_publisher_count() >= 1 for s in self.subscriptions)
+                and self.set_client.service_is_ready() and self.get_client.service_is_ready())
+
+    def spin_once(self, timeout=0.002):
+        """Give each executor one turn."""
+        self.executor.spin_once(timeout_sec=timeout)
+        self.probe_executor.spin_once(timeout_sec=timeout)
+
+    def spin_until(self, condition, timeout=WAIT, feed=None):
+        """
+        Spin both executors until condition() holds or timeout s pass; return condition().
+
+        feed, if given, is called every FEED_PERIOD s, to publish inputs meanwhile.
+        """
+        deadline = time.monotonic() + timeout
+        next_feed = time.monotonic()
+        while not condition():
+            now = time.monotonic()
+            if now >= deadline:
+                return bool(condition())
+            if feed is not None and now >= next_feed:
+                feed()
+                next_feed = now + FEED_PERIOD
+            self.spin_once()
+        return True
+
+    def publish(self, topic, msg):
+        """Publish msg on an input topic."""
+        self.publishers[topic].publish(msg)
+
+    # Parameters --------------------------------------------------------------------------
+
+    def call(self, client, request):
+        """Call a service of the node and return the response."""
+        future = client.call_async(request)
+        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
+        return future.result()
+
+    def set_parameters_raw(self, parameters):
+        """Send rcl_interfaces/Parameter messages to set_parameters; return the results."""
+        return self.call(self.set_client, SetParameters.Request(parameters=parameters)).results
+
+    def set_parameters(self, **values):
+        """Set parameters through the service, assert that they were taken, remember them."""
+        results = self.set_parameters_raw([parameter_msg(k, v) for k, v in values.items()])
+        assert [r.successful for r in results] == [True] * len(values), results
+        self.values.update(values)
+
+    def get_parameters(self, names=PARAMETER_NAMES):
+        """Return {name: value} read through the get_parameters service, arrays as lists."""
+        response = self.call(self.get_client, GetParameters.Request(names=list(names)))
+        values = {}
+        for name, value in zip(names, response.values):
+            value = parameter_value_to_python(value)
+            values[name] = list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
+        return values
+
+    def set_limit(self, limit):
+        """Set max_angular_velocity; assert that it saturates the baseline command or not."""
+        self.set_parameters(max_angular_velocity=limit)
+        assert self.expected().saturated == (limit > 0.0)
+
+    def assert_answers_parameter_services(self):
+        """Assert that a get_parameters call returns the values the test set."""
+        assert self.get_parameters() == self.values
+
+    # Diagnostics ------------------------------------------------------------------------
+
+    def counters(self):
+        """Return the rejected/... counters and commands_published of diagnostic_status()."""
+        return {k: int(v) for k, v in key_values(self.node.diagnostic_status()).items()
+                if k.startswith('rejected/') or k == 'commands_published'}
+
+    def rejections(self):
+        """Return only the rejected/... counters of diagnostic_status()."""
+        return {k: v for k, v in self.counters().items() if k.startswith('rejected/')}
+
+    def state(self):
+        """Return the state key of diagnostic_status()."""
+        return key_values(self.node.diagnostic_status())['state']
+
+    # Commands ---------------------------------------------------------------------------
+
+    def expected(self, q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=W_D):
+        """Return control_step of the current parameters on the normalised inputs."""
+        return control_law.control_step(
+            settings_of(self.values), unit(q_actual), unit(q_desired), tuple(w_desired))
+
+    def fresh_actual(self):
+        """
+        Return an orientation near Q_ACTUAL that no earlier actual_pose of this rig had.
+
+        Its command tells which message it answers, so a message still on its way from an
+        earlier feed cannot be taken for it.
+        """
+        self.fed.append(rotation((0.0, 0.0, 1e-5 * (len(self.fed) + 1)), Q_ACTUAL))
+        return self.fed[-1]
+
+    def command_for(self, msg, expected, timeout=WAIT):
+        """Publish an actual_pose once; assert that a command equal to expected follows."""
+        start = len(self.commands)
+        self.publish('actual_pose', msg)
+        if not self.spin_until(
+                lambda: any(is_close(angular(c), expected) for c in self.commands[start:]),
+                timeout):
+            got = [angular(c) for c in self.commands[start:]]
+            pytest.fail(f'no command {expected} for actual_pose, got {got}')
+
+    def check_command(self, q_desired=Q_DESIRED, w_desired=W_D, **actual):
+        """Assert that a fresh actual_pose gets the law's command on the given inputs."""
+        q = self.fresh_actual()
+        self.command_for(pose_msg(q, **actual),
+                         self.expected(q, q_desired, w_desired).angular_velocity)
+
+    def settle(self, q_desired=Q_DESIRED, w_desired=W_D, desired=None, twist=None, **actual):
+        """
+        Feed new inputs until a command is the law's on them; return how many rounds it took.
+
+        desired and twist (messages of q_desired and w_desired) are published each round with
+        a fresh actual_pose, until one is answered by the command of the new inputs: the node
+        shows their arrival only through the commands. A round ends when a command comes.
+        After a burst a reliable topic can hold new samples back for a heartbeat period
+        (3 s in Fast DDS) while it repairs a gap, hence a deadline rather than a count.
+        """
+        deadline = time.monotonic() + WAIT
+        rounds = 0
+        while time.monotonic() < deadline:
+            rounds += 1
+            if desired is not None:
+                self.publish('desired_pose', desired)
+            if twist is not None:
+                self.publish('desired_twist', twist)
+            q = self.fresh_actual()
+            expected = self.expected(q, q_desired, w_desired).angular_velocity
+            start = len(self.commands)
+            self.publish('actual_pose', pose_msg(q, **actual))
+            self.spin_until(lambda: len(self.commands) > start, ROUND_WAIT)
+            if any(is_close(angular(c), expected) for c in self.commands[start:]):
+                return rounds
+            self.spin_once()
+        pytest.fail(f'inputs {q_desired}, {w_desired} never reached the command')
+
+    def reset(self):
+        """Restore BASELINE and the baseline inputs; forget the outputs received so far."""
+        self.set_parameters(**BASELINE)
+        self.settle(desired=pose_msg(Q_DESIRED), twist=twist_msg(W_D))
+        self.commands.clear()
+        self.errors.clear()
+        self.diagnostics.clear()
+
+    def send_rejected(self, topic, msg, reason):
+        """Publish a message that the node must reject; assert it counts it, once, as reason."""
+        before = self.counters()
+        key = f'rejected/{topic}/{reason}'
+        self.publish(topic, msg)
+        assert self.spin_until(lambda: self.counters()[key] > before[key]), \
+            f'{topic} message not counted as {reason}'
+        assert self.counters() == {**before, key: before[key] + 1}
+
+    def assert_back_to_the_baseline_command(self):
+        """Assert that a valid actual_pose gives the command of the baseline inputs again."""
+        self.check_command()
+
+    def assert_outputs_finite_and_bounded(self):
+        """Assert every command and ~/error received is finite, commands within the limit."""
+        limit = self.values['max_angular_velocity']
+        for i, command in enumerate(self.commands):
+            w = angular(command)
+            assert all(map(math.isfinite, w)), f'command {i} is not finite: {w}'
+            if limit > 0.0:
+                assert math.hypot(*w) <= limit * (1.0 + TOLERANCE), \
+                    f'command {i} exceeds max_angular_velocity {limit}: {w}'
+        for i, error in enumerate(self.errors):
+            e = (error.vector.x, error.vector.y, error.vector.z)
+            assert all(map(math.isfinite, e)), f'~/error {i} is not finite: {e}'
+
+    def burst(self, topic, messages, between=None):
+        """
+        Publish messages on topic as fast as one thread can, spinning the node meanwhile.
+
+        Every BURST_SPIN_EVERY messages each executor gets one turn without waiting, and
+        between(), if given, publishes another input.
+        """
+        publisher = self.publishers[topic]
+        for i, msg in enumerate(messages, 1):
+            publisher.publish(msg)
+            if i % BURST_SPIN_EVERY == 0:
+                if between is not None:
+                    between()
+                self.spin_once(timeout=0.0)
+
+
+@pytest.fixture(scope='module')
+def module_rig():
+    """Return the node and probe that all tests of this module share."""
+    rig = Rig(NAMESPACE, BASELINE)
+    yield rig
+    rig.destroy()
+
+
+@pytest.fixture
+def rig(module_rig):
+    """Return the shared rig with the BASELINE parameters and inputs, outputs forgotten."""
+    module_rig.reset()
+    return module_rig
+
+
+# 1. Non-finite fields ----------------------------------------------------------------------
+
+
+@limits(0.0, LIMIT)
+@pytest.mark.parametrize('value', list(NON_FINITE_VALUES.values()), ids=list(NON_FINITE_VALUES))
+@pytest.mark.parametrize('topic, field', FIELD_CASES, ids=[f'{t}.{f}' for t, f in FIELD_CASES])
+def test_non_finite_field_is_rejected_as_non_finite_and_the_command_stays_right(
+        rig, topic, field, value, limit):
+    """A NaN or +-inf in any float field is counted as non_finite and never reaches the law."""
+    rig.set_limit(limit)
+    rig.assert_back_to_the_baseline_command()
+    rig.send_rejected(topic, with_field(valid_msg(topic), field, value), 'non_finite')
+    rig.assert_answers_parameter_services()
+    rig.assert_back_to_the_baseline_command()
+    rig.assert_outputs_finite_and_bounded()
+    assert rig.state() == 'active'
+
+
+# 2. Quaternion norms and subnormals --------------------------------------------------------
+
+
+@limits(0.0, LIMIT)
+@pytest.mark.parametrize('norm', [0.0, 1e-300], ids=['zero', '1e-300'])
+@pytest.mark.parametrize('topic', POSE_TOPICS)
+def test_quaternion_of_zero_or_tiny_norm_is_rejected_as_zero_norm(rig, topic, norm, limit):
+    """A pose whose quaternion has norm 0 or 1e-300 is counted as zero_norm_quaternion."""
+    rig.set_limit(limit)
+    q = Q_ACTUAL if topic == 'actual_pose' else Q_DESIRED
+    rig.send_rejected(topic, pose_msg(np.multiply(q, norm)), 'zero_norm_quaternion')
+    rig.assert_answers_parameter_services()
+    rig.assert_back_to_the_baseline_command()
+    rig.assert_outputs_finite_and_bounded()
+
+
+@limits(0.0, LIMIT)
+@pytest.mark.parametrize('norm', [0.5, 2.0, 1e300])
+@pytest.mark.parametrize('topic', POSE_TOPICS)
+def test_quaternion_of_other_norm_is_normalised_and_gives_the_command(rig, topic, norm, limit):
+    """Norms of 0.5, 2 and 1e300 are normalised: the command is that of the unit quaternion."""
+    rig.set_limit(limit)
+    before = rig.rejections()
+    if topic == 'actual_pose':
+        q = np.multiply(Q_ACTUAL_2, norm)
+        rig.command_for(pose_msg(q), rig.expected(q_actual=q).angular_velocity)
+    else:
+        q = np.multiply(Q_DESIRED_2, norm)
+        rig.settle(q_desired=q, desired=pose_msg(q))
+        rig.check_command(q_desired=q)
+    assert rig.rejections() == before
+    rig.assert_outputs_finite_and_bounded()
+
+
+@pytest.mark.parametrize('field', POSE_FIELDS)
+@pytest.mark.parametrize('topic', POSE_TOPICS)
+def test_subnormal_pose_field_is_accepted(rig, topic, field):
+    """A subnormal (5e-324) in one field is finite: the pose is used as it is."""
+    before = rig.rejections()
+    q = Q_ACTUAL_2 if topic == 'actual_pose' else Q_DESIRED_2
+    msg = with_field(pose_msg(q), field, SUBNORMAL)
+    o = msg.pose.orientation
+    q = (o.x, o.y, o.z, o.w)
+    if topic == 'actual_pose':
+        rig.command_for(msg, rig.expected(q_actual=q).angular_velocity)
+    else:
+        rig.settle(q_desired=q, desired=msg)
+    assert rig.rejections() == before
+    rig.assert_outputs_finite_and_bounded()
+
+
+@pytest.mark.parametrize('field', TWIST_FIELDS)
+def test_subnormal_twist_field_is_accepted(rig, field):
+    """A subnormal (5e-324) in one field of desired_twist is finite: the twist is used."""
+    before = rig.rejections()
+    msg = with_field(twist_msg(W_D_2), field, SUBNORMAL)
+    a = msg.twist.angular
+    rig.settle(w_desired=(a.x, a.y, a.z), twist=msg)
+    assert rig.rejections() == before
+    rig.assert_outputs_finite_and_bounded()
+
+
+@pytest.mark.parametrize('topic', POSE_TOPICS)
+def test_quaternion_of_subnormals_only_is_rejected_as_zero_norm(rig, topic):
+    """A quaternion made only of subnormals has a norm far below 1e-6 and is rejected."""
+    quaternions = [(SUBNORMAL,) * 4, (-SUBNORMAL, 0.0, 1e-310, SUBNORMAL)]
+    for q in quaternions:
+        rig.send_rejected(topic, pose_msg(q), 'zero_norm_quaternion')
+    rig.assert_back_to_the_baseline_command()
+    rig.assert_outputs_finite_and_bounded()
+
+
+# 3. Frames ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    'frame_id_parameter', ['world', ''], ids=['frame_id_world', 'no_frame_id'])
+@pytest.mark.parametrize('topic', INPUT_TOPICS)
+def test_empty_frame_id_is_not_checked_and_the_input_is_used(rig, topic, frame_id_parameter):
+    """An input with an empty header.frame_id is accepted, with or without frame_id set."""
+    rig.set_parameters(frame_id=frame_id_parameter)
+    before = rig.rejections()
+    if topic == 'actual_pose':
+        rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=''),
+                        rig.expected(q_actual=Q_ACTUAL_2).angular_velocity)
+    elif topic == 'desired_pose':
+        rig.settle(q_desired=Q_DESIRED_2, desired=pose_msg(Q_DESIRED_2, frame_id=''))
+    else:
+        rig.settle(w_desired=W_D_2, twist=twist_msg(W_D_2, frame_id=''))
+    assert rig.rejections() == before
+    rig.assert_outputs_finite_and_bounded()
+
+
+@pytest.mark.parametrize('frame', ['map', LONG_FRAME], ids=['map', '10kB'])
+@pytest.mark.parametrize('topic', INPUT_TOPICS)
+def test_wrong_or_huge_frame_id_is_rejected_as_frame_mismatch(rig, topic, frame):
+    """With frame_id 'world', an input in 'map' or in a 10 kB frame is a frame_mismatch."""
+    rig.send_rejected(topic, valid_msg(topic, frame_id=frame), 'frame_mismatch')
+    rig.send_rejected(topic, valid_msg(topic, frame_id=frame), 'frame_mismatch')
+    rig.assert_answers_parameter_services()
+    rig.assert_back_to_the_baseline_command()
+    rig.assert_outputs_finite_and_bounded()
+
+
+@pytest.mark.parametrize('topic', INPUT_TOPICS)
+def test_warning_about_a_10kb_frame_id_shortens_it(capfd, topic):
+    """The rejection warning quotes at most 64 characters of a 10 kB frame_id."""
+    rig = Rig(f'{NAMESPACE}_log_{topic}', BASELINE)
+    try:
+        rig.settle(desired=pose_msg(Q_DESIRED), twist=twist_msg(W_D))
+        capfd.readouterr()
+        rig.send_rejected(topic, valid_msg(topic, frame_id=LONG_FRAME), 'frame_mismatch')
+        rig.assert_back_to_the_baseline_command()
+    finally:
+        rig.destroy()
+    log = ''.join(capfd.readouterr())
+    lines = [line for line in log.splitlines() if f'rejected {topic}' in line]
+    assert lines, f'no warning about {topic} in:\n{log[:2000]}'
+    assert 'f' * 65 not in log
+    assert max(map(len, lines)) < 300, lines
+
+
+def test_warning_about_a_frame_mismatch_shortens_a_10kb_frame_of_the_other_pose(capfd):
+    """
+    With frame_id '', a 10 kB frame taken from one pose is shortened in the other's warning.
+
+    The frame that the other pose must match came from a message too.
+    """
+    rig = Rig(f'{NAMESPACE}_log_other', {**BASELINE, 'frame_id': ''})
+    try:
+        rig.settle(desired=pose_msg(Q_DESIRED, frame_id=''), twist=twist_msg(W_D))
+        rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=LONG_FRAME),
+                        rig.expected(q_actual=Q_ACTUAL_2).angular_velocity)
+        capfd.readouterr()
+        rig.send_rejected('desired_pose', pose_msg(Q_DESIRED, frame_id='world'),
+                          'frame_mismatch')
+    finally:
+        rig.destroy()
+    log = ''.join(capfd.readouterr())
+    lines = [line for line in log.splitlines() if 'rejected desired_pose' in line]
+    assert lines, f'no warning about desired_pose in:\n{log[:2000]}'
+    assert 'f' * 65 not in log, f'warning of {max(map(len, lines))} characters'
+
+
+# 4. Stamps ---------------------------------------------------------------------------------
+
+HOUR_NS = 3600 * 1_000_000_000
+
+
+def stamps(kind, now_ns, count):
+    """Return count header stamps: all zero, 1 h in the future, or 2 h further back each."""
+    if kind == 'zero':
+        return [Time()] * count
+    if kind == 'future':
+        return [stamp_of(now_ns + HOUR_NS)] * count
+    return [stamp_of(now_ns - 2 * i * HOUR_NS) for i in range(count)]
+
+
+@pytest.mark.parametrize('kind', ['zero', 'future', 'backwards'])
+def test_header_stamps_do_not_make_fresh_inputs_stale_or_change_the_command(rig, kind):
+    """
+    Zero, future and backward stamps are accepted: staleness uses the receive time only.
+
+    With timeouts of an hour, a node that aged inputs by their stamps would find zero or
+    backward stamps hours to decades old and halt, or drop w_d; this one keeps commanding
+    with w_d applied.
+    """
+    rig.set_parameters(pose_timeout=3600.0, twist_timeout=3600.0)
+    before = rig.rejections()
+    now = rig.node.get_clock().now().nanoseconds
+    for i, stamp in enumerate(stamps(kind, now, 6)):
+        q_desired = Q_DESIRED_2 if i % 2 else Q_DESIRED
+        w_desired = W_D_2 if i % 2 else W_D
+        rig.settle(q_desired, w_desired, desired=pose_msg(q_desired, stamp=stamp),
+                   twist=twist_msg(w_desired, stamp=stamp), stamp=stamp)
+        rig.check_command(q_desired, w_desired, stamp=stamp)
+        assert rig.state() == 'active'
+    assert rig.rejections() == before
+    rig.assert_outputs_finite_and_bounded()
+
+
+def test_future_stamps_do_not_keep_inputs_fresh_once_they_stop(rig):
+    """
+    An actual_pose stamped 1 h ahead still goes stale pose_timeout after it was received.
+
+    The desired pose keeps coming, also stamped 1 h ahead: the node publishes one zero
+    command and then nothing, and the twist, as old by receive time, no longer applies.
+    """
+    rig.set_parameters(pose_timeout=0.3, twist_timeout=0.3)
+    future = stamp_of(rig.node.get_clock().now().nanoseconds + HOUR_NS)
+    desired = pose_msg(Q_DESIRED_2, stamp=future)
+    rig.settle(Q_DESIRED_2, W_D_2, desired=desired, twist=twist_msg(W_D_2, stamp=future),
+               stamp=future)
+    active = len(rig.commands)
+
+    def feed_desired():
+        rig.publish('desired_pose', desired)
+
+    assert rig.spin_until(lambda: any(angular(c) == ZERO for c in rig.commands[active:]),
+                          STALE_WAIT, feed_desired), 'no zero command after actual_pose stopped'
+    stale = len(rig.commands)
+    rig.spin_until(lambda: False, 0.2, feed_desired)
+    assert [angular(c) for c in rig.commands[stale - 1:]] == [ZERO]
+    status = rig.node.diagnostic_status()
+    assert key_values(status)['state'] == 'stale'
+    assert 'actual_pose' in status.message
+    assert 'desired_pose' not in status.message
+
+    rig.set_parameters(pose_timeout=3600.0)
+    rig.check_command(Q_DESIRED_2, ZERO, stamp=future)
+    assert rig.state() == 'active'
+    rig.assert_outputs_finite_and_bounded()
+
+
+# 5. Bursts ---------------------------------------------------------------------------------
+
+
+def bad_pose(q):
+    """Return {reason: [messages]} of poses that the node must reject, around q."""
+    return {
+        'non_finite': [with_field(pose_msg(q), 'position.x', NAN),
+                       with_field(pose_msg(q), 'orientation.w', INF),
+                       with_field(pose_msg(q), 'orientation.y', -INF),
+                       with_field(pose_msg(q), 'position.z', -INF)],
+        'zero_norm_quaternion': [pose_msg(ZERO + (0.0,)), pose_msg((SUBNORMAL,) * 4),
+                                 pose_msg(np.multiply(q, 1e-300))],
+        'frame_mismatch': [pose_msg(q, frame_id='map'), pose_msg(q, frame_id=LONG_FRAME)],
+    }
+
+
+def good_pose(q):
+    """Return poses that the node must take as the orientation q."""
+    return [pose_msg(q), pose_msg(q, frame_id=''), pose_msg(np.multiply(q, 1e300)),
+            with_field(pose_msg(q), 'position.y', SUBNORMAL)]
+
+
+def bad_twist(w):
+    """Return {reason: [messages]} of twists that the node must reject, around w."""
+    return {
+        'non_finite': [with_field(twist_msg(w), 'angular.x', NAN),
+                       with_field(twist_msg(w), 'linear.y', INF),
+                       with_field(twist_msg(w), 'angular.z', -INF)],
+        'frame_mismatch': [twist_msg(w, frame_id='map'), twist_msg(w, frame_id=LONG_FRAME)],
+    }
+
+
+def good_twist(w):
+    """Return twists that the node must take as the angular velocity w."""
+    return [twist_msg(w), twist_msg(w, frame_id=''),
+            with_field(twist_msg(w), 'linear.x', SUBNORMAL)]
+
+
+def mixed_burst(good, bad, seed):
+    """
+    Return BURST messages, half of them valid, and how many of each reason were sent.
+
+    The order is random (seeded), so that the samples the node happens to take, the latest
+    at each of its turns, cover every reason.
+    """
+    rng = np.random.default_rng(seed)
+    reasons = list(bad)
+    messages, sent = [], dict.fromkeys(reasons, 0)
+    for _ in range(BURST):
+        if rng.random() < 0.5:
+            messages.append(good[rng.integers(len(good))])
+        else:
+            reason = reasons[rng.integers(len(reasons))]
+            sent[reason] += 1
+            messages.append(bad[reason][rng.integers(len(bad[reason]))])
+    return messages, sent
+
+
+@limits(0.0, LIMIT)
+@pytest.mark.parametrize('topic', INPUT_TOPICS)
+def test_burst_of_mixed_messages_keeps_every_command_right_and_counts_what_arrived(
+        rig, topic, limit):
+    """
+    A burst of 10 000 messages, half invalid, on one topic: the node survives and counts.
+
+    Every command during and after it is the law's on the valid inputs, finite and within
+    the limit; each rejection counter rose, by at most what was sent (depth 1 drops most);
+    a valid input afterwards gives the right command.
+    """
+    rig.set_limit(limit)
+    before = rig.counters()
+    expected = rig.expected().angular_velocity
+    if topic == 'actual_pose':
+        good, bad = good_pose(Q_ACTUAL), bad_pose(Q_ACTUAL)
+    elif topic == 'desired_pose':
+        good, bad = good_pose(Q_DESIRED), bad_pose(Q_DESIRED)
+    else:
+        good, bad = good_twist(W_D), bad_twist(W_D)
+    messages, sent = mixed_burst(good, bad, seed=INPUT_TOPICS.index(topic))
+    between = None if topic == 'actual_pose' else (
+        lambda: rig.publish('actual_pose', pose_msg(Q_ACTUAL)))
+    rig.burst(topic, messages, between)
+    during = len(rig.commands)
+    actual_sent = BURST // BURST_SPIN_EVERY if between else 0
+
+    fed = len(rig.fed)
+    if topic == 'actual_pose':
+        new = {}
+        actual_sent += rig.settle()
+    elif topic == 'desired_pose':
+        new = {'q_desired': Q_DESIRED_2}
+        actual_sent += rig.settle(desired=pose_msg(Q_DESIRED_2), **new)
+    else:
+        new = {'w_desired': W_D_2}
+        actual_sent += rig.settle(twist=twist_msg(W_D_2), **new)
+    after = [expected] + [rig.expected(q, **inputs).angular_velocity
+                          for q in rig.fed[fed:] for inputs in ({}, new)]
+
+    counters = rig.counters()
+    rose = {k: counters[k] - before[k] for k in counters if counters[k] != before[k]}
+    rejected = {r: rose.pop(f'rejected/{topic}/{r}', 0) for r in REASONS}
+    assert set(rose) <= {'commands_published'}, f'other counters changed: {rose}'
+    for reason, count in sent.items():
+        assert 0 < rejected[reason] <= count, (reason, rejected[reason], count)
+    published = rose.get('commands_published', 0)
+    assert during <= published <= actual_sent + (BURST if topic == 'actual_pose' else 0)
+    if topic == 'actual_pose':
+        assert sum(rejected.values()) + published <= BURST + actual_sent
+    assert during > 0, 'no command received during the burst'
+    for i, command in enumerate(rig.commands):
+        w = angular(command)
+        assert any(is_close(w, e) for e in (after if i >= during else [expected])), \
+            f'command {i} of {len(rig.commands)} ({during} during the burst) is {w}'
+    rig.assert_outputs_finite_and_bounded()
+    rig.assert_answers_parameter_services()
+    assert rig.state() == 'active'
+    rig.reset()
+    rig.assert_back_to_the_baseline_command()
+
+
+def test_slow_mixed_sequence_is_counted_exactly_and_published_on_diagnostics(rig):
+    """
+    Bad messages sent one at a time are all counted, per topic and reason, on /diagnostics.
+
+    The status published after the last one carries the same counters and is WARN with the
+    number of rejected inputs in its message.
+    """
+    before = rig.counters()
+    sent = {}
+    for topic in INPUT_TOPICS:
+        if topic == 'desired_twist':
+            bad = bad_twist(W_D)
+        else:
+            bad = bad_pose(Q_ACTUAL if topic == 'actual_pose' else Q_DESIRED)
+        for reason, messages in bad.items():
+            for msg in messages:
+                rig.send_rejected(topic, msg, reason)
+                key = f'rejected/{topic}/{reason}'
+                sent[key] = sent.get(key, 0) + 1
+            rig.assert_back_to_the_baseline_command()
+    counters = rig.counters()
+    assert {k: counters[k] - before[k] for k in counters if counters[k] != before[k]} == \
+        {**sent, 'commands_published': len(rig.commands)}
+    rejected = rig.rejections()
+
+    def carries_all(status):
+        return all(key_values(status)[k] == str(v) for k, v in rejected.items())
+
+    assert rig.spin_until(lambda: any(map(carries_all, rig.diagnostics)), DIAGNOSTICS_WAIT), \
+        'no /diagnostics status with the counters after the last rejection'
+    status = next(s for s in rig.diagnostics if carries_all(s))
+    assert status.level == DiagnosticStatus.WARN
+    assert 'inputs rejected' in status.message
+    rig.assert_outputs_finite_and_bounded()
+
+
+# 6. Parameters -----------------------------------------------------------------------------
+
+BAD_PARAMETERS = {
+    'integer_control_rate': ('control_rate', 50),
+    'integer_max_angular_velocity': ('max_angular_velocity', 1),
+    'integer_error_deadband': ('error_deadband', 0),
+    'integer_pose_timeout': ('pose_timeout', 1),
+    'integer_gains': ('gains', [2, 2, 2]),
+    'string_gains': ('gains', 'fast'),
+    'string_array_gains': ('gains', ['1.0', '1.0', '1.0']),
+    'bool_control_rate': ('control_rate', True),
+    'string_stamped_command': ('stamped_command', 'yes'),
+    'integer_frame_id': ('frame_id', 1),
+    'gains_of_length_0': ('gains', []),
+    'empty_control_rate': ('control_rate', []),
+    'gains_of_length_1': ('gains', [1.0]),
+    'gains_of_length_2': ('gains', [1.0, 2.0]),
+    'gains_of_length_4': ('gains', [1.0, 2.0, 3.0, 4.0]),
+    'gains_of_length_8': ('gains', [1.0] * 8),
+    'gains_of_length_10': ('gains', [1.0] * 10),
+    'nan_gain': ('gains', [1.0, NAN, 1.0]),
+    'nan_matrix_gain': ('gains', [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, NAN]),
+    'inf_gain': ('gains', [INF, 1.0, 1.0]),
+    'nan_control_rate': ('control_rate', NAN),
+    'nan_max_angular_velocity': ('max_angular_velocity', NAN),
+    'nan_error_deadband': ('error_deadband', NAN),
+    'nan_pi_hysteresis': ('pi_hysteresis', NAN),
+    'nan_pose_timeout': ('pose_timeout', NAN),
+    'nan_twist_timeout': ('twist_timeout', NAN),
+    'inf_pose_timeout': ('pose_timeout', INF),
+    'negative_gain': ('gains', [1.0, -1.0, 1.0]),
+    'zero_gain': ('gains', [1.0, 1.0, 0.0]),
+    'negative_definite_matrix_gain': (
+        'gains', [-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]),
+    'negative_max_angular_velocity': ('max_angular_velocity', -1.0),
+    'negative_error_deadband': ('error_deadband', -0.1),
+    'negative_pi_hysteresis': ('pi_hysteresis', -0.01),
+    'negative_pose_timeout': ('pose_timeout', -1.0),
+    'negative_twist_timeout': ('twist_timeout', -1.0),
+    'negative_control_rate': ('control_rate', -1.0),
+    'non_symmetric_matrix_gain': ('gains', [1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+    'indefinite_matrix_gain': ('gains', [1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+    'unknown_command_frame': ('command_frame', 'sideways'),
+    'capitalised_command_frame': ('command_frame', 'World'),
+    'empty_command_frame': ('command_frame', ''),
+    'unknown_desired_twist_frame': ('desired_twist_frame', 'map'),
+    'control_rate_of_1e9': ('control_rate', 1e9),
+}
+
+# The cases of the issue, each of which costs a process at start-up; BAD_PARAMETERS adds
+# neighbours of them that the service, at a millisecond each, also refuses.
+START_UP_CASES = (
+    'integer_control_rate', 'integer_max_angular_velocity', 'integer_gains', 'string_gains',
+    'bool_control_rate',
+    'gains_of_length_0', 'empty_control_rate', 'gains_of_length_1', 'gains_of_length_2', 'gains_of_length_4',
+    'gains_of_length_8', 'gains_of_length_10',
+    'nan_gain', 'nan_control_rate', 'nan_max_angular_velocity', 'nan_error_deadband',
+    'nan_pi_hysteresis', 'nan_pose_timeout', 'nan_twist_timeout',
+    'negative_gain', 'negative_max_angular_velocity', 'negative_error_deadband',
+    'negative_pose_timeout', 'negative_twist_timeout', 'negative_control_rate',
+    'non_symmetric_matrix_gain', 'indefinite_matrix_gain',
+    'unknown_command_frame', 'unknown_desired_twist_frame', 'control_rate_of_1e9',
+)
+
+# Settings a refused change must leave in force: none of them a default, K coupled, and the
+# command saturated, so that a change of any one would show in the command.
+OLD_SETTINGS = {
+    'gains': [2.0, 0.5, 0.0, 0.5, 3.0, 0.0, 0.0, 0.0, 4.0],
+    'max_angular_velocity': 3.0,
+    'error_deadband': 0.01,
+    'pi_hysteresis': 0.1,
+    'pose_timeout': 10.0,
+    'twist_timeout': 10.0,
+    'frame_id': 'world',
+    'command_frame': 'body',
+    'desired_twist_frame': 'body',
+}
+
+
+@pytest.mark.parametrize('name, value', list(BAD_PARAMETERS.values()), ids=list(BAD_PARAMETERS))
+def test_bad_parameter_through_the_service_is_refused_and_the_old_settings_stay(
+        rig, name, value):
+    """
+    A bad value sent to set_parameters is refused with a reason; nothing changes.
+
+    Every parameter reads back as before through get_parameters, and the next actual_pose
+    gives one command, that of the old settings.
+    """
+    rig.set_parameters(**OLD_SETTINGS)
+    assert rig.expected().saturated
+    rig.check_command()
+    old = rig.get_parameters()
+    assert old == rig.values
+
+    results = rig.set_parameters_raw([parameter_msg(name, value)])
+    assert len(results) == 1
+    assert not results[0].successful, f'{name} = {value!r} was accepted'
+    assert results[0].reason.strip(), 'refused without a reason'
+    assert rig.get_parameters() == old
+    rig.check_command()
+    rig.assert_outputs_finite_and_bounded()
+
+
+def yaml_parameters(path):
+    """Return the ros__parameters under /** of a parameter file."""
+    return yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
+
+
+def run_executables(tmp_dir, cases):
+    """
+    Run the executable on a parameter file per case, PARALLEL_PROCESSES at a time.
+
+    Return {case: (exit status, output)}; the status is None for a process that was still
+    running at the deadline (it is killed).
+    """
+    base = yaml_parameters(CONFIG)
+    pending = list(cases.items())
+    running, results = {}, {}
+    deadline = time.monotonic() + PROCESS_WAIT
+    try:
+        while pending or running:
+            while pending and len(running) < PARALLEL_PROCESSES:
+                case, (name, value) = pending.pop(0)
+                path = tmp_dir / f'{case}.yaml'
+                path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
+                    **base, name: value}}}))
+                log = open(tmp_dir / f'{case}.log', 'w+')
+                running[case] = (subprocess.Popen(
+                    [str(EXECUTABLE), '--ros-args', '--params-file', str(path)],
+                    env=dict(os.environ), cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log,
+                    stderr=subprocess.STDOUT), log)
+            for case, (proc, log) in list(running.items()):
+                if proc.poll() is None and time.monotonic() < deadline:
+                    continue
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+                    status = None
+                else:
+                    status = proc.returncode
+                log.seek(0)
+                results[case] = (status, log.read())
+                log.close()
+                del running[case]
+            time.sleep(0.01)
+    finally:
+        for proc, log in running.values():
+            proc.kill()
+            proc.wait()
+            log.close()
+    return results
+
+
+@pytest.fixture(scope='module')
+def start_up_results(tmp_path_factory):
+    """Return {case: (exit status, output)} of the executable on each bad parameter file."""
+    assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
+    return run_executables(tmp_path_factory.mktemp('bad_parameter_files'),
+                           {case: BAD_PARAMETERS[case] for case in START_UP_CASES})
+
+
+@pytest.mark.parametrize('case', START_UP_CASES)
+def test_bad_parameter_in_the_params_file_makes_the_executable_exit_non_zero_with_the_reason(
+        start_up_results, case):
+    """
+    The executable on a parameter file with a bad value exits non-zero and says why.
+
+    Its output names the parameter (gains: the gain matrix), without a Python traceback.
+    """
+    name, value = BAD_PARAMETERS[case]
+    status, output = start_up_results[case]
+    assert status is not None, f'still running after {PROCESS_WAIT} s:\n{output}'
+    assert status != 0, output
+    assert ('gain' if name == 'gains' else name) in output, output
+    assert 'Traceback' not in output, output
