@@ -903,8 +903,8 @@ BAD_PARAMETERS = {
 START_UP_CASES = (
     'integer_control_rate', 'integer_max_angular_velocity', 'integer_gains', 'string_gains',
     'bool_control_rate',
-    'gains_of_length_0', 'empty_control_rate', 'gains_of_length_1', 'gains_of_length_2', 'gains_of_length_4',
-    'gains_of_length_8', 'gains_of_length_10',
+    'gains_of_length_0', 'empty_control_rate', 'gains_of_length_1', 'gains_of_length_2',
+    'gains_of_length_4', 'gains_of_length_8', 'gains_of_length_10',
     'nan_gain', 'nan_control_rate', 'nan_max_angular_velocity', 'nan_error_deadband',
     'nan_pi_hysteresis', 'nan_pose_timeout', 'nan_twist_timeout',
     'negative_gain', 'negative_max_angular_velocity', 'negative_error_deadband',
