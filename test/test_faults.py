@@ -1,0 +1,457 @@
+"""
+Process-level faults: the installed executables killed, signalled and doubled up.
+
+Each test starts mock_plant and orientation_controller as subprocesses with the shipped YAML
+files, in a namespace of its own, and watches them from a probe node in the test process
+(its own rclpy Context and SingleThreadedExecutor). The probe publishes desired_pose at
+20 Hz and records cmd_vel, orientation_controller/error, actual_pose and /diagnostics with
+the DDS source timestamp of each message, so order and causality are judged on the
+publisher's clock, not on when the probe got round to a callback.
+"""
+
+from collections import namedtuple
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+BIN = Path(sys.executable).parent
+CONFIG_FILES = {'mock_plant': 'mock_plant.yaml',
+                'orientation_controller': 'orientation_controller.yaml'}
+TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+CONVERGED = 1e-3
+# gains 3: the error falls by e^-3 a second, so a step of 2 rad is below 1e-3 in 2.5 s.
+FAST = 'gains:=[3.0,3.0,3.0]'
+# The shipped YAML files: the controller's pose_timeout and the plant's command_timeout.
+POSE_TIMEOUT = 0.5
+COMMAND_TIMEOUT = 0.5
+TARGET_PERIOD = 0.05
+# How long the probe listens after the zero command to call the silence that follows it.
+QUIET = 1.5
+# A decision to inject a fault is taken on a message at most this old: a probe that lags
+# behind its queues (a busy machine) would otherwise act on a state long gone.
+CAUGHT_UP = 0.1
+# Upper bounds on waiting: discovery and start-up take about a second on an idle machine,
+# and convergence a few time constants; the rest is room for a machine that other test
+# runs keep busy.
+START = 30.0
+SETTLE = 20.0
+
+Sample = namedtuple('Sample', 'received sent seq value')
+
+
+def quaternion_about(axis, angle):
+    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
+    s = math.sin(0.5 * angle)
+    return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
+
+
+def angle_between(p, q):
+    """Return the angle of the rotation between the unit quaternions p and q."""
+    dot = min(1.0, abs(float(np.dot(p, q))))
+    return 2.0 * math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
+
+
+def is_zero(w):
+    """Return whether the angular velocity w is exactly zero."""
+    return all(c == 0.0 for c in w)
+
+
+class Probe:
+    """
+    A node in a Context of its own: publishes the target and records the loop's traffic.
+
+    Each record is a Sample: receive time (time.monotonic), DDS source timestamp (ns, the
+    publisher's system clock), publication sequence number, and the value.
+    """
+
+    def __init__(self, namespace):
+        """Create the node in namespace; publish nothing until target is set."""
+        self.namespace = namespace
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('fault_probe', namespace=namespace, context=self.context,
+                                      start_parameter_services=False)
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
+        self.target = None
+        self._next_target = 0.0
+        self.commands, self.errors, self.poses, self.diagnostics = [], [], [], []
+        # Deep queues: nothing is lost while the test process is descheduled.
+        keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(Twist, 'cmd_vel', self._recorder(
+            self.commands, lambda m: (m.angular.x, m.angular.y, m.angular.z)), keep)
+        self.node.create_subscription(
+            Vector3Stamped, 'orientation_controller/error', self._recorder(
+                self.errors, lambda m: (m.vector.x, m.vector.y, m.vector.z)), keep)
+        self.pose_sub = self.node.create_subscription(
+            PoseStamped, 'actual_pose', self._recorder(
+                self.poses, lambda m: (m.pose.orientation.x, m.pose.orientation.y,
+                                       m.pose.orientation.z, m.pose.orientation.w)),
+            QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', self._on_diagnostics, keep)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    @staticmethod
+    def _recorder(records, value_of):
+        def record(msg, info):
+            records.append(Sample(time.monotonic(), info['source_timestamp'],
+                                  info['publication_sequence_number'], value_of(msg)))
+        return record
+
+    def _on_diagnostics(self, msg, info):
+        for status in msg.status:
+            if status.name.startswith('orientation_controller'):
+                self.diagnostics.append(Sample(
+                    time.monotonic(), info['source_timestamp'],
+                    info['publication_sequence_number'], status))
+
+    def _publish_target(self):
+        now = time.monotonic()
+        if self.target is None or now < self._next_target:
+            return
+        self._next_target = now + TARGET_PERIOD
+        msg = PoseStamped()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id = 'world'
+        o = msg.pose.orientation
+        o.x, o.y, o.z, o.w = self.target
+        self._target_pub.publish(msg)
+
+    def spin_until(self, condition, timeout):
+        """Spin, publishing the target, until condition() or timeout s; return condition()."""
+        deadline = time.monotonic() + timeout
+        while not condition() and time.monotonic() < deadline:
+            self._publish_target()
+            self.executor.spin_once(timeout_sec=0.005)
+        return condition()
+
+    def spin_for(self, duration):
+        """Spin, publishing the target, for duration seconds."""
+        self.spin_until(lambda: False, duration)
+
+    def error_angle(self):
+        """Return the angle of the latest ~/error, or inf before the first one."""
+        return float(np.linalg.norm(self.errors[-1].value)) if self.errors else math.inf
+
+    def reached(self, angle):
+        """Return whether the latest ~/error, sent within CAUGHT_UP s, is below angle."""
+        return (bool(self.errors) and time.time_ns() - self.errors[-1].sent < CAUGHT_UP * 1e9
+                and self.error_angle() < angle)
+
+    def true_angle(self):
+        """Return the angle between the latest actual_pose and the target, or inf."""
+        if not self.poses or self.target is None:
+            return math.inf
+        return angle_between(self.poses[-1].value, self.target)
+
+    def converged(self, since_ns=0):
+        """Return whether the controller's and the measured error are both below 1e-3 rad."""
+        return (bool(self.errors) and self.errors[-1].sent > since_ns
+                and self.error_angle() < CONVERGED and self.true_angle() < CONVERGED)
+
+    def close(self):
+        """Destroy the node and shut its context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def launch(ros_env, tmp_path):
+    """
+    Return start(executable, namespace, *overrides): an installed executable as a process.
+
+    Each starts with its shipped YAML file and -p overrides, logging to tmp_path; whatever
+    is still running at the end of the test is killed.
+    """
+    started = []
+
+    def start(executable, namespace, *overrides):
+        exe = BIN / executable
+        assert exe.is_file(), f'{exe} is not installed: run make venv'
+        args = [str(exe), '--ros-args', '--params-file', str(CONFIG / CONFIG_FILES[executable]),
+                '-r', f'__ns:={namespace}']
+        for override in overrides:
+            args += ['-p', override]
+        path = tmp_path / f'{len(started)}-{executable}.log'
+        log = path.open('w')
+        process = subprocess.Popen(args, env=ros_env, stdout=log, stderr=subprocess.STDOUT)
+        process.log_path = path
+        started.append((process, log))
+        return process
+
+    yield start
+    for process, log in started:
+        if process.poll() is None:
+            process.kill()
+        process.wait(timeout=10.0)
+        log.close()
+
+
+@pytest.fixture
+def probe_in():
+    """
+    Return make(name) -> Probe in the namespace /<name>_<pid>; all are closed at the end.
+
+    The process id keeps another test run that drew the same ROS_DOMAIN_ID off the topics.
+    """
+    probes = []
+
+    def make(name):
+        probes.append(Probe(f'/{name}_{os.getpid()}'))
+        return probes[-1]
+
+    yield make
+    for probe in probes:
+        probe.close()
+
+
+def output(process):
+    """Return what a started process has logged so far."""
+    return process.log_path.read_text()
+
+
+def wait_for_halt(probe, since_ns):
+    """
+    Wait for a zero command sent after since_ns, then listen QUIET s more; return it.
+
+    The zero command is due pose_timeout after the last fresh input, so the wait is bounded
+    by that plus START for a busy machine.
+    """
+    def zero():
+        return next((c for c in probe.commands if c.sent > since_ns and is_zero(c.value)),
+                    None)
+    assert probe.spin_until(lambda: zero() is not None, POSE_TIMEOUT + START), (
+        'no zero command after the fault')
+    first_zero = zero()
+    probe.spin_until(lambda: time.monotonic() > first_zero.received + QUIET, QUIET + 1.0)
+    return first_zero
+
+
+def assert_one_zero_command_then_silence(probe, since_ns):
+    """Assert: after the last non-zero command, exactly one zero one, then no cmd_vel/error."""
+    commands = probe.commands
+    last_nonzero = max(i for i, c in enumerate(commands) if not is_zero(c.value))
+    tail = commands[last_nonzero + 1:]
+    assert len(tail) == 1, f'{len(tail)} commands after the last non-zero one: {tail[:5]}'
+    zero = tail[0]
+    assert is_zero(zero.value)
+    assert zero.sent > since_ns, 'the zero command came before the fault'
+    later = [e for e in probe.errors if e.sent > zero.sent]
+    assert not later, f'{len(later)} ~/error messages after the zero command'
+    return zero
+
+
+def start_loop(launch, probe, target, *controller_overrides, plant_overrides=()):
+    """Start the plant and the controller, aim at target, and wait for the first error."""
+    ns = probe.namespace
+    plant = launch('mock_plant', ns, *plant_overrides)
+    controller = launch('orientation_controller', ns, *controller_overrides)
+    probe.target = target
+    assert probe.spin_until(lambda: bool(probe.errors and probe.poses), START), (
+        f'no ~/error or actual_pose: {output(plant)} {output(controller)}')
+    return plant, controller
+
+
+def test_plant_killed_mid_run_gives_one_zero_command_then_silence_and_a_new_plant_resumes(
+        launch, probe_in):
+    """SIGKILL of mock_plant: one zero command, silence; a restarted plant is driven home."""
+    probe = probe_in('f1')
+    plant, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST)
+    assert probe.spin_until(lambda: probe.reached(1.0), SETTLE)
+    killed_ns = time.time_ns()
+    plant.kill()
+    plant.wait()
+    wait_for_halt(probe, killed_ns)
+    zero = assert_one_zero_command_then_silence(probe, killed_ns)
+    assert controller.poll() is None, output(controller)
+
+    restarted_ns = time.time_ns()
+    launch('mock_plant', probe.namespace)
+    assert probe.spin_until(lambda: probe.converged(restarted_ns), SETTLE), (
+        f'error {probe.error_angle():.3g} rad after the restart: {output(controller)}')
+    resumed = [c for c in probe.commands if c.sent > zero.sent]
+    assert resumed and not is_zero(resumed[0].value)
+
+
+def test_target_publisher_stopping_gives_one_zero_command_then_silence_and_it_resumes(
+        launch, probe_in):
+    """No more desired_pose: one zero command, silence; the target back, the loop converges."""
+    probe = probe_in('f2')
+    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST)
+    assert probe.spin_until(lambda: probe.reached(1.0), SETTLE)
+    target, probe.target = probe.target, None
+    stopped_ns = time.time_ns()
+    wait_for_halt(probe, stopped_ns)
+    zero = assert_one_zero_command_then_silence(probe, stopped_ns)
+    halted_at = probe.true_angle()
+    assert halted_at > 10 * CONVERGED, 'the loop had converged before the target stopped'
+
+    probe.target = target
+    assert probe.spin_until(lambda: probe.converged(zero.sent), SETTLE), (
+        f'error {probe.error_angle():.3g} rad after the target came back: '
+        f'{output(controller)}')
+
+
+def test_controller_killed_mid_manoeuvre_a_new_one_picks_up_and_stays_saturated(
+        launch, probe_in):
+    """
+    SIGKILL of the controller during a saturated step; a new controller takes over.
+
+    The plant's command_timeout stops the body meanwhile; the new process starts from the
+    orientation the body is at, and no command of either exceeds max_angular_velocity, nor
+    does one command differ from the one before by more than it.
+    """
+    limit = 1.0
+    saturate = (FAST, f'max_angular_velocity:={limit}')
+    probe = probe_in('f3')
+    _, first = start_loop(launch, probe, quaternion_about(TILTED, 3.0), *saturate)
+    assert probe.spin_until(lambda: probe.reached(2.5), SETTLE)
+    killed_ns = time.time_ns()
+    first.kill()
+    first.wait()
+
+    def at_rest():
+        # 10 poses at 200 Hz: 50 ms without any change.
+        recent = [p for p in probe.poses if p.sent > killed_ns][-10:]
+        return len(recent) == 10 and all(p.value == recent[0].value for p in recent)
+    assert probe.spin_until(at_rest, COMMAND_TIMEOUT + START), 'the body did not stop'
+    rest = probe.poses[-1].value
+    assert angle_between(rest, probe.target) > 0.5, 'the manoeuvre was over before the kill'
+    old_commands = len(probe.commands)
+
+    restarted_ns = time.time_ns()
+    second = launch('orientation_controller', probe.namespace, *saturate)
+    assert probe.spin_until(lambda: probe.converged(restarted_ns), SETTLE), (
+        f'error {probe.error_angle():.3g} rad after the restart: {output(second)}')
+
+    first_error = next(e for e in probe.errors if e.sent > restarted_ns)
+    # The body is at rest, so the new controller's first error is the one of that pose.
+    assert np.linalg.norm(first_error.value) == pytest.approx(
+        angle_between(rest, probe.target), abs=1e-6)
+    commands = np.array([c.value for c in probe.commands])
+    norms = np.linalg.norm(commands, axis=1)
+    assert norms.max() <= limit * (1.0 + 1e-12)
+    jumps = np.linalg.norm(np.diff(commands, axis=0), axis=1)
+    assert jumps.max() <= limit * (1.0 + 1e-12), f'jump of {jumps.max():.3g} rad/s'
+    # The new controller starts saturated along the axis the old one was driving.
+    before, after = commands[old_commands - 1], commands[old_commands]
+    assert np.linalg.norm(after) == pytest.approx(limit, rel=1e-9)
+    assert np.dot(before, after) / (np.linalg.norm(before) * limit) > 0.99
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_sigint_and_sigterm_publish_one_zero_command_then_exit_0(launch, probe_in, signum):
+    """SIGINT or SIGTERM: the probe gets one zero Twist sent after the signal, the last one."""
+    probe = probe_in(f'f4_{signum}')
+    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 1.0))
+    assert probe.spin_until(lambda: len(probe.commands) >= 10, SETTLE)
+    signalled_ns = time.time_ns()
+    controller.send_signal(signum)
+    assert probe.spin_until(lambda: controller.poll() is not None, START), (
+        'the controller did not exit')
+    # The zero command was acknowledged before the exit, so it is in the probe's queue.
+    probe.spin_until(lambda: is_zero(probe.commands[-1].value), 1.0)
+    assert controller.returncode == 0, output(controller)
+    zeros = [c for c in probe.commands if is_zero(c.value) and c.sent > signalled_ns]
+    assert len(zeros) == 1, f'{len(zeros)} zero commands after the signal'
+    assert zeros[0] is probe.commands[-1], 'a command followed the zero one'
+    assert zeros[0].seq == max(c.seq for c in probe.commands)
+
+
+def test_sigkill_sends_no_zero_command_and_the_plant_command_timeout_stops_the_body(
+        launch, probe_in):
+    """
+    SIGKILL: no zero command; the plant holds the last command for command_timeout, then stops.
+
+    The rotation after the kill is bounded by the last commanded speed times command_timeout
+    plus a margin, and from then on actual_pose does not change.
+    """
+    probe = probe_in('f5')
+    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0))
+    assert probe.spin_until(lambda: probe.reached(1.5), SETTLE)
+    killed_ns = time.time_ns()
+    controller.kill()
+    controller.wait()
+    before = [p for p in probe.poses if p.sent < killed_ns][-1]
+
+    def at_rest():
+        # 20 poses at 200 Hz: 100 ms without any change.
+        recent = [p for p in probe.poses if p.sent > killed_ns][-20:]
+        return len(recent) == 20 and all(p.value == recent[0].value for p in recent)
+    assert probe.spin_until(at_rest, COMMAND_TIMEOUT + START), 'the body did not stop'
+    rest = probe.poses[-1]
+    probe.spin_for(0.5)
+    assert all(p.value == rest.value for p in probe.poses if p.sent > rest.sent)
+
+    assert controller.returncode == -signal.SIGKILL
+    assert not is_zero(probe.commands[-1].value), 'a zero command was sent'
+    assert probe.commands[-1].sent < killed_ns
+    speed = max(np.linalg.norm(c.value) for c in probe.commands[-20:])
+    # The path length, not the angle from start to end: a body that kept turning for
+    # longer could have come round to near where it started.
+    path = [p.value for p in probe.poses if before.sent <= p.sent <= rest.sent]
+    moved = sum(angle_between(p, q) for p, q in zip(path, path[1:]))
+    # The margin covers the pose and command in flight at the kill (milliseconds apart).
+    assert moved <= speed * (COMMAND_TIMEOUT + 0.5), (
+        f'turned {moved:.3g} rad after the kill at {speed:.3g} rad/s')
+    assert moved > 0.0
+
+
+def test_a_second_controller_on_the_same_topics_is_reported_in_diagnostics(launch, probe_in):
+    """
+    Two controllers in one namespace: WARN with '2 publishers on <ns>/cmd_vel' in diagnostics.
+
+    Both run as <ns>/orientation_controller (ROS 2 allows duplicate node names; neither
+    node warns) and both publish commands, which the probe sees interleaved.
+    """
+    probe = probe_in('f6')
+    ns = probe.namespace
+    start_loop(launch, probe, quaternion_about(TILTED, 2.0))
+    second = launch('orientation_controller', ns)
+    second_ns = time.time_ns()
+    text = f'2 publishers on {ns}/cmd_vel'
+
+    def reported():
+        return [d for d in probe.diagnostics if d.sent > second_ns
+                and d.value.hardware_id == f'{ns}/orientation_controller'
+                and {kv.key: kv.value for kv in d.value.values}.get('cmd_vel_publishers') == '2']
+    assert probe.spin_until(lambda: bool(reported()), START), (
+        f'no diagnostics with cmd_vel_publishers 2: {output(second)}')
+    for sample in reported():
+        status = sample.value
+        assert status.level >= DiagnosticStatus.WARN
+        assert text in status.message, status.message
+
+    def publishers():
+        return [(p.node_namespace, p.node_name)
+                for p in probe.node.get_publishers_info_by_topic(f'{ns}/cmd_vel')]
+    # The endpoints may be discovered before the names of their nodes: wait for both.
+    both = [(ns, 'orientation_controller')] * 2
+    assert probe.spin_until(lambda: publishers() == both, START), publishers()
+
+    # Each publisher numbers its messages: a number lower than the one before is the other's.
+    def switches():
+        seqs = [c.seq for c in probe.commands if c.sent > second_ns]
+        return sum(b < a for a, b in zip(seqs, seqs[1:]))
+    assert probe.spin_until(lambda: switches() >= 10, START), (
+        f'{switches()} switches between the two controllers')

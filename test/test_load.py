@@ -1,0 +1,205 @@
+"""
+Load and soak: the controller at 1 kHz under a 5 kHz pose stream, and a 20 s soak.
+
+The installed controller runs as a subprocess; a pose publisher process (benchmarks/soak.py
+pose-publisher) sends actual_pose at 5 kHz as a rotation about z whose angle encodes the
+send time, so each ~/error tells how old the pose behind it was. A probe node in the test
+process (its own Context, SingleThreadedExecutor) publishes the target and records the
+controller's output. No assertion is about speed: the achieved rates go to the soak report.
+"""
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+BIN = Path(sys.executable).parent
+SOAK = ROOT / 'benchmarks' / 'soak.py'
+# The process id keeps another test run that drew the same ROS_DOMAIN_ID off the topics.
+NAMESPACE = f'/load_{os.getpid()}'
+POSE_RATE = 5000.0
+CONTROL_RATE = 1000.0
+# The pose turns at 0.1 rad/s from -1 rad: about 2 rad over the test, well away from pi,
+# where the log map would fold the angle; 1 ms of age is 1e-4 rad, far above rounding.
+OMEGA = 0.1
+THETA0 = -1.0
+WARM_UP = 2.0
+LOAD = 8.0
+# A pose used by the controller is this recent at most; a backlog would be seconds old.
+FRESH = 0.1
+# The controller's RSS may grow by this much between the warm-up and the end.
+MAX_GROWTH = 3 * 1024 * 1024
+START = 30.0
+MIB = 1024.0 * 1024.0
+
+
+def rss_bytes(pid):
+    """Return the resident set size (VmRSS) of the process pid, in bytes."""
+    with open(f'/proc/{pid}/status') as status:
+        for line in status:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError(f'no VmRSS for process {pid}')
+
+
+class Probe:
+    """Publishes an identity target at 20 Hz and records ~/error and cmd_vel."""
+
+    def __init__(self, namespace):
+        """Create the node in a Context of its own."""
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('load_probe', namespace=namespace, context=self.context,
+                                      start_parameter_services=False)
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
+        self._next_target = 0.0
+        self.errors = []
+        self.command_times = []
+        keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(
+            Vector3Stamped, 'orientation_controller/error', self._on_error, keep)
+        self.node.create_subscription(
+            Twist, 'cmd_vel', lambda msg: self.command_times.append(time.monotonic()), keep)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_error(self, msg):
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.errors.append((stamp, msg.vector.x, msg.vector.y, msg.vector.z))
+
+    def spin_until(self, condition, timeout):
+        """Spin, publishing the target, until condition() or timeout s; return condition()."""
+        deadline = time.monotonic() + timeout
+        while not condition() and time.monotonic() < deadline:
+            now = time.monotonic()
+            if now >= self._next_target:
+                self._next_target = now + 0.05
+                msg = PoseStamped()
+                msg.header.stamp = self.node.get_clock().now().to_msg()
+                msg.header.frame_id = 'world'
+                msg.pose.orientation.w = 1.0
+                self._target_pub.publish(msg)
+            self.executor.spin_once(timeout_sec=0.005)
+        return condition()
+
+    def close(self):
+        """Destroy the node and shut its context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def processes():
+    """Return a list for started processes; those still running at the end are killed."""
+    started = []
+    yield started
+    for process in started:
+        if process.poll() is None:
+            process.kill()
+        process.communicate(timeout=10.0)
+
+
+def start(processes, args, env):
+    """Start args as a process whose output is collected, and track it."""
+    processes.append(subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True))
+    return processes[-1]
+
+
+def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memory(
+        processes, ros_env, tmp_path):
+    """
+    Under 5 kHz of actual_pose the controller uses recent poses, keeps commanding, holds RSS.
+
+    Depth 1 on actual_pose: the pose behind each ~/error (its angle encodes its send time)
+    was sent less than FRESH s before the newest pose sent by the time of the step, never
+    from a backlog. Measured against the newest pose, not the step's time, a stalled
+    publisher does not count against the controller.
+    """
+    record = tmp_path / 'sent.int64'
+    probe = Probe(NAMESPACE)
+    try:
+        controller = start(processes, [
+            str(BIN / 'orientation_controller'), '--ros-args',
+            '--params-file', str(CONFIG / 'orientation_controller.yaml'),
+            '-r', f'__ns:={NAMESPACE}', '-p', f'control_rate:={CONTROL_RATE}'], ros_env)
+        t0_ns = time.time_ns()
+        publisher = start(processes, [
+            sys.executable, str(SOAK), 'pose-publisher', '--namespace', NAMESPACE,
+            '--rate', str(POSE_RATE), '--duration', '60', '--theta0', str(THETA0),
+            '--omega', str(OMEGA), '--t0-ns', str(t0_ns), '--record', str(record)], ros_env)
+        assert probe.spin_until(lambda: bool(probe.errors), START), 'no ~/error'
+        probe.spin_until(lambda: False, WARM_UP)
+        warm_rss, warm_errors = rss_bytes(controller.pid), len(probe.errors)
+        warm_time = time.monotonic()
+        probe.spin_until(lambda: False, LOAD)
+        end_rss, end_time = rss_bytes(controller.pid), time.monotonic()
+        assert controller.poll() is None and publisher.poll() is None
+        publisher.send_signal(signal.SIGINT)
+        published, _ = publisher.communicate(timeout=10.0)
+    finally:
+        probe.close()
+    assert publisher.returncode == 0, published
+    sent_times = np.fromfile(record, dtype=np.int64)
+
+    stamps = np.array([e[0] for e in probe.errors[warm_errors:]], dtype=np.int64)
+    errors = np.array([e[1:] for e in probe.errors[warm_errors:]])
+    # The target is the identity, so eps = -theta about z: x and y stay at rounding level.
+    assert np.abs(errors[:, :2]).max() < 1e-9
+    used = t0_ns + (-errors[:, 2] - THETA0) / OMEGA * 1e9
+    # Each decoded send time is one the publisher recorded, to float64 rounding of the ns.
+    i = np.clip(np.searchsorted(sent_times, used), 1, len(sent_times) - 1)
+    mismatch = np.minimum(np.abs(sent_times[i] - used), np.abs(sent_times[i - 1] - used))
+    assert mismatch.max() < 1e4, f'a decoded send time is {mismatch.max():.3g} ns off'
+    newest = sent_times[np.searchsorted(sent_times, stamps, side='right') - 1]
+    lags = (newest - used) * 1e-9
+    ages = (stamps - used) * 1e-9
+    summary = (f'pose used at a step: {np.median(lags) * 1e3:.2f} ms behind the newest one '
+               f'sent (median), 99 % {np.percentile(lags, 99) * 1e3:.2f} ms, max '
+               f'{lags.max() * 1e3:.1f} ms; sent {np.median(ages) * 1e3:.2f} ms before the step '
+               f'(median), max {ages.max() * 1e3:.1f} ms; {published.strip()}')
+    assert np.percentile(lags, 99) < FRESH, summary
+    assert lags.max() < 10 * FRESH, summary
+
+    window = np.array([t for t in probe.command_times if warm_time <= t <= end_time])
+    per_second = np.bincount((window - warm_time).astype(int), minlength=int(LOAD))
+    assert per_second[:int(LOAD)].min() > 0, f'commands per second: {per_second}'
+    growth = end_rss - warm_rss
+    assert growth < MAX_GROWTH, (
+        f'RSS grew by {growth / MIB:.2f} MiB, from {warm_rss / MIB:.1f} MiB')
+    print(f'{summary}; commands per second {per_second[:int(LOAD)]}; '
+          f'RSS {warm_rss / MIB:.2f} -> {end_rss / MIB:.2f} MiB')
+
+
+def test_soak_20s_no_crash_flat_memory(tmp_path, ros_env):
+    """benchmarks/soak.py --duration 20 exits 0: no crash, RSS flat after the warm-up."""
+    result_file = tmp_path / 'soak.json'
+    run = subprocess.run(
+        [sys.executable, str(SOAK), '--duration', '20', '--namespace', f'/soak_{os.getpid()}',
+         '--json', str(result_file), '--log-dir', str(tmp_path)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        timeout=120.0)
+    assert run.returncode == 0, run.stdout
+    result = json.loads(result_file.read_text())
+    assert result['failures'] == []
+    assert result['exit_status'] == {'mock_plant': 0, 'orientation_controller': 0}
+    assert result['commands'] > 0
+    for name in ('mock_plant', 'orientation_controller'):
+        assert result['processes'][name]['rss_growth_mib'] <= 5.0, run.stdout
+    print(run.stdout)
