@@ -66,8 +66,11 @@ def check_frame_id(frame_id, expected):
     An empty frame_id on either side is not checked: it names no frame to disagree with.
     """
     if frame_id and expected and frame_id != expected:
+        # Quoted as they are: repr would double a backslash, and a shortened frame could then
+        # spell out the whole one.
         raise RejectedMessage(
-            FRAME_MISMATCH, f'frame_id {_shortened(frame_id)!r} is not {_shortened(expected)!r}')
+            FRAME_MISMATCH,
+            f"frame_id '{_shortened(frame_id)}' is not '{_shortened(expected)}'")
 
 
 def _shortened(text, limit=64):
