@@ -28,7 +28,7 @@ $(STAMP): setup.py setup.cfg package.xml requirements.txt requirements-dev.txt
 	touch $@
 
 test: venv
-	$(PYTEST) test/ -q
+	$(PYTEST) test/ -q --durations=10
 
 lint: venv
 	$(PYTEST) test/test_flake8.py test/test_pep257.py -q

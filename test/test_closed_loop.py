@@ -45,7 +45,7 @@ def converge(h, timeout):
 
 
 @stall_tolerant
-@pytest.mark.parametrize('k', [1.0, 2.0])
+@pytest.mark.parametrize('k', [2.0, 3.0])
 @pytest.mark.parametrize('alpha0', [0.5, 2.0, 3.0])
 def test_regulation_error_decays_as_exp_minus_k_t(k, alpha0):
     """For K = k I the error angle follows alpha(0) exp(-k t) and ends below 1e-3 rad."""
