@@ -83,6 +83,14 @@ WATCHDOG_PERIOD = 0.05
 
 _ZERO = (0.0, 0.0, 0.0)
 
+# rclpy gives every publisher and subscription two QoS-event handlers by default (a warning
+# on an incompatible QoS or message type), waitables that its executor walks in Python on
+# every spin, ready or not. For this node's six endpoints that costs more CPU than the
+# control step and both publishes (benchmarks/results.md). The peer on the other side of a
+# mismatch still gets the event and warns.
+_NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+_NO_SUBSCRIPTION_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -140,12 +148,19 @@ class OrientationController(Node):
         best_effort = QoSProfile(
             depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(PoseStamped, 'actual_pose', self._on_actual_pose, best_effort)
-        self.create_subscription(PoseStamped, 'desired_pose', self._on_desired_pose, reliable)
         self.create_subscription(
-            TwistStamped, 'desired_twist', self._on_desired_twist, reliable)
-        self._error_pub = self.create_publisher(Vector3Stamped, '~/error', 10)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+            PoseStamped, 'actual_pose', self._on_actual_pose, best_effort,
+            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
+        self.create_subscription(
+            PoseStamped, 'desired_pose', self._on_desired_pose, reliable,
+            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
+        self.create_subscription(
+            TwistStamped, 'desired_twist', self._on_desired_twist, reliable,
+            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
+        self._error_pub = self.create_publisher(
+            Vector3Stamped, '~/error', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, '/diagnostics', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._error_msg = Vector3Stamped()
         self._cmd_pub = None
         self._control_timer = None
@@ -185,7 +200,8 @@ class OrientationController(Node):
             self.destroy_publisher(self._cmd_pub)
             self._cmd_pub = None
         msg_type = TwistStamped if stamped else Twist
-        self._cmd_pub = self.create_publisher(msg_type, 'cmd_vel', 10)
+        self._cmd_pub = self.create_publisher(
+            msg_type, 'cmd_vel', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._cmd_msg = msg_type()
         self._cmd_twist = self._cmd_msg.twist if stamped else self._cmd_msg
 
