@@ -1,0 +1,222 @@
+"""
+Rate and CPU in timer mode: the controller against a bare timer node, at several rates.
+
+Both servers start once, with stamped_command (TwistStamped with the node clock's time of
+each step), and idle until their turn: the controller in event-driven mode with no pose
+coming, the bare node without a timer. For each rate, the probe sets the rate of one server
+through its parameter service (the controller's control_rate, as `ros2 param set` would),
+feeds it actual_pose at POSE_RATE and desired_pose at TARGET_RATE, and after a warm-up counts
+the commands that arrive and reads the server's CPU time (utime + stime of the process, all
+threads, from psutil) over the window; then it idles that server again and does the same
+with the other. Each rate is measured in blocks in ABBA order, so that a load that drifts
+affects both alike.
+
+The achieved rate is from the header stamps of the commands received in the window: (count -
+1) / (last stamp - first stamp), which has no error from where the window starts and ends;
+a tick the node skipped (rcl drops the ticks of a timer that is late by a period or more)
+and a command lost on the way both lower it. The period jitter is from the same stamps: the
+p99 of |t[i+1] - t[i] - 1 / rate|, the node's own scheduling without the transport.
+
+benchmarks/plain_loop.py, a loop without ROS that skips late ticks the same way, runs in the
+same order as a third participant: what it achieves is the ceiling that the machine's
+scheduler leaves to any node at that rate.
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import common
+from geometry_msgs.msg import PoseStamped, TwistStamped
+import numpy as np
+import psutil
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+RATES = (100.0, 500.0, 1000.0, 2000.0)
+
+PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'
+
+# The pose stream of a plant like mock_plant at its default rate; the same for both
+# servers and every control rate, so that the control rate is the only thing that changes.
+POSE_RATE = 200.0
+
+# The target is republished at the rate the README asks for (10 Hz or more), well inside
+# the shipped pose_timeout of 0.5 s.
+TARGET_RATE = 10.0
+
+# Seconds per block, blocks per server and rate, and warm-up after each rate change.
+BLOCK_TIME = {'full': 5.0, 'smoke': 0.15}
+BLOCKS = {'full': 2, 'smoke': 1}
+WARM_UP = {'full': 1.0, 'smoke': 0.1}
+
+# The body turns at this rate about a fixed axis, so that the error sweeps all angles,
+# through the hysteresis band at pi included.
+BODY_ANGULAR_VELOCITY = 1.0
+
+
+def pose_msg(angle):
+    """Return a PoseStamped in frame world, rotated by angle about the axis (1, 2, 2) / 3."""
+    msg = PoseStamped()
+    msg.header.frame_id = 'world'
+    s = math.sin(0.5 * angle) / 3.0
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = s, 2.0 * s, 2.0 * s, math.cos(0.5 * angle)
+    return msg
+
+
+class Feeder:
+    """The probe side of one server: pose publishers on timers, and a command recorder."""
+
+    def __init__(self, probe, namespace, stamped=True):
+        """Create the publishers, the subscription and the timers, inactive."""
+        node = probe.node
+        self.active = False
+        self.actual_pub = node.create_publisher(
+            PoseStamped, f'{namespace}/actual_pose',
+            QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.desired_pub = node.create_publisher(
+            PoseStamped, f'{namespace}/desired_pose',
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        # A deep queue, so that a probe that falls behind for a moment loses nothing.
+        self.command_sub = node.create_subscription(
+            TwistStamped, f'{namespace}/cmd_vel', self._on_command,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self._desired = pose_msg(0.0)
+        self._start = time.monotonic()
+        self.stamps = []
+        node.create_timer(1.0 / POSE_RATE, self._publish_actual)
+        node.create_timer(1.0 / TARGET_RATE, self._publish_desired)
+
+    def _on_command(self, msg):
+        stamp = msg.header.stamp
+        self.stamps.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+
+    def _publish_actual(self):
+        if self.active:
+            angle = BODY_ANGULAR_VELOCITY * (time.monotonic() - self._start)
+            self.actual_pub.publish(pose_msg(math.fmod(angle, 2.0 * math.pi)))
+
+    def _publish_desired(self):
+        if self.active:
+            self.desired_pub.publish(self._desired)
+
+
+class _Server:
+    """A server process, its Feeder, and how to set its rate (0 = idle)."""
+
+    def __init__(self, probe, process, feeder, node_name, parameter):
+        """Keep the parts; parameter is the name of the node's rate parameter."""
+        self.probe, self.process, self.feeder = probe, psutil.Process(process.pid), feeder
+        self.node_name, self.parameter = node_name, parameter
+
+    def set_rate(self, rate, processes):
+        """Set the node's rate through its parameter service."""
+        self.probe.set_parameters(self.node_name, processes, **{self.parameter: float(rate)})
+
+
+def _block(server, rate, mode, processes):
+    """
+    Run one server at rate for one block; return (CPU s, wall s, stamps in ns).
+
+    The CPU time is that of the whole process, all threads, DDS's included.
+    """
+    probe, feeder = server.probe, server.feeder
+    server.set_rate(rate, processes)
+    feeder.active = True
+    try:
+        probe.spin_for(WARM_UP[mode])
+        common.check_running(processes)
+        feeder.stamps = []
+        cpu, start = server.process.cpu_times(), time.monotonic()
+        probe.spin_for(BLOCK_TIME[mode])
+        cpu_end, end = server.process.cpu_times(), time.monotonic()
+        stamps = list(feeder.stamps)
+        common.check_running(processes)
+    finally:
+        feeder.active = False
+        server.set_rate(0.0, processes)
+    used = (cpu_end.user - cpu.user) + (cpu_end.system - cpu.system)
+    return used, end - start, stamps
+
+
+def _plain_loop(rate, seconds):
+    """Run benchmarks/plain_loop.py for seconds at rate; return (ticks, seconds)."""
+    result = subprocess.run(
+        [sys.executable, str(PLAIN_LOOP), repr(float(rate)), repr(float(seconds))],
+        capture_output=True, text=True, check=True, stdin=subprocess.DEVNULL)
+    figures = json.loads(result.stdout)
+    return figures['ticks'], figures['seconds']
+
+
+def _summary(rate, blocks):
+    """Return the figures of the blocks of one server at one rate."""
+    intervals, spans, cpu, wall = 0, 0.0, 0.0, 0.0
+    deviations = []
+    for used, seconds, stamps in blocks:
+        cpu, wall = cpu + used, wall + seconds
+        if len(stamps) >= 2:
+            intervals += len(stamps) - 1
+            spans += (stamps[-1] - stamps[0]) * 1e-9
+            periods = np.diff(np.asarray(stamps, dtype=np.int64)) * 1e-9
+            deviations.extend(np.abs(periods - 1.0 / rate).tolist())
+    commands = sum(len(stamps) for _, _, stamps in blocks)
+    return {
+        'rate': intervals / spans if spans > 0.0 else 0.0,
+        'cpu': cpu / wall,
+        'cpu_per_command': cpu / commands if commands else math.nan,
+        'jitter_p99': common.percentile(deviations, 99.0) if deviations else math.nan,
+        'commands': commands,
+        'seconds': wall,
+    }
+
+
+def run(log_dir, smoke=False):
+    """
+    Return [{'setting': rate, 'controller': figures, 'bare': figures, 'loop': rate}].
+
+    The figures are those of _summary; loop is the rate that benchmarks/plain_loop.py, run
+    in the same ABBA order as a third participant, achieved.
+    """
+    mode = 'smoke' if smoke else 'full'
+    prefix = f'/bench_rate_{os.getpid()}'
+    commands = [
+        ('rate_controller', common.controller_command(
+            f'{prefix}/controller', control_rate=0.0, stamped_command=True)),
+        ('rate_bare', common.bare_node_command(
+            'timer', f'{prefix}/bare', rate=0.0, stamped=True)),
+    ]
+    # The probe outlives the servers, so that it acknowledges the controller's last (zero)
+    # command at once instead of making it wait for the acknowledgement until its timeout.
+    with common.Probe('rate_probe') as probe:
+        with common.server_processes(commands, log_dir) as processes:
+            controller = Feeder(probe, f'{prefix}/controller')
+            bare = Feeder(probe, f'{prefix}/bare')
+            probe.wait_for_discovery(
+                [controller.actual_pub, controller.desired_pub, bare.actual_pub],
+                [controller.command_sub, bare.command_sub], processes)
+
+            servers = {
+                'controller': _Server(probe, processes[0], controller,
+                                      f'{prefix}/controller/orientation_controller',
+                                      'control_rate'),
+                'bare': _Server(probe, processes[1], bare, f'{prefix}/bare/bare_timer', 'rate'),
+            }
+            results = []
+            for i, rate in enumerate(RATES):
+                blocks = {'controller': [], 'bare': []}
+                loop_ticks, loop_seconds = 0, 0.0
+                pair = ('controller', 'bare') if i % 2 == 0 else ('bare', 'controller')
+                for j in range(BLOCKS[mode]):
+                    for name in (pair + ('loop',) if j % 2 == 0 else ('loop',) + pair[::-1]):
+                        if name == 'loop':
+                            ticks, seconds = _plain_loop(rate, BLOCK_TIME[mode])
+                            loop_ticks, loop_seconds = loop_ticks + ticks, loop_seconds + seconds
+                        else:
+                            blocks[name].append(_block(servers[name], rate, mode, processes))
+                results.append({'setting': rate, 'loop': loop_ticks / loop_seconds, **{
+                    name: _summary(rate, b) for name, b in blocks.items()}})
+            return results
