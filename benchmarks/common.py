@@ -9,6 +9,7 @@ rclpy Context with a SingleThreadedExecutor.
 
 import contextlib
 import importlib.metadata
+import math
 import os
 from pathlib import Path
 import platform
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import time
 
+from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rcl_interfaces.srv import SetParameters
 import rclpy
@@ -210,3 +212,13 @@ def machine_info():
         ('packages', ', '.join(versions)),
         ('RMW', os.environ.get('RMW_IMPLEMENTATION', 'default (rmw_fastrtps_cpp)')),
     ]
+
+
+def pose_msg(angle):
+    """Return a PoseStamped in frame world, rotated by angle about the axis (1, 2, 2) / 3."""
+    msg = PoseStamped()
+    msg.header.frame_id = 'world'
+    s = math.sin(0.5 * angle) / 3.0
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = s, 2.0 * s, 2.0 * s, math.cos(0.5 * angle)
+    return msg

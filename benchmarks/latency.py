@@ -10,7 +10,6 @@ which drifts, affects both alike; a warm-up of the same kind comes first.
 """
 
 import gc
-import math
 import os
 import time
 
@@ -62,16 +61,6 @@ class _Target:
         self.arrival = time.perf_counter_ns()
 
 
-def _pose_msg(angle):
-    """Return a PoseStamped in frame world, rotated by angle about the axis (1, 2, 2) / 3."""
-    msg = PoseStamped()
-    msg.header.frame_id = 'world'
-    s = math.sin(0.5 * angle) / 3.0
-    o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = s, 2.0 * s, 2.0 * s, math.cos(0.5 * angle)
-    return msg
-
-
 def _sample(probe, target, msg):
     """Publish msg to target, spin until its command arrives; return ns, or None if lost."""
     target.arrival = None
@@ -101,13 +90,13 @@ def _take(probe, targets, count, record, processes):
             # Republished away from the timed samples, in case the first one went out
             # before the server's reader had matched.
             for target in targets:
-                target.desired_pub.publish(_pose_msg(0.0))
+                target.desired_pub.publish(common.pose_msg(0.0))
             probe.spin_for(0.01)
         common.check_running(processes)
         for target in (targets if i % 2 == 0 else targets[::-1]):
             while True:
                 time.sleep(SAMPLE_GAP)
-                latency = _sample(probe, target, _pose_msg(1.0 + 0.001 * (i % 1000)))
+                latency = _sample(probe, target, common.pose_msg(1.0 + 0.001 * (i % 1000)))
                 if latency is not None:
                     break
             if record:

@@ -57,16 +57,6 @@ WARM_UP = {'full': 1.0, 'smoke': 0.1}
 BODY_ANGULAR_VELOCITY = 1.0
 
 
-def pose_msg(angle):
-    """Return a PoseStamped in frame world, rotated by angle about the axis (1, 2, 2) / 3."""
-    msg = PoseStamped()
-    msg.header.frame_id = 'world'
-    s = math.sin(0.5 * angle) / 3.0
-    o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = s, 2.0 * s, 2.0 * s, math.cos(0.5 * angle)
-    return msg
-
-
 class Feeder:
     """The probe side of one server: pose publishers on timers, and a command recorder."""
 
@@ -85,7 +75,7 @@ class Feeder:
         self.command_sub = node.create_subscription(
             TwistStamped, f'{namespace}/cmd_vel', self._on_command,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self._desired = pose_msg(0.0)
+        self._desired = common.pose_msg(0.0)
         self._start = time.monotonic()
         self.stamps = []
         node.create_timer(1.0 / POSE_RATE, self._publish_actual)
@@ -98,7 +88,7 @@ class Feeder:
     def _publish_actual(self):
         if self.active:
             angle = BODY_ANGULAR_VELOCITY * (time.monotonic() - self._start)
-            self.actual_pub.publish(pose_msg(math.fmod(angle, 2.0 * math.pi)))
+            self.actual_pub.publish(common.pose_msg(math.fmod(angle, 2.0 * math.pi)))
 
     def _publish_desired(self):
         if self.active:
