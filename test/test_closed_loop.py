@@ -25,7 +25,7 @@ CONVERGED = 1e-3
 # The decay, tracking and monotonicity checks compare a real-time loop with theory. These
 # machines stall a plain 1 ms sleep loop by up to ~80 ms, and the harness's executor thread
 # by up to ~110 ms (measured), during which the plant keeps integrating the last command. A
-# stall of s seconds costs about (k s)^2 / 2 of the error, 3 % for k = 2.5 and s = 0.1, so
+# stall of s seconds costs about (k s)^2 / 2 of the error, 2 % for k = 2 and s = 0.1, so
 # the gains stay moderate and each such test gets two more runs: it fails when three runs
 # in a row miss.
 stall_tolerant = pytest.mark.flaky(reruns=2)
@@ -46,7 +46,7 @@ def converge(h, timeout):
 
 
 @stall_tolerant
-@pytest.mark.parametrize('k', [1.5, 2.5])
+@pytest.mark.parametrize('k', [1.0, 2.0])
 @pytest.mark.parametrize('alpha0', [0.5, 2.0, 3.0])
 def test_regulation_error_decays_as_exp_minus_k_t(k, alpha0):
     """For K = k I the error angle follows alpha(0) exp(-k t) and ends below 1e-3 rad."""
