@@ -8,14 +8,21 @@ node counts it under.
 
 import math
 
-from geometry_msgs.msg import Quaternion, Twist, TwistStamped, Vector3
-
+from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped, Vector3
+from nav_msgs.msg import Odometry
 from orientation_controller import so3
+from sensor_msgs.msg import Imu
 
 NON_FINITE = 'non_finite'
 ZERO_NORM_QUATERNION = 'zero_norm_quaternion'
 FRAME_MISMATCH = 'frame_mismatch'
-REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH)
+NO_ORIENTATION = 'no_orientation'
+REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH, NO_ORIENTATION)
+
+# The message types a measured orientation can come as (the actual_pose_type parameter).
+POSE_STAMPED, ODOMETRY, IMU = 'pose_stamped', 'odometry', 'imu'
+ORIENTATION_TYPES = (POSE_STAMPED, ODOMETRY, IMU)
+MESSAGE_TYPES = {POSE_STAMPED: PoseStamped, ODOMETRY: Odometry, IMU: Imu}
 
 
 class RejectedMessage(ValueError):
@@ -44,6 +51,51 @@ def quaternion_from_pose_msg(msg):
         return so3.unit_quaternion_from_floats(x, y, z, w)
     except ValueError as error:
         raise RejectedMessage(ZERO_NORM_QUATERNION, str(error)) from None
+
+
+def quaternion_from_imu_msg(msg):
+    """
+    Return the unit quaternion (x, y, z, w) of a sensor_msgs/Imu's orientation.
+
+    By REP-145 an orientation_covariance[0] of -1 says the sensor gives no orientation: that
+    raises RejectedMessage(NO_ORIENTATION). NaN or inf in the orientation or in that
+    covariance entry raise NON_FINITE; a quaternion of zero norm ZERO_NORM_QUATERNION.
+    The angular velocity and acceleration parts are not used, so they are not checked.
+    """
+    flag = msg.orientation_covariance[0]
+    o = msg.orientation
+    if not all(map(math.isfinite, (flag, o.x, o.y, o.z, o.w))):
+        raise RejectedMessage(NON_FINITE, 'imu orientation has a non-finite field')
+    if flag == -1.0:
+        raise RejectedMessage(
+            NO_ORIENTATION,
+            'imu carries no orientation: orientation_covariance[0] is -1 (REP-145)')
+    try:
+        return so3.unit_quaternion_from_floats(o.x, o.y, o.z, o.w)
+    except ValueError as error:
+        raise RejectedMessage(ZERO_NORM_QUATERNION, str(error)) from None
+
+
+def orientation_from_msg(msg):
+    """
+    Return (q, frame_id, child_frame_id) of a PoseStamped, Odometry or Imu message.
+
+    q is the unit quaternion of the orientation, frame_id the frame it is expressed in
+    (header.frame_id; for Odometry the orientation's parent frame) and child_frame_id the
+    body's frame where the message names one, else ''. An Imu names no reference frame: by
+    REP-145 its header.frame_id is the sensor's own frame, so it comes back as the body
+    frame and frame_id is '' (nothing to check). Raises RejectedMessage as
+    quaternion_from_pose_msg and quaternion_from_imu_msg do.
+    """
+    if isinstance(msg, PoseStamped):
+        return quaternion_from_pose_msg(msg.pose), msg.header.frame_id, ''
+    if isinstance(msg, Odometry):
+        return (quaternion_from_pose_msg(msg.pose.pose), msg.header.frame_id,
+                msg.child_frame_id)
+    if isinstance(msg, Imu):
+        return quaternion_from_imu_msg(msg), '', msg.header.frame_id
+    raise TypeError(f'no orientation in a {type(msg).__name__}')
+
 
 
 def angular_velocity_from_twist_msg(msg):

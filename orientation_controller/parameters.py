@@ -3,12 +3,18 @@ One table per node declares every parameter: name, default, description and rang
 
 The nodes, the README table and the YAML files in config/ say the same thing; a test checks
 that the YAML files set every declared parameter and nothing else.
+
+A double or double array accepts an integer or integer array, by every route a user has: a
+``--params-file``, ``-p name:=value``, and the ``set_parameters`` service that
+``ros2 param set`` calls. It is stored and reported as a double. Booleans and strings stay
+refused, and every refusal names the parameter.
 """
 
 import math
 from typing import Any, NamedTuple, Optional, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.parameter import Parameter
 
 
 class ParameterSpec(NamedTuple):
@@ -44,16 +50,78 @@ def descriptor_from_spec(spec):
     return descriptor
 
 
+def _is_double(default):
+    return isinstance(default, float)
+
+
+def _is_double_array(default):
+    return isinstance(default, list) and bool(default) and all(map(_is_double, default))
+
+
+def double_from_integer(spec, parameter):
+    """
+    Return parameter as a double (array) when spec declares one and it holds an integer (array).
+
+    Any other parameter is returned as it is, for rclpy's type check to refuse or accept.
+    A bool is its own parameter type, never an integer, so it stays refused.
+    """
+    if _is_double(spec.default) and parameter.type_ == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    if (_is_double_array(spec.default)
+            and parameter.type_ == Parameter.Type.INTEGER_ARRAY):
+        return Parameter(
+            parameter.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in parameter.value])
+    return parameter
+
+
 def declare_from_specs(node, specs):
     """
     Declare every parameter of specs on node and return {name: value}.
 
-    Raises rclpy's ParameterException subclasses, with the reason, for a start-up value
-    (YAML or command line) of the wrong type or out of range.
+    Integer start-up values of double parameters become doubles first: rclpy would refuse
+    them in declare_parameters, before any callback can convert them. Later changes are
+    converted by the pre-set callback this installs. Raises rclpy's ParameterException
+    subclasses, with the reason, for a start-up value (YAML or command line) of the wrong
+    type or out of range.
     """
+    by_name = {spec.name: spec for spec in specs}
+    # rclpy keeps the start-up values (parameter_overrides, -p, --params-file) in this dict
+    # and offers no public way to change one before it is declared.
+    overrides = node._parameter_overrides
+    for name, parameter in list(overrides.items()):
+        if name in by_name:
+            overrides[name] = double_from_integer(by_name[name], parameter)
+    node.add_pre_set_parameters_callback(
+        lambda parameters: [double_from_integer(by_name[p.name], p) if p.name in by_name
+                            else p for p in parameters])
     declared = node.declare_parameters(
         '', [(spec.name, spec.default, descriptor_from_spec(spec)) for spec in specs])
     return {parameter.name: parameter.value for parameter in declared}
+
+
+def reason_naming(parameters, result):
+    """
+    Return result with its reason prefixed by the parameters' names unless it names one.
+
+    rclpy's own refusals ('Wrong parameter type, expected ...', 'Static parameter cannot be
+    undeclared') do not say which parameter they are about.
+    """
+    if result.successful or any(p.name in result.reason for p in parameters):
+        return result
+    result.reason = f"{', '.join(p.name for p in parameters)}: {result.reason}"
+    return result
+
+
+class NamedRefusals:
+    """A Node mixin whose set_parameters results always name the parameter they refuse."""
+
+    def set_parameters(self, parameter_list):
+        """Set each parameter as Node.set_parameters does; every refusal names its parameter."""
+        return [self.set_parameters_atomically([parameter]) for parameter in parameter_list]
+
+    def set_parameters_atomically(self, parameter_list):
+        """Set the parameters as Node does; a refusal names the parameters (the service route)."""
+        return reason_naming(parameter_list, super().set_parameters_atomically(parameter_list))
 
 
 def values_with_changes(node, specs, parameters):
