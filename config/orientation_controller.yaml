@@ -1,6 +1,6 @@
 # Parameters of the orientation_controller node. Every parameter is set here, with its
-# default; `ros2 param set` changes any of them while the node runs. Doubles must be
-# written as doubles (1.0, not 1).
+# default; `ros2 param set` changes any of them while the node runs, except the read-only
+# actual_pose_type. Integers are accepted where a double is declared (500 means 500.0).
 /**:
   ros__parameters:
     # K of w = w_d + K eps, in 1/s: 3 numbers (a positive diagonal) or 9 (a row-major
@@ -16,17 +16,29 @@
     # rad, 0.0 to 0.5; above pi - pi_hysteresis the error axis keeps its previous side,
     # so measurement noise at 180 degrees cannot flip the command.
     pi_hysteresis: 0.05
-    # s; actual_pose or desired_pose older than this (receive time) stops the controller
-    # with one zero command. 0.0 = never stale. Publish the target at a steady rate.
+    # s; an actual_pose older than this (receive time) stops the controller with one
+    # zero command. 0.0 = never stale.
     pose_timeout: 0.5
+    # s; a desired_pose older than this stops the controller the same way, for systems
+    # that stream setpoints and want a stop on link loss. 0.0 = a target is held until a
+    # new one replaces it (ros2 topic pub --once is enough).
+    desired_pose_timeout: 0.0
     # s; a desired_twist older than this is ignored (w_d = 0). 0.0 = never stale.
     twist_timeout: 0.5
     # When set, inputs whose non-empty header.frame_id differs are rejected. When empty,
     # actual_pose and desired_pose must still agree with each other.
     frame_id: ''
-    # Frame of the published command: world (w) or body (R^T w).
-    command_frame: world
+    # Frame of the published command: body (R^T w, what every cmd_vel consumer reads by
+    # ROS convention) or world (w).
+    command_frame: body
+    # header.frame_id of a stamped body-frame command. An Odometry child_frame_id or an
+    # Imu header.frame_id, when set, takes its place.
+    body_frame_id: base_link
     # Frame of w_d on desired_twist: world, or body (the desired frame; becomes R_d w_d).
     desired_twist_frame: world
     # Publish geometry_msgs/TwistStamped instead of geometry_msgs/Twist on cmd_vel.
     stamped_command: false
+    # Message type of actual_pose (read-only): pose_stamped (geometry_msgs/PoseStamped),
+    # odometry (nav_msgs/Odometry: pose.pose.orientation) or imu (sensor_msgs/Imu:
+    # orientation). Remap the topic to connect a driver: -r actual_pose:=/imu/data.
+    actual_pose_type: pose_stamped

@@ -1,9 +1,9 @@
 """
 The orientation_controller node: ROS topics and parameters around control_law.control_step.
 
-Subscribes to actual_pose, desired_pose and desired_twist, publishes cmd_vel, ~/error and
-/diagnostics. See the README for the interface and config/orientation_controller.yaml for
-the parameters.
+Subscribes to actual_pose (PoseStamped, Odometry or Imu), desired_pose and desired_twist,
+publishes cmd_vel, ~/error and /diagnostics. See the README for the interface and
+config/orientation_controller.yaml for the parameters.
 """
 
 from collections import Counter
@@ -16,14 +16,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
-    check_value, declare_from_specs, ParameterSpec, values_with_changes)
+    check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy
 
 MAX_CONTROL_RATE = 5000.0
 
@@ -51,8 +51,13 @@ PARAMETERS = (
         (0.0, control_law.MAX_PI_HYSTERESIS)),
     ParameterSpec(
         'pose_timeout', 0.5,
-        's; actual_pose or desired_pose older than this (receive time) stops the '
-        'controller with one zero command; 0 = never stale',
+        's; an actual_pose older than this (receive time) stops the controller with one '
+        'zero command; 0 = never stale',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'desired_pose_timeout', 0.0,
+        's; a desired_pose older than this stops the controller as pose_timeout does; '
+        '0 = the target is held until a new one replaces it',
         (0.0, 3600.0)),
     ParameterSpec(
         'twist_timeout', 0.5,
@@ -63,14 +68,24 @@ PARAMETERS = (
         'when set, inputs whose non-empty header.frame_id differs are rejected; when empty, '
         'actual_pose and desired_pose must agree with each other'),
     ParameterSpec(
-        'command_frame', 'world', 'frame of the published command: world or body',
+        'command_frame', 'body',
+        'frame of the published command: body (R^T w, what a cmd_vel consumer reads) or world',
         constraints='world or body'),
+    ParameterSpec(
+        'body_frame_id', 'base_link',
+        'header.frame_id of a stamped body-frame command; an Odometry child_frame_id or an '
+        'Imu header.frame_id, when set, takes its place'),
     ParameterSpec(
         'desired_twist_frame', 'world',
         'frame of w_d on desired_twist: world, or body (the desired frame)',
         constraints='world or body'),
     ParameterSpec(
         'stamped_command', False, 'publish geometry_msgs/TwistStamped instead of Twist'),
+    ParameterSpec(
+        'actual_pose_type', conversions.POSE_STAMPED,
+        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
+        '(nav_msgs/Odometry) or imu (sensor_msgs/Imu)',
+        constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
 )
 
 WAITING, ACTIVE, STALE, FAULT = 'waiting', 'active', 'stale', 'fault'
@@ -86,10 +101,10 @@ _ZERO = (0.0, 0.0, 0.0)
 # rclpy gives every publisher and subscription two QoS-event handlers by default (a warning
 # on an incompatible QoS or message type), waitables that its executor walks in Python on
 # every spin, ready or not. For this node's six endpoints that costs more CPU than the
-# control step and both publishes (benchmarks/results.md). The peer on the other side of a
-# mismatch still gets the event and warns.
+# control step and both publishes (benchmarks/results.md). The outputs go without them (the
+# subscriber on the other side of a mismatch gets the event and warns); the inputs keep the
+# two that say why nothing arrives, with handlers of the node's own.
 _NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
-_NO_SUBSCRIPTION_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 @dataclass(frozen=True)
@@ -99,9 +114,12 @@ class ControllerConfig:
     control: control_law.ControlSettings
     control_rate: float
     pose_timeout: float
+    desired_pose_timeout: float
     twist_timeout: float
     frame_id: str
+    body_frame_id: str
     stamped_command: bool
+    actual_pose_type: str
 
     @classmethod
     def from_values(cls, values):
@@ -115,16 +133,38 @@ class ControllerConfig:
             pi_hysteresis=values['pi_hysteresis'],
             command_frame=values['command_frame'],
             desired_twist_frame=values['desired_twist_frame'])
-        for name in ('control_rate', 'pose_timeout', 'twist_timeout'):
+        for name in ('control_rate', 'pose_timeout', 'desired_pose_timeout', 'twist_timeout'):
             if values[name] < 0.0:
                 raise ValueError(f'{name} must be >= 0, got {values[name]}')
         if values['control_rate'] > MAX_CONTROL_RATE:
             raise ValueError(f'control_rate must be <= {MAX_CONTROL_RATE}')
+        if values['actual_pose_type'] not in conversions.ORIENTATION_TYPES:
+            raise ValueError(
+                f'actual_pose_type must be one of {conversions.ORIENTATION_TYPES}, '
+                f"got {values['actual_pose_type']!r}")
         return cls(control, values['control_rate'], values['pose_timeout'],
-                   values['twist_timeout'], values['frame_id'], values['stamped_command'])
+                   values['desired_pose_timeout'], values['twist_timeout'], values['frame_id'],
+                   values['body_frame_id'], values['stamped_command'],
+                   values['actual_pose_type'])
+
+    def command_frame_id(self, frames):
+        """
+        Return the header.frame_id of a stamped command, given the frames the inputs named.
+
+        frames: {'actual_pose', 'desired_pose', 'body'} as last received. The body frame
+        comes from the measurement when it names one (Odometry, Imu), else body_frame_id;
+        the world frame is frame_id, else the frame of the poses.
+        """
+        if self.control.command_frame == 'body':
+            return frames['body'] or self.body_frame_id
+        return self.world_frame_id(frames)
+
+    def world_frame_id(self, frames):
+        """Return the world frame's name: frame_id, else that of actual_pose or desired_pose."""
+        return self.frame_id or frames['actual_pose'] or frames['desired_pose']
 
 
-class OrientationController(Node):
+class OrientationController(NamedRefusals, Node):
     """Orientation feedback w = w_d + K eps (eq. 21) between pose topics and cmd_vel."""
 
     def __init__(self, **kwargs):
@@ -136,27 +176,28 @@ class OrientationController(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._actual = self._desired = self._twist = None
-        self._actual_ns = self._desired_ns = self._twist_ns = None
-        self._frames = {'actual_pose': '', 'desired_pose': ''}
+        # Receive times on the node clock, in ns, of the latest accepted message of each input.
+        self._received = dict.fromkeys(INPUT_TOPICS)
+        self._frames = {'actual_pose': '', 'desired_pose': '', 'body': ''}
         self._state, self._detail = WAITING, 'waiting for actual_pose, desired_pose'
         self._axis = None
         self._last = None
         self._published = 0
         self._rejected = Counter()
         self._rejected_reported = 0
+        self._incompatible = Counter()
 
         best_effort = QoSProfile(
             depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(
-            PoseStamped, 'actual_pose', self._on_actual_pose, best_effort,
-            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
-        self.create_subscription(
-            PoseStamped, 'desired_pose', self._on_desired_pose, reliable,
-            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
-        self.create_subscription(
-            TwistStamped, 'desired_twist', self._on_desired_twist, reliable,
-            event_callbacks=_NO_SUBSCRIPTION_EVENTS)
+        actual_type = conversions.MESSAGE_TYPES[self._config.actual_pose_type]
+        self._inputs = [
+            self.create_subscription(
+                msg_type, topic, callback, qos, event_callbacks=self._input_events(topic))
+            for msg_type, topic, callback, qos in (
+                (actual_type, 'actual_pose', self._on_actual_pose, best_effort),
+                (PoseStamped, 'desired_pose', self._on_desired_pose, reliable),
+                (TwistStamped, 'desired_twist', self._on_desired_twist, reliable))]
         self._error_pub = self.create_publisher(
             Vector3Stamped, '~/error', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._diagnostics_pub = self.create_publisher(
@@ -167,7 +208,25 @@ class OrientationController(Node):
         self._make_command_publisher(self._config.stamped_command)
         self._make_control_timer(self._config.control_rate)
         self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f'commanding {"TwistStamped" if self._config.stamped_command else "Twist"} on '
+            f'{self._cmd_pub.topic_name} in the {self._config.control.command_frame} frame; '
+            f'{actual_type.__name__} on {self._inputs[0].topic_name}')
         self._warn_stability()
+
+    def _input_events(self, topic):
+        """Return event callbacks that warn about a publisher this input cannot hear."""
+        def incompatible(kind, detail):
+            self._incompatible[f'{topic}/{kind}'] += 1
+            self.get_logger().warning(
+                f'{topic}: a publisher offers {detail}, so nothing it sends arrives '
+                f'({self._incompatible[f"{topic}/{kind}"]} so far)', throttle_duration_sec=1.0)
+
+        return SubscriptionEventCallbacks(
+            incompatible_qos=lambda info: incompatible('qos', 'an incompatible QoS ({})'.format(
+                qos_policy_name_from_kind(info.last_policy_kind))),
+            incompatible_type=lambda info: incompatible('type', 'another message type'),
+            use_default_callbacks=False)
 
     # Parameters -------------------------------------------------------------------------
 
@@ -226,31 +285,34 @@ class OrientationController(Node):
             f'rejected {topic}: {error} ({self._rejected[f"{topic}/{error.reason}"]} so far)',
             throttle_duration_sec=1.0)
 
-    def _accept_pose(self, topic, other, msg):
-        """Return the unit quaternion of a PoseStamped on topic, or None when rejected."""
-        frame_id = msg.header.frame_id
+    def _accept_orientation(self, topic, other, msg):
+        """Return the unit quaternion of a message on topic, or None when rejected."""
         try:
+            q, frame_id, body_frame_id = conversions.orientation_from_msg(msg)
             conversions.check_frame_id(frame_id, self._config.frame_id or self._frames[other])
-            q = conversions.quaternion_from_pose_msg(msg.pose)
         except conversions.RejectedMessage as error:
             self._reject(topic, error)
             return None
         self._frames[topic] = frame_id
+        if topic == 'actual_pose':
+            self._frames['body'] = body_frame_id
         return q
 
     def _on_actual_pose(self, msg):
         now = self.get_clock().now().nanoseconds
-        q = self._accept_pose('actual_pose', 'desired_pose', msg)
+        q = self._accept_orientation('actual_pose', 'desired_pose', msg)
         if q is None:
             return
-        self._actual, self._actual_ns = q, now
+        self._actual = q
+        self._received['actual_pose'] = now
         if self._config.control_rate == 0.0:
             self._step(now)
 
     def _on_desired_pose(self, msg):
-        q = self._accept_pose('desired_pose', 'actual_pose', msg)
+        q = self._accept_orientation('desired_pose', 'actual_pose', msg)
         if q is not None:
-            self._desired, self._desired_ns = q, self.get_clock().now().nanoseconds
+            self._desired = q
+            self._received['desired_pose'] = self.get_clock().now().nanoseconds
 
     def _on_desired_twist(self, msg):
         try:
@@ -259,7 +321,7 @@ class OrientationController(Node):
         except conversions.RejectedMessage as error:
             self._reject('desired_twist', error)
             return
-        self._twist_ns = self.get_clock().now().nanoseconds
+        self._received['desired_twist'] = self.get_clock().now().nanoseconds
 
     # Control ----------------------------------------------------------------------------
 
@@ -271,19 +333,31 @@ class OrientationController(Node):
         if problem is not None:
             self._halt(*problem)
 
+    def _age(self, topic, now):
+        """Return the age in s of the latest input on topic, which must have arrived."""
+        received = self._received[topic]
+        if received > now:
+            # The clock stepped back (a simulator reset, a bag played in a loop): the input
+            # counts as received at the jump, so it goes stale a timeout later, not never.
+            self._received[topic] = received = now
+        return (now - received) * 1e-9
+
     def _input_problem(self, now):
         """Return None when both poses are fresh, else (state, what is wrong)."""
-        missing = [topic for topic, t in (('actual_pose', self._actual_ns),
-                                          ('desired_pose', self._desired_ns)) if t is None]
+        received = self._received
+        missing = [topic for topic in ('actual_pose', 'desired_pose') if received[topic] is None]
         if missing:
             return WAITING, 'waiting for ' + ', '.join(missing)
-        timeout = self._config.pose_timeout
-        if timeout > 0.0:
-            ages = (('actual_pose', (now - self._actual_ns) * 1e-9),
-                    ('desired_pose', (now - self._desired_ns) * 1e-9))
-            stale = [f'{topic} ({age:.3g} s old)' for topic, age in ages if age > timeout]
-            if stale:
-                return STALE, 'stale: ' + ', '.join(stale)
+        config = self._config
+        stale = []
+        for topic, timeout in (('actual_pose', config.pose_timeout),
+                               ('desired_pose', config.desired_pose_timeout)):
+            if timeout > 0.0:
+                age = self._age(topic, now)
+                if age > timeout:
+                    stale.append(f'{topic} ({age:.3g} s old)')
+        if stale:
+            return STALE, 'stale: ' + ', '.join(stale)
         return None
 
     def _step(self, now):
@@ -292,8 +366,9 @@ class OrientationController(Node):
             self._halt(*problem)
             return
         config = self._config
-        twist_fresh = self._twist_ns is not None and (
-            config.twist_timeout == 0.0 or (now - self._twist_ns) * 1e-9 <= config.twist_timeout)
+        twist_fresh = self._received['desired_twist'] is not None and (
+            config.twist_timeout == 0.0
+            or self._age('desired_twist', now) <= config.twist_timeout)
         try:
             command = control_law.control_step(
                 config.control, self._actual, self._desired,
@@ -309,7 +384,7 @@ class OrientationController(Node):
         self._publish_command(command.angular_velocity, now)
         error_msg = self._error_msg
         error_msg.header.stamp = self._stamp(now)
-        error_msg.header.frame_id = config.frame_id or self._frames['actual_pose']
+        error_msg.header.frame_id = config.world_frame_id(self._frames)
         error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = command.error
         self._error_pub.publish(error_msg)
 
@@ -331,7 +406,7 @@ class OrientationController(Node):
         twist.angular.x, twist.angular.y, twist.angular.z = w
         if self._config.stamped_command:
             self._cmd_msg.header.stamp = self._stamp(now)
-            self._cmd_msg.header.frame_id = self._config.frame_id or self._frames['actual_pose']
+            self._cmd_msg.header.frame_id = self._config.command_frame_id(self._frames)
         self._cmd_pub.publish(self._cmd_msg)
         self._published += 1
 
@@ -367,11 +442,18 @@ class OrientationController(Node):
         if hint:
             level = max(level, DiagnosticStatus.WARN)
             message += '; gains too high for the rate'
+        unmatched = self.unmatched_publishers()
+        for topic, count in unmatched.items():
+            if count > 0:
+                level = max(level, DiagnosticStatus.WARN)
+                message += f'; {count} incompatible publishers on {topic}'
         last = self._last
         values = {
             'state': self._state,
             'error_angle': f'{last.error_angle:.6g}' if last else 'none',
             'saturated': str(bool(last and last.saturated)),
+            'actual_pose_type': config.actual_pose_type,
+            'command_frame': config.control.command_frame,
             'gains': ', '.join(f'{k:g}' for k in config.control.gains),
             'control_rate': f'{config.control_rate:g}',
             'stability_hint': hint or 'ok',
@@ -383,16 +465,49 @@ class OrientationController(Node):
                 values[f'rejected/{topic}/{reason}'] = str(self._rejected[f'{topic}/{reason}'])
         values[f'rejected/command/{NON_FINITE_COMMAND}'] = str(
             self._rejected[f'command/{NON_FINITE_COMMAND}'])
+        for sub, topic in zip(self._inputs, INPUT_TOPICS):
+            values[f'unmatched_publishers/{topic}'] = str(unmatched[sub.topic_name])
+            for kind in ('qos', 'type'):
+                values[f'incompatible/{topic}/{kind}'] = str(self._incompatible[f'{topic}/{kind}'])
         return DiagnosticStatus(
             level=level, name=f'{self.get_name()}: orientation control', message=message,
             hardware_id=self.get_fully_qualified_name(),
             values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
+    def unmatched_publishers(self):
+        """
+        Return {input topic: publishers in the graph that its subscription cannot match}.
+
+        Such a publisher offers another message type, or best effort where this node needs
+        reliable delivery (the only QoS policy in which its inputs can disagree: they request
+        volatile durability and no deadline or liveliness). Decided from what the graph
+        says each publisher offers, so a publisher not matched yet does not count.
+        """
+        counts = {}
+        for sub in self._inputs:
+            reliable = sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            counts[sub.topic_name] = sum(
+                info.topic_type != _type_name(sub.msg_type) or (
+                    reliable and info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT)
+                for info in self.get_publishers_info_by_topic(sub.topic_name))
+        return counts
+
     def _publish_diagnostics(self):
+        for topic, count in self.unmatched_publishers().items():
+            if count > 0:
+                # Fast DDS raises no incompatible-type event, so the graph is what tells.
+                self.get_logger().warning(
+                    f'{count} publishers on {topic} are not connected to this node: another '
+                    'message type or an incompatible QoS', throttle_duration_sec=1.0)
         msg = DiagnosticArray(status=[self.diagnostic_status()])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
         self._rejected_reported = sum(self._rejected.values())
+
+
+def _type_name(msg_type):
+    """Return the ROS type name of a message class: 'geometry_msgs/msg/PoseStamped'."""
+    return f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
 
 
 def main(args=None):

@@ -97,7 +97,6 @@ def orientation_from_msg(msg):
     raise TypeError(f'no orientation in a {type(msg).__name__}')
 
 
-
 def angular_velocity_from_twist_msg(msg):
     """
     Return the angular part (x, y, z) of a geometry_msgs/Twist.

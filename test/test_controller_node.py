@@ -15,7 +15,8 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, controller_node
 from orientation_controller.controller_node import OrientationController
@@ -30,6 +31,7 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,25 +62,31 @@ GOOD_VALUES = {
     'error_deadband': 0.01,
     'pi_hysteresis': 0.1,
     'pose_timeout': 0.25,
+    'desired_pose_timeout': 2.0,
     'twist_timeout': 0.75,
     'frame_id': 'odom',
-    'command_frame': 'body',
+    'command_frame': 'world',
+    'body_frame_id': 'imu_link',
     'desired_twist_frame': 'body',
     'stamped_command': True,
+    'actual_pose_type': 'odometry',
 }
 
 BAD_FILE_VALUES = {
     'negative_gain': ('gains', [1.0, -1.0, 1.0]),
     'control_rate_too_high': ('control_rate', 1.0e9),
     'unknown_command_frame': ('command_frame', 'sideways'),
-    'integer_gains': ('gains', [1, 1, 1]),
+    'bool_control_rate': ('control_rate', True),
+    'string_gains': ('gains', 'fast'),
+    'unknown_actual_pose_type': ('actual_pose_type', 'laser'),
 }
 
 
 def settings_of(**values):
-    """Return the ControlSettings of node parameter values, the rest at their defaults."""
+    """Return the ControlSettings of node parameter values, the rest at the node's defaults."""
     names = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
              'command_frame', 'desired_twist_frame')
+    values = {**{spec.name: spec.default for spec in controller_node.PARAMETERS}, **values}
     return control_law.ControlSettings(**{k: v for k, v in values.items() if k in names})
 
 
@@ -120,6 +128,28 @@ def pose_msg(q, frame_id='world', position=ZERO):
     p.x, p.y, p.z = (float(c) for c in position)
     o.x, o.y, o.z, o.w = (float(c) for c in q)
     return msg
+
+
+def odometry_msg(q, frame_id='world', child_frame_id='chassis'):
+    """Return a nav_msgs/Odometry with pose.pose.orientation q = (x, y, z, w)."""
+    msg = Odometry(child_frame_id=child_frame_id)
+    msg.header.frame_id = frame_id
+    msg.pose.pose = pose_msg(q).pose
+    return msg
+
+
+def imu_msg(q, frame_id='imu_link', orientation_known=True):
+    """Return a sensor_msgs/Imu with orientation q; REP-145's -1 flag when not known."""
+    msg = Imu()
+    msg.header.frame_id = frame_id
+    msg.orientation = pose_msg(q).pose.orientation
+    if not orientation_known:
+        msg.orientation_covariance[0] = -1.0
+    return msg
+
+
+ACTUAL_MESSAGES = {'pose_stamped': (PoseStamped, pose_msg), 'odometry': (Odometry, odometry_msg),
+                   'imu': (Imu, imu_msg)}
 
 
 def twist_msg(angular, frame_id='world', linear=ZERO):
@@ -181,13 +211,15 @@ def write_parameters(path, values):
 class Probe:
     """The other side of the node's interface, on a Context of its own."""
 
-    def __init__(self, context, stamped=False, actual_reliability=ReliabilityPolicy.BEST_EFFORT):
+    def __init__(self, context, stamped=False, actual_reliability=ReliabilityPolicy.BEST_EFFORT,
+                 actual_pose_type='pose_stamped'):
         """Create the publishers, subscribers and parameter clients, and an executor."""
         node = self.node = Node(
             'controller_test_probe', context=context, start_parameter_services=False)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
         self.actual_pub = node.create_publisher(
-            PoseStamped, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability))
+            actual_type, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability))
         self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
         self.twist_pub = node.create_publisher(TwistStamped, 'desired_twist', reliable)
         self.commands = []
@@ -242,7 +274,8 @@ class Rig:
             parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
         self.executor = SingleThreadedExecutor(context=node_context)
         self.executor.add_node(self.node)
-        self.probe = Probe(probe_context, stamped, actual_reliability)
+        self.probe = Probe(probe_context, stamped, actual_reliability,
+                           values.get('actual_pose_type', 'pose_stamped'))
         self.wait_connected()
 
     def destroy(self):
@@ -299,22 +332,22 @@ class Rig:
 
     def send_desired(self, q, **kwargs):
         """Publish desired_pose and spin until the node has accepted it."""
-        before = self.node._desired_ns
+        before = self.node._received['desired_pose']
         self.probe.desired_pub.publish(pose_msg(q, **kwargs))
-        assert self.spin_until(lambda: self.node._desired_ns != before), \
+        assert self.spin_until(lambda: self.node._received['desired_pose'] != before), \
             'desired_pose not received'
 
     def send_twist(self, w, **kwargs):
         """Publish desired_twist and spin until the node has accepted it."""
-        before = self.node._twist_ns
+        before = self.node._received['desired_twist']
         self.probe.twist_pub.publish(twist_msg(w, **kwargs))
-        assert self.spin_until(lambda: self.node._twist_ns != before), \
+        assert self.spin_until(lambda: self.node._received['desired_twist'] != before), \
             'desired_twist not received'
 
     def send_actual(self, q, **kwargs):
         """Publish actual_pose (event-driven node); return the cmd_vel and ~/error it caused."""
         commands, errors = len(self.probe.commands), len(self.probe.errors)
-        self.probe.actual_pub.publish(pose_msg(q, **kwargs))
+        self.probe.actual_pub.publish(self.probe.actual_msg(q, **kwargs))
         assert self.spin_until(
             lambda: len(self.probe.commands) > commands and len(self.probe.errors) > errors), \
             'no command for actual_pose'
@@ -423,7 +456,9 @@ def test_command_equals_control_law_for_random_poses_and_twists(
         assert linear(command) == ZERO
         assert_close((error.vector.x, error.vector.y, error.vector.z), expected.error)
         if stamped:
-            assert command.header.frame_id == 'world'
+            # A body-frame command names the body frame, a world-frame one the poses'.
+            frame = 'base_link' if command_frame == 'body' else 'world'
+            assert command.header.frame_id == frame
             assert command.header.stamp.sec > 0
         if expected.error_angle < math.pi - 0.1:
             assert_close(angular(command), numpy_command(
@@ -457,7 +492,7 @@ def test_feed_forward_is_zero_until_desired_twist_arrives_and_once_it_is_too_old
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), without)
     rig.send_twist(w_desired)
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), with_twist)
-    received = rig.node._twist_ns
+    received = rig.node._received['desired_twist']
     rig.spin_until(lambda: rig.now_ns() - received > 1.5 * twist_timeout * 1e9, timeout=2.0)
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), without)
     rig.send_twist(w_desired)
@@ -522,18 +557,21 @@ INVALID_VALUES = {
     'non_symmetric_matrix_gain': ('gains', [1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
     'indefinite_matrix_gain': ('gains', [1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
     'string_gains': ('gains', 'fast'),
-    'integer_gains': ('gains', [2, 2, 2]),
+    'bool_gains': ('gains', [True, True, True]),
     'unknown_command_frame': ('command_frame', 'sideways'),
     'unknown_desired_twist_frame': ('desired_twist_frame', 'sideways'),
     'negative_max_angular_velocity': ('max_angular_velocity', -1.0),
     'nan_max_angular_velocity': ('max_angular_velocity', NAN),
-    'integer_max_angular_velocity': ('max_angular_velocity', 1),
+    'bool_max_angular_velocity': ('max_angular_velocity', True),
     'negative_error_deadband': ('error_deadband', -0.1),
     'pi_hysteresis_too_wide': ('pi_hysteresis', 1.0),
     'negative_pose_timeout': ('pose_timeout', -1.0),
+    'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
+    'string_desired_pose_timeout': ('desired_pose_timeout', '1.0'),
+    'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
     'nan_twist_timeout': ('twist_timeout', NAN),
     'control_rate_too_high': ('control_rate', 1e9),
-    'integer_control_rate': ('control_rate', 50),
+    'string_control_rate': ('control_rate', '50'),
     'string_stamped_command': ('stamped_command', 'yes'),
 }
 
@@ -555,7 +593,7 @@ def test_invalid_parameter_value_is_refused_with_a_reason_and_the_old_value_stay
     results = rig.set_parameters(**{name: value})
     assert len(results) == 1
     assert not results[0].successful
-    assert results[0].reason
+    assert name in results[0].reason, results[0].reason
     assert rig.get_parameter(name) == old
     assert node_value(rig.node, name) == old
     command, _ = rig.send_actual(Q_ACTUAL)
@@ -568,8 +606,8 @@ def test_invalid_parameter_value_is_refused_with_a_reason_and_the_old_value_stay
 
 def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(make_rig):
     """Setting stamped_command live changes the type of cmd_vel, both ways."""
-    rig = make_rig(**event_driven(frame_id='odom'))
-    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    rig = make_rig(**event_driven(frame_id='odom', command_frame='world'))
+    expected = expected_command(Q_ACTUAL, Q_DESIRED, command_frame='world').angular_velocity
     rig.send_desired(Q_DESIRED, frame_id='')
     command, _ = rig.send_actual(Q_ACTUAL, frame_id='')
     assert isinstance(command, Twist)
@@ -623,12 +661,11 @@ def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
     """With only one pose received nothing is published; diagnostics wait for the other."""
     rig = make_rig(control_rate=control_rate)
     publisher = rig.probe.actual_pub if received == 'actual_pose' else rig.probe.desired_pub
-    attribute = '_actual_ns' if received == 'actual_pose' else '_desired_ns'
 
     def feed():
         publisher.publish(pose_msg(Q_ACTUAL))
 
-    assert rig.spin_until(lambda: getattr(rig.node, attribute) is not None, feed=feed)
+    assert rig.spin_until(lambda: rig.node._received[received] is not None, feed=feed)
     status = rig.diagnostics_after(rig.now_ns() + 50_000_000, feed=feed)
     assert rig.probe.commands == []
     assert rig.probe.errors == []
@@ -642,8 +679,8 @@ def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
 @pytest.mark.parametrize('stale', ['actual_pose', 'desired_pose'])
 def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
         make_rig, stale, control_rate):
-    """A pose older than pose_timeout gives one zero command, then none until it resumes."""
-    rig = make_rig(control_rate=control_rate, pose_timeout=0.3)
+    """A pose older than its timeout gives one zero command, then none until it resumes."""
+    rig = make_rig(control_rate=control_rate, pose_timeout=0.3, desired_pose_timeout=0.3)
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
     commands = rig.probe.commands
 
@@ -764,7 +801,7 @@ def test_without_frame_id_the_later_pose_in_another_frame_is_rejected(make_rig, 
     later = 'desired_pose' if first == 'actual_pose' else 'actual_pose'
     if first == 'actual_pose':
         probe.actual_pub.publish(pose_msg(Q_ACTUAL, frame_id='world'))
-        assert rig.spin_until(lambda: rig.node._actual_ns is not None)
+        assert rig.spin_until(lambda: rig.node._received['actual_pose'] is not None)
         rig.send_rejected(probe.desired_pub, pose_msg(Q_DESIRED, frame_id='map'),
                           later, 'frame_mismatch')
     else:
@@ -903,3 +940,205 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
             proc.kill()
             proc.wait()
         probe.destroy()
+
+
+# 7. Setpoints, numbers, orientation sources, frames, mismatches ----------------------------
+
+
+def test_a_target_sent_once_is_held_while_actual_pose_keeps_coming(make_rig):
+    """With desired_pose_timeout 0, one desired_pose keeps commanding long after pose_timeout."""
+    pose_timeout = 0.2
+    rig = make_rig(control_rate=0.0, pose_timeout=pose_timeout)
+    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    rig.send_desired(Q_DESIRED)
+    sent = rig.now_ns()
+    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), expected)
+    rig.spin_until(lambda: rig.now_ns() - sent > 3 * pose_timeout * 1e9, timeout=WAIT,
+                   feed=lambda: rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL)))
+    command, _ = rig.send_actual(Q_ACTUAL)
+    assert_close(angular(command), expected)
+    assert all(angular(c) != ZERO for c in rig.probe.commands)
+    assert key_values(rig.node.diagnostic_status())['state'] == 'active'
+
+
+def test_held_target_losing_actual_pose_stops_once_then_resumes_on_the_same_target(make_rig):
+    """Stale actual_pose: one zero command; when it returns, the held target applies again."""
+    pose_timeout = 0.2
+    rig = make_rig(control_rate=50.0, pose_timeout=pose_timeout)
+    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    commands = rig.probe.commands
+
+    def feed_actual():
+        rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL))
+
+    rig.send_desired(Q_DESIRED)
+    assert rig.spin_until(lambda: len(commands) >= 3, feed=feed_actual), 'no commands'
+    assert rig.spin_until(lambda: angular(commands[-1]) == ZERO), 'no zero command'
+    stopped = len(commands)
+    assert key_values(rig.node.diagnostic_status())['state'] == 'stale'
+    assert rig.spin_until(lambda: len(commands) >= stopped + 3, feed=feed_actual), \
+        'commands did not resume on the held target'
+    assert [angular(c) for c in commands].count(ZERO) == 1
+    for command in commands[stopped:]:
+        assert_close(angular(command), expected)
+
+
+def test_a_new_target_while_saturated_applies_at_once_within_the_limit(make_rig):
+    """A saturated step toward one target switches to the next target on the next command."""
+    limit = 0.3
+    rig = make_rig(**event_driven(gains=[5.0, 5.0, 5.0], max_angular_velocity=limit))
+    rig.send_desired(Q_DESIRED)
+    first, _ = rig.send_actual(Q_ACTUAL)
+    q_other = tuple(Rotation.from_rotvec([0.0, 0.0, -2.0]).as_quat().tolist())
+    rig.send_desired(q_other)
+    second, _ = rig.send_actual(Q_ACTUAL)
+    for command, target in ((first, Q_DESIRED), (second, q_other)):
+        expected = expected_command(Q_ACTUAL, target, gains=[5.0] * 3, max_angular_velocity=limit)
+        assert expected.saturated
+        assert_close(angular(command), expected.angular_velocity)
+        assert math.hypot(*angular(command)) == pytest.approx(limit, abs=TOLERANCE)
+
+
+@pytest.mark.parametrize('name, value, expected', [
+    ('control_rate', 500, 500.0),
+    ('gains', [3, 3, 3], [3.0, 3.0, 3.0]),
+    ('gains', [2, 0, 0, 0, 2, 0, 0, 0, 1], [2.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 1.0]),
+    ('max_angular_velocity', 2, 2.0),
+])
+def test_integer_for_a_double_is_accepted_by_the_service_and_stored_as_a_double(
+        make_rig, name, value, expected):
+    """Through set_parameters, as ros2 param set sends it, an integer becomes a double."""
+    rig = make_rig(**event_driven())
+    results = rig.set_parameters(**{name: value})
+    assert [r.successful for r in results] == [True], results
+    assert rig.get_parameter(name) == expected
+    stored = rig.node.get_parameter(name)
+    assert stored.type_ in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY)
+    assert node_value(rig.node, name) == expected
+
+
+@pytest.mark.parametrize('route', ['parameter_overrides', 'command_line', 'params_file'])
+def test_integers_for_doubles_are_accepted_at_start_up(make_context, tmp_path, route):
+    """-p control_rate:=500, gains: [3, 3, 3] in YAML, and overrides all give doubles."""
+    values = {'control_rate': 500, 'gains': [3, 3, 3], 'pose_timeout': 2}
+    kwargs = {}
+    if route == 'parameter_overrides':
+        kwargs['parameter_overrides'] = [Parameter(k, value=v) for k, v in values.items()]
+    elif route == 'command_line':
+        kwargs['cli_args'] = ['--ros-args'] + [
+            arg for k, v in values.items() for arg in ('-p', f'{k}:={v}')]
+    else:
+        path = write_parameters(tmp_path / 'integers.yaml', values)
+        assert 'control_rate: 500\n' in path.read_text()
+        kwargs['cli_args'] = ['--ros-args', '--params-file', str(path)]
+    node = OrientationController(context=make_context(), **kwargs)
+    try:
+        assert node_value(node, 'control_rate') == 500.0
+        assert node.get_parameter('control_rate').type_ == Parameter.Type.DOUBLE
+        assert node_value(node, 'gains') == [3.0, 3.0, 3.0]
+        assert node.get_parameter('gains').type_ == Parameter.Type.DOUBLE_ARRAY
+        assert node_value(node, 'pose_timeout') == 2.0
+        assert node._config.control_rate == 500.0
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('actual_pose_type', ['odometry', 'imu'])
+@pytest.mark.parametrize('command_frame', FRAMES)
+def test_orientation_from_odometry_or_imu_gives_the_same_command_as_a_pose(
+        make_rig, actual_pose_type, command_frame):
+    """With actual_pose_type odometry or imu, the command is the law's on that orientation."""
+    values = event_driven(actual_pose_type=actual_pose_type, command_frame=command_frame,
+                          stamped_command=True)
+    rig = make_rig(stamped=True, **values)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        q_actual = Rotation.random(rng=rng).as_quat().tolist()
+        q_desired = Rotation.random(rng=rng).as_quat().tolist()
+        rig.send_desired(q_desired)
+        command, _ = rig.send_actual(q_actual)
+        expected = expected_command(q_actual, q_desired, **values)
+        assert_close(angular(command), expected.angular_velocity)
+        # The body frame is the one the measurement names; the world frame the target's.
+        body = 'chassis' if actual_pose_type == 'odometry' else 'imu_link'
+        assert command.header.frame_id == (body if command_frame == 'body' else 'world')
+    status = rig.node.diagnostic_status()
+    assert key_values(status)['actual_pose_type'] == actual_pose_type
+
+
+def test_imu_without_orientation_is_rejected_as_no_orientation(make_rig):
+    """An Imu whose orientation_covariance[0] is -1 (REP-145) is counted, never used."""
+    rig = make_rig(**event_driven(actual_pose_type='imu'))
+    rig.send_desired(Q_DESIRED)
+    rig.send_rejected(rig.probe.actual_pub, imu_msg(Q_ACTUAL, orientation_known=False),
+                      'actual_pose', 'no_orientation')
+    rig.send_rejected(rig.probe.actual_pub, imu_msg((0.0, 0.0, 0.0, 0.0)),
+                      'actual_pose', 'zero_norm_quaternion')
+    rig.send_rejected(rig.probe.actual_pub, imu_msg((NAN, 0.0, 0.0, 1.0)),
+                      'actual_pose', 'non_finite')
+    assert rig.probe.commands == []
+    command, _ = rig.send_actual(Q_ACTUAL)
+    assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity)
+
+
+def test_odometry_frame_check_uses_its_header_frame(make_rig):
+    """An Odometry whose header.frame_id is not frame_id is rejected as frame_mismatch."""
+    rig = make_rig(**event_driven(actual_pose_type='odometry', frame_id='odom'))
+    rig.send_desired(Q_DESIRED, frame_id='odom')
+    rig.send_rejected(rig.probe.actual_pub, odometry_msg(Q_ACTUAL, frame_id='map'),
+                      'actual_pose', 'frame_mismatch')
+    command, _ = rig.send_actual(Q_ACTUAL, frame_id='odom', child_frame_id='odom')
+    assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity)
+
+
+@pytest.mark.parametrize('stamped, expected_frame', [(False, None), (True, 'base_link')])
+def test_default_command_is_in_the_body_frame(make_rig, stamped, expected_frame):
+    """By default cmd_vel carries R^T w, and a stamped one names body_frame_id."""
+    rig = make_rig(stamped=stamped, **event_driven(stamped_command=stamped))
+    rig.send_desired(Q_DESIRED)
+    command, error = rig.send_actual(Q_ACTUAL)
+    R = Rotation.from_quat(Q_ACTUAL).as_matrix()
+    world = expected_command(Q_ACTUAL, Q_DESIRED, command_frame='world').angular_velocity
+    assert_close(angular(command), R.T @ np.asarray(world))
+    assert error.header.frame_id == 'world'
+    if stamped:
+        assert command.header.frame_id == expected_frame
+
+
+def _wait_for_unmatched(rig, topic, status_key):
+    assert rig.spin_until(
+        lambda: key_values(rig.node.diagnostic_status())[status_key] == '1'), \
+        f'no unmatched publisher reported on {topic}'
+    return rig.node.diagnostic_status()
+
+
+def test_best_effort_target_publisher_is_reported_and_warned(make_rig, make_context):
+    """A best-effort desired_pose publisher reaches nothing: diagnostics WARN and count it."""
+    rig = make_rig(**event_driven())
+    other = Node('best_effort_planner', context=make_context())
+    other.create_publisher(PoseStamped, 'desired_pose',
+                           QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    try:
+        status = _wait_for_unmatched(rig, 'desired_pose', 'unmatched_publishers/desired_pose')
+        assert rig.spin_until(
+            lambda: key_values(rig.node.diagnostic_status())['incompatible/desired_pose/qos']
+            != '0'), 'no incompatible-QoS event'
+        status = rig.node.diagnostic_status()
+        assert status.level == DiagnosticStatus.WARN
+        assert 'incompatible publishers on /desired_pose' in status.message
+        assert key_values(status)['unmatched_publishers/actual_pose'] == '0'
+    finally:
+        other.destroy_node()
+
+
+def test_wrong_message_type_on_actual_pose_is_reported(make_rig, make_context):
+    """A geometry_msgs/Pose publisher on actual_pose is counted as unmatched; WARN."""
+    rig = make_rig(**event_driven())
+    other = Node('wrong_type_driver', context=make_context())
+    other.create_publisher(Pose, 'actual_pose', 10)
+    try:
+        status = _wait_for_unmatched(rig, 'actual_pose', 'unmatched_publishers/actual_pose')
+        assert status.level == DiagnosticStatus.WARN
+        assert 'incompatible publishers on /actual_pose' in status.message
+    finally:
+        other.destroy_node()
