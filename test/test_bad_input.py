@@ -852,11 +852,13 @@ def test_slow_mixed_sequence_is_counted_exactly_and_published_on_diagnostics(rig
 # 6. Parameters -----------------------------------------------------------------------------
 
 BAD_PARAMETERS = {
-    'integer_control_rate': ('control_rate', 50),
-    'integer_max_angular_velocity': ('max_angular_velocity', 1),
-    'integer_error_deadband': ('error_deadband', 0),
-    'integer_pose_timeout': ('pose_timeout', 1),
-    'integer_gains': ('gains', [2, 2, 2]),
+    'string_control_rate': ('control_rate', '50'),
+    'bool_max_angular_velocity': ('max_angular_velocity', False),
+    'string_error_deadband': ('error_deadband', '0'),
+    'bool_pose_timeout': ('pose_timeout', True),
+    'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
+    'bool_gains': ('gains', [True, True, True]),
+    'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
     'string_gains': ('gains', 'fast'),
     'string_array_gains': ('gains', ['1.0', '1.0', '1.0']),
     'bool_control_rate': ('control_rate', True),
@@ -901,8 +903,8 @@ BAD_PARAMETERS = {
 # The cases of the issue, each of which costs a process at start-up; BAD_PARAMETERS adds
 # neighbours of them that the service, at a millisecond each, also refuses.
 START_UP_CASES = (
-    'integer_control_rate', 'integer_max_angular_velocity', 'integer_gains', 'string_gains',
-    'bool_control_rate',
+    'string_control_rate', 'bool_max_angular_velocity', 'bool_gains', 'string_gains',
+    'bool_control_rate', 'negative_desired_pose_timeout',
     'gains_of_length_0', 'empty_control_rate', 'gains_of_length_1', 'gains_of_length_2',
     'gains_of_length_4', 'gains_of_length_8', 'gains_of_length_10',
     'nan_gain', 'nan_control_rate', 'nan_max_angular_velocity', 'nan_error_deadband',
@@ -946,7 +948,7 @@ def test_bad_parameter_through_the_service_is_refused_and_the_old_settings_stay(
     results = rig.set_parameters_raw([parameter_msg(name, value)])
     assert len(results) == 1
     assert not results[0].successful, f'{name} = {value!r} was accepted'
-    assert results[0].reason.strip(), 'refused without a reason'
+    assert name in results[0].reason, f'the reason does not name {name}: {results[0].reason}'
     assert rig.get_parameters() == old
     rig.check_command()
     rig.assert_outputs_finite_and_bounded()
@@ -1021,6 +1023,6 @@ def test_bad_parameter_in_the_params_file_makes_the_executable_exit_non_zero_wit
     name, value = BAD_PARAMETERS[case]
     status, output = start_up_results[case]
     assert status is not None, f'still running after {PROCESS_WAIT} s:\n{output}'
-    assert status != 0, output
+    assert status == 1, output
     assert ('gain' if name == 'gains' else name) in output, output
     assert 'Traceback' not in output, output
