@@ -125,7 +125,7 @@ class Command(NamedTuple):
     error: eps, the orientation error vector in the world frame; its norm exceeds pi only
         while the hysteresis holds the long way round.
     error_angle: |error|.
-    saturated: whether max_angular_velocity scaled the command down.
+    saturated: whether max_angular_velocity limited the command.
     axis: the unit error axis used while the error is within pi_hysteresis of pi, to pass
         to the next step; None outside that band.
     """
@@ -161,6 +161,44 @@ def error_vector_from_quaternions(q_desired, q_actual):
     return so3.rotation_vector_from_matrix9(so3.matrix9_from_unit_quaternion(*error))
 
 
+def _scaled_to(v, length):
+    """Return v scaled to the given norm; v must not be zero."""
+    # Divided by the largest component first: the norm of v / m is in [1, sqrt(3)], so neither
+    # it nor the quotient can overflow or underflow, where length / |v| underflows for a v
+    # 1e308 times the length.
+    x, y, z = v
+    m = max(abs(x), abs(y), abs(z))
+    x, y, z = x / m, y / m, z / m
+    n = math.hypot(x, y, z)
+    return (x / n * length, y / n * length, z / n * length)
+
+
+def _saturated(w_desired, feedback, limit):
+    """
+    Return the command of norm limit for |w_d + K eps| > limit, see doc/theory.md, Saturation.
+
+    With |w_d| < limit it is w_d + s K eps with the s in (0, 1) that gives |w| = limit, so
+    dV/dt = -s eps^T K eps < 0 still holds for V = |eps|^2 / 2. With |w_d| >= limit it is
+    w_d limit / |w_d|: the feedback is dropped, and dV/dt is not guaranteed negative.
+    """
+    dx, dy, dz = w_desired
+    d = math.hypot(dx, dy, dz)
+    if not d < limit:
+        return _scaled_to(w_desired, limit)
+    # In units of the limit: a = w_d / limit (|a| < 1) and the unit feedback direction h.
+    # |a + t h| = 1 is t^2 + 2 p t - g = 0 with p = a . h and g = 1 - |a|^2 >= 0; its root
+    # t >= 0 is formed without the cancellation of -p + sqrt(p^2 + g) for p > 0. All terms
+    # are at most 2 in magnitude, whatever the size of the command.
+    ax, ay, az = dx / limit, dy / limit, dz / limit
+    hx, hy, hz = _scaled_to(feedback, 1.0)
+    p = ax * hx + ay * hy + az * hz
+    a = d / limit
+    g = (1.0 - a) * (1.0 + a)
+    root = math.sqrt(p * p + g)
+    t = g / (p + root) if p > 0.0 else root - p
+    return ((ax + t * hx) * limit, (ay + t * hy) * limit, (az + t * hz) * limit)
+
+
 def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=None):
     """
     Return the Command w = w_d + K eps of eq. (21) for one control cycle.
@@ -173,6 +211,9 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     exceeds pi - pi_hysteresis and the new axis points against the one the previous step
     used in that band, the step keeps the previous side: it uses the same rotation the long
     way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
+    Above max_angular_velocity the feedback is scaled down first, so the error keeps
+    decreasing: w = w_d + s K eps, s in (0, 1), while |w_d| is within the limit, and
+    w_d limit / |w_d| otherwise (doc/theory.md, Saturation).
     Raises ValueError when the command is not finite (inputs of absurd magnitude).
     """
     ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
@@ -190,12 +231,14 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
 
     if settings.desired_twist_frame == 'body':
         w_desired = rotate(q_desired, w_desired)
-    wx, wy, wz = w_desired
+    dx, dy, dz = w_desired
+    ux = uy = uz = 0.0
     if alpha >= settings.error_deadband:
         k = settings.gains
-        wx += k[0] * ex + k[1] * ey + k[2] * ez
-        wy += k[3] * ex + k[4] * ey + k[5] * ez
-        wz += k[6] * ex + k[7] * ey + k[8] * ez
+        ux = k[0] * ex + k[1] * ey + k[2] * ez
+        uy = k[3] * ex + k[4] * ey + k[5] * ez
+        uz = k[6] * ex + k[7] * ey + k[8] * ez
+    wx, wy, wz = dx + ux, dy + uy, dz + uz
 
     norm = math.hypot(wx, wy, wz)
     if not math.isfinite(norm):
@@ -203,8 +246,7 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     limit = settings.max_angular_velocity
     saturated = 0.0 < limit < norm
     if saturated:
-        # Divided first: limit / norm itself underflows for commands 1e308 times the limit.
-        wx, wy, wz = wx / norm * limit, wy / norm * limit, wz / norm * limit
+        wx, wy, wz = _saturated((dx, dy, dz), (ux, uy, uz), limit)
 
     w = (wx, wy, wz)
     if settings.command_frame == 'body':

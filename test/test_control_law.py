@@ -363,22 +363,155 @@ def test_rotate_matches_scipy():
 
 # --- Saturation -----------------------------------------------------------------------------
 
-def test_saturation_keeps_direction():
-    """A command above the limit is scaled as a whole to the limit, never clipped per axis."""
+def test_saturation_without_feed_forward_scales_the_whole_command():
+    """With w_d = 0 a command above the limit is K eps scaled as a whole to the limit."""
     rng = np.random.default_rng(1)
     for q, q_d in _random_pose_pairs(seed=40, count=50):
-        w_d = tuple(rng.uniform(-5.0, 5.0, 3))
         gains = tuple(_random_spd(rng, lambda_max=4.0).ravel())
-        free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d, w_d)
+        free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d)
         free_w = np.array(free.angular_velocity)
         limit = 0.5 * np.linalg.norm(free_w)
         config = control_law.ControlSettings(gains=gains, max_angular_velocity=limit)
-        command = control_law.control_step(config, q, q_d, w_d)
+        command = control_law.control_step(config, q, q_d)
         w = np.array(command.angular_velocity)
         assert command.saturated
         assert np.linalg.norm(w) == pytest.approx(limit, rel=1e-14)
         _assert_close(w, free_w * (limit / np.linalg.norm(free_w)), 1e-14 * limit)
         assert command.error == free.error
+
+
+def test_saturation_scales_the_feedback_and_keeps_the_feed_forward():
+    """With |w_d| < limit the command is w_d + s K eps, s in (0, 1), of norm the limit."""
+    rng = np.random.default_rng(11)
+    for q, q_d in _random_pose_pairs(seed=41, count=100):
+        k = _random_spd(rng, lambda_max=4.0)
+        limit = rng.uniform(0.1, 2.0)
+        w_d = rng.uniform(0.0, 0.99) * limit * _unit(rng.standard_normal(3))
+        config = control_law.ControlSettings(gains=tuple(k.ravel()), max_angular_velocity=limit)
+        eps = _oracle_error(q_d, q)
+        feedback = _gain_matrix(config) @ eps
+        if np.linalg.norm(w_d + feedback) <= limit * (1.0 + 1e-9):
+            continue
+        command = control_law.control_step(config, q, q_d, tuple(w_d))
+        w = np.array(command.angular_velocity)
+        assert command.saturated
+        assert np.linalg.norm(w) == pytest.approx(limit, rel=1e-14)
+        s = np.dot(w - w_d, feedback) / np.dot(feedback, feedback)
+        assert 0.0 < s < 1.0
+        _assert_close(w, w_d + s * feedback, 1e-12 * limit)
+        # dV/dt = eps^T (w_d - w) = -s eps^T K eps (doc/theory.md, Saturation).
+        assert np.dot(eps, w_d - w) == pytest.approx(-s * eps @ feedback, rel=1e-9)
+        assert np.dot(eps, w_d - w) < 0.0
+
+
+# The review's case: K coupled, w_d along x, the error along x. Whole-vector scaling of
+# w_d + K eps gave dV/dt = +0.031 here, and the error grew from 2.0 to 2.092 rad at 1 kHz.
+REVIEW_GAINS = (2.0, 3.0, 0.0, 3.0, 6.0, 0.0, 0.0, 0.0, 2.0)
+REVIEW_FEED_FORWARD = (0.7, 0.0, 0.0)
+REVIEW_LIMIT = 1.0
+
+
+def _whole_vector_scaled(w, limit):
+    """Return w scaled as a whole to the limit when above it: the old saturation."""
+    norm = math.hypot(*w)
+    return tuple(c / norm * limit for c in w) if norm > limit else tuple(w)
+
+
+def test_saturation_keeps_lyapunov_derivative_negative_in_review_case():
+    """K = [[2, 3, 0], [3, 6, 0], [0, 0, 2]], w_d = (0.7, 0, 0), eps = (1, 0, 0): dV/dt < 0."""
+    config = control_law.ControlSettings(
+        gains=REVIEW_GAINS, max_angular_velocity=REVIEW_LIMIT)
+    q_d = so3.quaternion_from_rotation_vector(1.0, 0.0, 0.0)
+    command = control_law.control_step(config, IDENTITY_QUATERNION, q_d, REVIEW_FEED_FORWARD)
+    eps = np.array(command.error)
+    _assert_close(eps, (1.0, 0.0, 0.0), 1e-15)
+    w_d = np.array(REVIEW_FEED_FORWARD)
+    feedback = _gain_matrix(config) @ eps
+    # The old law: the whole of w_d + K eps = (2.7, 3, 0) scaled to norm 1.
+    old = np.array(_whole_vector_scaled(w_d + feedback, REVIEW_LIMIT))
+    assert np.dot(eps, w_d - old) == pytest.approx(0.031, abs=5e-4)
+    # The new law: |(0.7 + 2 s, 3 s, 0)| = 1, 13 s^2 + 2.8 s - 0.51 = 0.
+    s = (math.sqrt(2.8 ** 2 + 4.0 * 13.0 * 0.51) - 2.8) / 26.0
+    _assert_close(command.angular_velocity, w_d + s * feedback, 1e-15)
+    assert command.saturated
+    assert math.hypot(*command.angular_velocity) == pytest.approx(REVIEW_LIMIT, rel=1e-15)
+    assert np.dot(eps, w_d - command.angular_velocity) == pytest.approx(-2.0 * s, rel=1e-14)
+    assert np.dot(eps, w_d - command.angular_velocity) < -0.2
+
+
+def _review_closed_loop(limit_command, steps=20000, dt=1e-3):
+    """
+    Return the error angles of the review case from 2.0 rad, at 1 kHz, and the commands.
+
+    limit_command(Command) gives the world-frame command to apply. The plant integrates it
+    exactly, q <- exp(S(w dt)) q, and the target turns at w_d likewise.
+    """
+    q = IDENTITY_QUATERNION
+    q_d = so3.quaternion_from_rotation_vector(2.0, 0.0, 0.0)
+    desired_step = so3.quaternion_from_rotation_vector(
+        *(dt * c for c in REVIEW_FEED_FORWARD))
+    angles, norms = [], []
+    for _ in range(steps):
+        w = limit_command(q, q_d)
+        angles.append(control_law.error_vector_from_quaternions(q_d, q))
+        norms.append(math.hypot(*w))
+        q = so3.quaternion_multiply(
+            so3.quaternion_from_rotation_vector(*(dt * c for c in w)), q)
+        q_d = so3.quaternion_multiply(desired_step, q_d)
+    return np.linalg.norm(angles, axis=1), np.array(norms)
+
+
+def test_saturated_closed_loop_error_never_increases_in_review_case():
+    """At 1 kHz from 2.0 rad the error angle never grows; with whole-vector scaling it does."""
+    config = control_law.ControlSettings(
+        gains=REVIEW_GAINS, max_angular_velocity=REVIEW_LIMIT)
+    unlimited = control_law.ControlSettings(gains=REVIEW_GAINS)
+
+    def new_law(q, q_d):
+        return control_law.control_step(config, q, q_d, REVIEW_FEED_FORWARD).angular_velocity
+
+    def whole_vector(q, q_d):
+        free = control_law.control_step(unlimited, q, q_d, REVIEW_FEED_FORWARD)
+        return _whole_vector_scaled(free.angular_velocity, REVIEW_LIMIT)
+
+    angles, norms = _review_closed_loop(new_law)
+    assert angles[0] == pytest.approx(2.0, abs=1e-15)
+    # 1e-12 of slack absorbs the rounding of one integration step and one log map.
+    increase = np.diff(angles).max()
+    assert increase <= 1e-12, f'the error angle grew by {increase:.3e}'
+    assert norms.max() <= REVIEW_LIMIT * (1.0 + 1e-15)
+    assert angles[-1] < 1e-3
+    old_angles, old_norms = _review_closed_loop(whole_vector)
+    assert old_norms.max() <= REVIEW_LIMIT * (1.0 + 1e-15)
+    assert np.diff(old_angles).max() > 1e-5
+    assert old_angles.max() == pytest.approx(2.092, abs=1e-3)
+
+
+@pytest.mark.parametrize('scale', [1.0, 1.0 + 1e-9, 1.5, 1e6])
+def test_saturation_with_feed_forward_at_or_above_limit_follows_feed_forward(scale):
+    """With |w_d| >= limit the feedback is dropped: w = w_d limit / |w_d|."""
+    config = control_law.ControlSettings(gains=REVIEW_GAINS, max_angular_velocity=0.8)
+    direction = _unit([0.3, -0.4, 0.866])
+    w_d = tuple(0.8 * scale * direction)
+    q_d = so3.quaternion_from_rotation_vector(0.5, 0.2, 0.0)
+    command = control_law.control_step(config, IDENTITY_QUATERNION, q_d, w_d)
+    assert command.error_angle > 0.5
+    assert command.saturated
+    _assert_close(command.angular_velocity, 0.8 * direction, 1e-15)
+
+
+@pytest.mark.parametrize('limit, gains', [(1e-10, 1e300), (1e-300, 1e300), (1e300, 1e307)])
+def test_saturation_with_feed_forward_of_commands_far_above_the_limit(limit, gains):
+    """A feedback 1e308 times the limit, with |w_d| < limit, still gives w_d + s K eps."""
+    config = control_law.ControlSettings(gains=(gains, gains, gains), max_angular_velocity=limit)
+    w_d = (0.5 * limit, 0.0, 0.0)
+    q_d = so3.quaternion_from_rotation_vector(0.0, 1.0, 0.0)
+    command = control_law.control_step(config, IDENTITY_QUATERNION, q_d, w_d)
+    w = command.angular_velocity
+    assert command.saturated
+    assert math.hypot(*w) == pytest.approx(limit, rel=1e-15)
+    # K eps is along y: the feed-forward along x stays as it is.
+    _assert_close(w, (0.5 * limit, math.sqrt(0.75) * limit, 0.0), 1e-15 * limit)
 
 
 def test_saturation_is_not_per_axis_clipping():

@@ -285,17 +285,16 @@ def command_bound(settings_, w_desired):
     return norm(w_desired) + lambda_max(settings_) * (math.pi + settings_.pi_hysteresis)
 
 
-def saturation_scale_is_normal(settings_, *w_desireds):
+def limit_is_normal(settings_):
     """
-    Return whether limit / |w| stays a normal float for any command these steps may give.
+    Return whether max_angular_velocity is 0 (no limit) or a normal float.
 
-    Below the smallest normal float the scale has lost digits (test_saturation_of_a_command
-    far above the limit pins what happens there).
+    A subnormal limit has fewer than 52 bits: a command at it cannot be exact to 1e-12.
+    Commands of any size above a normal limit are covered: the saturation never forms
+    limit / |w| (test_saturation_of_a_command_far_above_the_limit pins the extreme).
     """
     limit = settings_.max_angular_velocity
-    return limit == 0.0 or all(
-        limit / command_bound(settings_, w) >= SMALLEST_NORMAL for w in w_desireds
-        if all(map(math.isfinite, w)))
+    return limit == 0.0 or limit >= SMALLEST_NORMAL
 
 
 def checked_step(settings_, q_actual, q_desired, w_desired, axis):
@@ -344,7 +343,7 @@ def test_control_step_on_converted_inputs_is_finite_and_bounded_or_refused(
     Two steps run in a row, the second with the axis of the first, as the node does, so the
     hysteresis near pi sees arbitrary previous sides.
     """
-    assume(saturation_scale_is_normal(settings_, first_w_d, w_d))
+    assume(limit_is_normal(settings_))
     first = checked_step(settings_, *first_poses, first_w_d, None)
     checked_step(settings_, *poses, w_d, first.axis if first else None)
     checked_step(settings_, *first_poses, w_d, first.axis if first else None)
