@@ -214,12 +214,27 @@ class _Probe:
         rclpy.shutdown(context=self.context)
 
 
-def _start(executable, config):
+def _start(executable, config, *arguments):
     exe = Path(sys.executable).parent / executable
     assert exe.is_file(), f'{exe} is not installed: run make venv'
     return subprocess.Popen(
-        [str(exe), '--ros-args', '--params-file', str(CONFIG / config)],
+        [str(exe), '--ros-args', '--params-file', str(CONFIG / config), *arguments],
         env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _stop(processes):
+    """SIGINT each process; assert that each exits 0; kill what is left."""
+    try:
+        for process in processes:
+            process.send_signal(signal.SIGINT)
+        for process in processes:
+            output, _ = process.communicate(timeout=15.0)
+            assert process.returncode == 0, output
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+                process.communicate()
 
 
 def test_installed_executables_close_the_loop_and_exit_cleanly():
@@ -234,14 +249,39 @@ def test_installed_executables_close_the_loop_and_exit_cleanly():
         # The shipped gains are K = I: the error decays as exp(-t).
         assert probe.spin_until(
             lambda: probe.errors[-1] < CONVERGED, math.log(alpha0 / CONVERGED) + 10.0, target)
-        for process in processes:
-            process.send_signal(signal.SIGINT)
-        for process in processes:
-            output, _ = process.communicate(timeout=15.0)
-            assert process.returncode == 0, output
+        _stop(processes)
     finally:
-        for process in processes:
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
+        _stop(p for p in processes if p.poll() is None)
+        probe.close()
+
+
+def test_a_target_published_once_is_reached_and_held_by_the_installed_executables():
+    """As ros2 topic pub --once: one desired_pose; the loop converges and stays converged."""
+    k = 3
+    processes = [_start('mock_plant', 'mock_plant.yaml'),
+                 _start('orientation_controller', 'orientation_controller.yaml',
+                        '-p', f'gains:=[{k}, {k}, {k}]')]
+    probe = _Probe()
+    try:
+        assert probe.spin_until(
+            lambda: probe.target_pub.get_subscription_count() >= 1, 30.0), 'no controller'
+        msg = PoseStamped()
+        msg.header.frame_id = 'world'
+        o = msg.pose.orientation
+        o.z, o.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
+        probe.target_pub.publish(msg)
+        # The shipped pose_timeout is 0.5 s: a target that went stale would stop the loop
+        # within a second, long before exp(-3 t) takes 90 degrees below 1e-3 rad.
+        assert probe.spin_until(
+            lambda: bool(probe.errors) and probe.errors[-1] < CONVERGED,
+            math.log(math.pi / 2 / CONVERGED) / k + 10.0), \
+            f'not converged: last error {probe.errors[-1:]}'
+        assert probe.errors[0] == pytest.approx(math.pi / 2, abs=1e-6)
+        converged = len(probe.errors)
+        # Held: the controller keeps commanding, with no further target, and stays there.
+        assert probe.spin_until(lambda: len(probe.errors) >= converged + 200, 30.0)
+        assert max(probe.errors[converged:]) < CONVERGED
+        _stop(processes)
+    finally:
+        _stop(p for p in processes if p.poll() is None)
         probe.close()
