@@ -930,6 +930,7 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
             lambda: proc.poll() is not None and len(probe.commands) > commands, EXIT_WAIT,
             may_exit=True), f'no exit or no command after the signal:\n{log_path.read_text()}'
         assert proc.returncode == 0, log_path.read_text()
+        assert 'commanding Twist on /cmd_vel in the body frame' in log_path.read_text()
         spin_until(lambda: False, 0.1, may_exit=True)
         after = probe.commands[commands:]
         assert [type(c) for c in after] == [Twist]
