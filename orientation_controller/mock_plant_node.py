@@ -1,19 +1,20 @@
 """
 The mock_plant node: a rigid body that integrates the commanded angular velocity.
 
-It subscribes to cmd_vel and publishes actual_pose, closing the loop around the
-orientation_controller for the tests and the demo. See config/mock_plant.yaml.
+It subscribes to cmd_vel and publishes actual_pose (a PoseStamped, Odometry or Imu),
+closing the loop around the orientation_controller for the tests and the demo.
+See config/mock_plant.yaml.
 """
 
 from collections import Counter
 import math
 import sys
 
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
 from orientation_controller import conversions, so3
 from orientation_controller.parameters import (
-    check_value, declare_from_specs, ParameterSpec, values_with_changes)
+    check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -28,9 +29,9 @@ PARAMETERS = (
     ParameterSpec('rate', 200.0, 'Hz at which actual_pose is published', (1.0, 5000.0),
                   read_only=True),
     ParameterSpec(
-        'command_frame', 'world',
-        'frame of the cmd_vel angular velocity: world (R <- exp(S(w dt)) R) or body '
-        '(R <- R exp(S(w dt)))', constraints='world or body'),
+        'command_frame', 'body',
+        'frame of the cmd_vel angular velocity: body (R <- R exp(S(w dt)), the ROS reading '
+        'of a cmd_vel) or world (R <- exp(S(w dt)) R)', constraints='body or world'),
     ParameterSpec(
         'command_timeout', 0.5,
         's; with no command for this long the body stops (w = 0); 0 = never',
@@ -44,7 +45,20 @@ PARAMETERS = (
         'rad, standard deviation of each component of a random rotation vector applied to '
         'the published orientation only, never to the state', (0.0, math.pi)),
     ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
-    ParameterSpec('frame_id', 'world', 'header.frame_id of actual_pose'),
+    ParameterSpec(
+        'actual_pose_type', conversions.POSE_STAMPED,
+        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
+        '(nav_msgs/Odometry, with the body-frame angular velocity) or imu (sensor_msgs/Imu '
+        'in the body frame, REP-145)',
+        constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
+    ParameterSpec(
+        'frame_id', 'world',
+        'header.frame_id of actual_pose, the frame its orientation is expressed in; not used '
+        'by imu, whose header names the body frame'),
+    ParameterSpec(
+        'child_frame_id', 'base_link',
+        "the body's frame: child_frame_id of an odometry actual_pose, header.frame_id of an "
+        'imu one; not used by pose_stamped'),
     ParameterSpec(
         'stamped_command', False,
         'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
@@ -69,7 +83,23 @@ def integrate(q, w, dt, command_frame):
     return so3.unit_quaternion_from_floats(*q)
 
 
-class MockPlant(Node):
+def body_from_world(q, w):
+    """Return R^T w, the world-frame vector w in the body frame of the unit quaternion q."""
+    m = so3.matrix9_from_unit_quaternion(*q)
+    return (m[0] * w[0] + m[3] * w[1] + m[6] * w[2],
+            m[1] * w[0] + m[4] * w[1] + m[7] * w[2],
+            m[2] * w[0] + m[5] * w[1] + m[8] * w[2])
+
+
+def _set_quaternion(msg, q):
+    msg.x, msg.y, msg.z, msg.w = q
+
+
+def _set_vector3(msg, v):
+    msg.x, msg.y, msg.z = v
+
+
+class MockPlant(NamedRefusals, Node):
     """A body whose orientation follows the commanded angular velocity exactly."""
 
     def __init__(self, **kwargs):
@@ -89,11 +119,21 @@ class MockPlant(Node):
 
         msg_type = TwistStamped if values['stamped_command'] else Twist
         self.create_subscription(msg_type, 'cmd_vel', self._on_command, 10)
+        pose_type = values['actual_pose_type']
+        self._pose_msg = conversions.MESSAGE_TYPES[pose_type]()
+        self._fill_pose = {
+            conversions.POSE_STAMPED: self._fill_pose_stamped,
+            conversions.ODOMETRY: self._fill_odometry,
+            conversions.IMU: self._fill_imu,
+        }[pose_type]
+        if pose_type == conversions.IMU:
+            # REP-145: -1 in element 0 of a covariance says the field is not provided; the
+            # orientation and angular velocity are, so theirs stay all zero (known).
+            self._pose_msg.linear_acceleration_covariance[0] = -1.0
         self._pose_pub = self.create_publisher(
-            PoseStamped, 'actual_pose',
+            type(self._pose_msg), 'actual_pose',
             QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                        reliability=ReliabilityPolicy.BEST_EFFORT))
-        self._pose_msg = PoseStamped()
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0 / values['rate'], self._tick)
 
@@ -105,6 +145,21 @@ class MockPlant(Node):
         changed. Call it from the thread that spins the node.
         """
         return self._integrated(now_ns)[0]
+
+    def _applied_angular_velocity(self):
+        """Return the held command limited to the current max_angular_velocity."""
+        w, limit = self._w, self._values['max_angular_velocity']
+        norm = math.hypot(*w)
+        if 0.0 < limit < norm:
+            w = tuple(c * limit / norm for c in w)
+        return w
+
+    def _body_angular_velocity(self):
+        """Return the angular velocity being applied, in the body frame: w or R^T w."""
+        w = self._applied_angular_velocity()
+        if self._values['command_frame'] == 'body':
+            return w
+        return body_from_world(self._q, w)
 
     def _integrated(self, now):
         """
@@ -122,11 +177,8 @@ class MockPlant(Node):
             expiry = self._t_command + int(timeout * 1e9)
             if expiry <= now:
                 end, expired = max(start, expiry), True
-        w, limit = self._w, self._values['max_angular_velocity']
-        norm = math.hypot(*w)
-        if 0.0 < limit < norm:
-            w = tuple(c * limit / norm for c in w)
-        q = integrate(self._q, w, (end - start) * 1e-9, self._values['command_frame'])
+        q = integrate(self._q, self._applied_angular_velocity(), (end - start) * 1e-9,
+                      self._values['command_frame'])
         return q, expired
 
     @staticmethod
@@ -137,6 +189,10 @@ class MockPlant(Node):
         if values['command_frame'] not in ('world', 'body'):
             raise ValueError(
                 f"command_frame must be 'world' or 'body', got {values['command_frame']!r}")
+        if values['actual_pose_type'] not in conversions.ORIENTATION_TYPES:
+            raise ValueError(
+                f"actual_pose_type must be one of {', '.join(conversions.ORIENTATION_TYPES)}, "
+                f"got {values['actual_pose_type']!r}")
 
     def _validate_parameters(self, parameters):
         try:
@@ -188,10 +244,24 @@ class MockPlant(Node):
             q = so3.quaternion_multiply(noise, q)
         msg = self._pose_msg
         msg.header.stamp = now.to_msg()
-        msg.header.frame_id = self._values['frame_id']
-        o = msg.pose.orientation
-        o.x, o.y, o.z, o.w = q
+        self._fill_pose(msg, q)
         self._pose_pub.publish(msg)
+
+    def _fill_pose_stamped(self, msg, q):
+        msg.header.frame_id = self._values['frame_id']
+        _set_quaternion(msg.pose.orientation, q)
+
+    def _fill_odometry(self, msg, q):
+        msg.header.frame_id = self._values['frame_id']
+        msg.child_frame_id = self._values['child_frame_id']
+        _set_quaternion(msg.pose.pose.orientation, q)
+        _set_vector3(msg.twist.twist.angular, self._body_angular_velocity())
+
+    def _fill_imu(self, msg, q):
+        # REP-145: an Imu is expressed in the sensor's own frame, here the body's.
+        msg.header.frame_id = self._values['child_frame_id']
+        _set_quaternion(msg.orientation, q)
+        _set_vector3(msg.angular_velocity, self._body_angular_velocity())
 
 
 def main(args=None):

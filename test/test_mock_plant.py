@@ -15,13 +15,14 @@ from pathlib import Path
 import time
 import uuid
 
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
-from orientation_controller import mock_plant_node
+from orientation_controller import conversions, mock_plant_node
 from orientation_controller.mock_plant_node import integrate, MockPlant
 import pytest
 from rcl_interfaces.msg import ParameterType
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
@@ -31,16 +32,18 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 import yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mock_plant.yaml'
 NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
-READ_ONLY = {'rate', 'seed', 'stamped_command'}
+READ_ONLY = {'rate', 'seed', 'stamped_command', 'actual_pose_type'}
 
 WAIT = 10.0
 EXACT = 1e-9
 HOLD_NS = 400_000_000
+SECOND = 1_000_000_000
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
@@ -48,7 +51,16 @@ QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
 
 def _ns(stamp):
     """Return a builtin_interfaces/Time as integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    return stamp.sec * SECOND + stamp.nanosec
+
+
+def _orientation_msg(msg):
+    """Return the geometry_msgs/Quaternion of a PoseStamped, Odometry or Imu."""
+    if isinstance(msg, Odometry):
+        return msg.pose.pose.orientation
+    if isinstance(msg, Imu):
+        return msg.orientation
+    return msg.pose.orientation
 
 
 def _unit(q):
@@ -112,6 +124,7 @@ class Rig:
         self.plant_executor = SingleThreadedExecutor(context=plant_context)
         self.plant_executor.add_node(self.plant)
         self.stamped = bool((parameters or {}).get('stamped_command', False))
+        pose_type = (parameters or {}).get('actual_pose_type', conversions.POSE_STAMPED)
         self.probe = Node('probe', context=probe_context)
         self.probe_executor = SingleThreadedExecutor(context=probe_context)
         self.probe_executor.add_node(self.probe)
@@ -122,16 +135,20 @@ class Rig:
         self.cmd_pub = self.probe.create_publisher(
             TwistStamped if self.stamped else Twist, self.cmd_topic, 10)
         self.poses = []
+        self.messages = []
         self.pose_sub = self.probe.create_subscription(
-            PoseStamped, self.pose_topic, self._on_pose,
+            conversions.MESSAGE_TYPES[pose_type], self.pose_topic, self._on_pose,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.parameter_client = self.probe.create_client(
             SetParameters, f'{self.fqn}/set_parameters')
+        self.get_parameter_client = self.probe.create_client(
+            GetParameters, f'{self.fqn}/get_parameters')
         self.reset_client = self.probe.create_client(Trigger, f'{self.fqn}/reset')
 
     def _on_pose(self, msg):
-        o = msg.pose.orientation
+        o = _orientation_msg(msg)
         self.poses.append((_ns(msg.header.stamp), (o.x, o.y, o.z, o.w), msg.header.frame_id))
+        self.messages.append(msg)
 
     def destroy(self):
         """Destroy the nodes and shut the executors down."""
@@ -215,6 +232,11 @@ class Rig:
         request = SetParameters.Request(
             parameters=[Parameter(name, value=value).to_parameter_msg()])
         return self.call(self.parameter_client, request, 'set_parameters').results[0]
+
+    def get_parameter(self, name):
+        """Return the rcl_interfaces/ParameterValue of a plant parameter, by its service."""
+        request = GetParameters.Request(names=[name])
+        return self.call(self.get_parameter_client, request, 'get_parameters').values[0]
 
     def reset(self):
         """Call ~/reset and return the response."""
@@ -437,7 +459,8 @@ def test_parameters_have_descriptions_and_ranges(make_rig):
     plant = make_rig().plant
     assert sorted(NAMES) == sorted([
         'initial_orientation', 'rate', 'command_frame', 'command_timeout',
-        'max_angular_velocity', 'orientation_noise', 'seed', 'frame_id', 'stamped_command'])
+        'max_angular_velocity', 'orientation_noise', 'seed', 'actual_pose_type', 'frame_id',
+        'child_frame_id', 'stamped_command'])
     for descriptor in plant.describe_parameters(NAMES):
         name = descriptor.name
         assert descriptor.description.strip(), name
@@ -465,6 +488,7 @@ def test_parameters_have_descriptions_and_ranges(make_rig):
     ('initial_orientation', [0.0, 0.0, 0.0, 0.0]),
     ('initial_orientation', [math.nan, 0.0, 0.0, 1.0]),
     ('initial_orientation', [0.0, 0.0, 1.0]),
+    ('actual_pose_type', 'pose'),
 ])
 def test_bad_startup_value_makes_construction_raise(contexts, name, value):
     """A bad start-up parameter value makes MockPlant() raise instead of starting."""
@@ -494,9 +518,9 @@ def test_invalid_live_changes_are_refused_with_a_reason(make_rig):
 
 
 @pytest.mark.parametrize('name, value', [
-    ('rate', 100.0), ('seed', 3), ('stamped_command', True)])
+    ('rate', 100.0), ('seed', 3), ('stamped_command', True), ('actual_pose_type', 'imu')])
 def test_read_only_parameters_refuse_a_live_change(make_rig, name, value):
-    """rate, seed and stamped_command cannot be changed on a running plant."""
+    """rate, seed, stamped_command and actual_pose_type cannot change on a running plant."""
     rig = make_rig()
     before = rig.plant.get_parameter(name).value
     result = rig.set_parameter(name, value)
@@ -508,7 +532,7 @@ def test_read_only_parameters_refuse_a_live_change(make_rig, name, value):
 def test_live_command_frame_change_applies_to_the_held_command(make_rig):
     """Switching command_frame from world to body makes the held w act on the right."""
     w = (0.0, 0.0, 0.5)
-    rig = make_rig({'initial_orientation': list(QUARTER_TURN_X),
+    rig = make_rig({'initial_orientation': list(QUARTER_TURN_X), 'command_frame': 'world',
                     'command_timeout': 0.0}).connect()
     rig.send(w)
     window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
@@ -604,6 +628,193 @@ def test_same_seed_gives_the_same_noise_sequence(make_rig):
     assert len(common_a) >= 20
     assert common_a == common_b
     assert not set(a) & set(c)
+
+
+def test_command_frame_defaults_to_body(make_rig):
+    """
+    By default a cmd_vel is read in the body frame, as ROS reads one: R <- R exp(S(w dt)).
+
+    From a quarter turn about x the world-frame relation must fail, so the test tells the
+    frames apart.
+    """
+    w = (0.3, -0.2, 0.4)
+    rig = make_rig({'command_timeout': 0.0,
+                    'initial_orientation': list(QUARTER_TURN_X)}).connect()
+    assert rig.plant.get_parameter('command_frame').value == 'body'
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
+    assert _zoh_error(window[0], window[-1], w, 'body') <= EXACT
+    assert _zoh_error(window[0], window[-1], w, 'world') > 1e-3
+
+
+POSE_TYPE_NAMES = {
+    'pose_stamped': 'geometry_msgs/msg/PoseStamped',
+    'odometry': 'nav_msgs/msg/Odometry',
+    'imu': 'sensor_msgs/msg/Imu',
+}
+
+
+@pytest.mark.parametrize('pose_type', conversions.ORIENTATION_TYPES)
+def test_actual_pose_type_selects_the_message_and_its_frames(make_rig, pose_type):
+    """
+    Each actual_pose_type is published best effort, with the frame ids it names.
+
+    PoseStamped and Odometry: header.frame_id = frame_id, and Odometry's child_frame_id the
+    body frame; Imu (REP-145): header.frame_id = the body frame, orientation covariance
+    known (all 0), no linear acceleration (covariance[0] = -1).
+    """
+    rig = make_rig({'actual_pose_type': pose_type, 'frame_id': 'plant_frame',
+                    'child_frame_id': 'plant_body'}).connect()
+    rig.wait_for_poses_after(rig.poses[0][0], 5, 'poses')
+    infos = rig.probe.get_publishers_info_by_topic(rig.pose_topic)
+    assert [info.topic_type for info in infos] == [POSE_TYPE_NAMES[pose_type]]
+    assert infos[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert all(q == IDENTITY for _, q, _ in rig.poses)
+    headers = {frame for _, _, frame in rig.poses}
+    if pose_type == 'imu':
+        assert headers == {'plant_body'}
+        for msg in rig.messages:
+            assert list(msg.orientation_covariance) == [0.0] * 9
+            assert msg.linear_acceleration_covariance[0] == -1.0
+    else:
+        assert headers == {'plant_frame'}
+    if pose_type == 'odometry':
+        assert {msg.child_frame_id for msg in rig.messages} == {'plant_body'}
+
+
+def _angular_velocity(msg):
+    """Return the angular velocity (x, y, z) of an Odometry or Imu message."""
+    v = msg.twist.twist.angular if isinstance(msg, Odometry) else msg.angular_velocity
+    return (v.x, v.y, v.z)
+
+
+@pytest.mark.parametrize('frame', ['body', 'world'])
+@pytest.mark.parametrize('pose_type', conversions.ORIENTATION_TYPES)
+def test_every_pose_type_publishes_the_state_and_the_body_angular_velocity(
+        make_rig, pose_type, frame):
+    """
+    Every actual_pose_type carries the orientation exactly: exp(S(w (t2 - t1))), to 1e-9.
+
+    Odometry and Imu carry the angular velocity being applied in the body frame: w for a
+    body-frame command, R^T w for a world-frame one, and 0 before the first command.
+    """
+    w = (0.3, -0.2, 0.4)
+    rig = make_rig({'actual_pose_type': pose_type, 'command_frame': frame,
+                    'command_timeout': 0.0,
+                    'initial_orientation': list(QUARTER_TURN_X)}).connect()
+    rig.send(w)
+    window = rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
+    for pose1, pose2 in zip(window, window[1:]):
+        assert _zoh_error(pose1, pose2, w, frame) <= EXACT
+    other = 'body' if frame == 'world' else 'world'
+    assert _zoh_error(window[0], window[-1], w, other) > 1e-3
+    if pose_type == 'pose_stamped':
+        return
+    assert _angular_velocity(rig.messages[0]) == (0.0, 0.0, 0.0)
+    held = [msg for msg, pose in zip(rig.messages, rig.poses) if pose[0] >= window[0][0]]
+    for msg, (_, q, _) in zip(held, window):
+        expected = w if frame == 'body' else Rotation.from_quat(q).inv().apply(w)
+        assert np.max(np.abs(np.subtract(_angular_velocity(msg), expected))) <= 1e-12
+
+
+def test_odometry_angular_velocity_is_the_limited_command_until_it_expires(make_rig):
+    """Odometry reports w limited to max_angular_velocity, and 0 once the command expired."""
+    rig = make_rig({'actual_pose_type': 'odometry', 'command_timeout': 0.1,
+                    'max_angular_velocity': 0.25}).connect()
+    rig.send((0.0, 0.0, 0.5))
+    moved = rig.wait_for_motion(IDENTITY)
+    rig.wait_for_poses_after(moved[0] + 100_000_000, 5, 'poses after the expiry')
+    pairs = list(zip(rig.poses, rig.messages))
+    assert _angular_velocity(pairs[rig.poses.index(moved)][1]) == (0.0, 0.0, 0.25)
+    expired = [msg for pose, msg in pairs if pose[0] > moved[0] + 100_000_000]
+    assert {_angular_velocity(msg) for msg in expired} == {(0.0, 0.0, 0.0)}
+
+
+def test_unknown_actual_pose_type_is_refused_at_startup_with_a_reason(contexts):
+    """An actual_pose_type outside conversions.ORIENTATION_TYPES says which ones there are."""
+    with pytest.raises(ValueError, match='actual_pose_type must be one of '
+                                         'pose_stamped, odometry, imu'):
+        MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12],
+                  parameter_overrides=[Parameter('actual_pose_type', value='twist')])
+
+
+INTEGERS_FOR_DOUBLES = {
+    'command_timeout': 2, 'max_angular_velocity': 3, 'initial_orientation': [0, 0, 0, 1]}
+DOUBLE_TYPES = {
+    'command_timeout': Parameter.Type.DOUBLE,
+    'max_angular_velocity': Parameter.Type.DOUBLE,
+    'initial_orientation': Parameter.Type.DOUBLE_ARRAY,
+}
+
+
+def test_integers_for_doubles_are_accepted_by_service_and_read_back_as_doubles(make_rig):
+    """set_parameters takes 2, 3 and [0, 0, 0, 1]; get_parameters returns them as doubles."""
+    rig = make_rig()
+    for name, value in INTEGERS_FOR_DOUBLES.items():
+        result = rig.set_parameter(name, value)
+        assert result.successful, (name, result.reason)
+        reply = rig.get_parameter(name)
+        assert reply.type == DOUBLE_TYPES[name].value, name
+        if reply.type == ParameterType.PARAMETER_DOUBLE:
+            assert reply.double_value == value, name
+        else:
+            assert list(reply.double_array_value) == value, name
+        assert rig.plant.get_parameter(name).type_ == DOUBLE_TYPES[name], name
+
+
+@pytest.mark.parametrize('route', ['parameter_overrides', 'params_file', 'command_line'])
+def test_integers_for_doubles_are_accepted_at_startup_as_doubles(contexts, tmp_path, route):
+    """Integers by parameter_overrides, a --params-file or -p start the plant as doubles."""
+    kwargs = {}
+    if route == 'parameter_overrides':
+        kwargs['parameter_overrides'] = [
+            Parameter(name, value=value) for name, value in INTEGERS_FOR_DOUBLES.items()]
+    elif route == 'params_file':
+        path = tmp_path / 'integers.yaml'
+        path.write_text(yaml.safe_dump({'/**': {'ros__parameters': INTEGERS_FOR_DOUBLES}}))
+        assert ': 2\n' in path.read_text()
+        kwargs['cli_args'] = ['--ros-args', '--params-file', str(path)]
+    else:
+        kwargs['cli_args'] = ['--ros-args'] + [
+            arg for name, value in INTEGERS_FOR_DOUBLES.items()
+            for arg in ('-p', f'{name}:={value}')]
+    plant = MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12], **kwargs)
+    try:
+        for name, value in INTEGERS_FOR_DOUBLES.items():
+            parameter = plant.get_parameter(name)
+            assert parameter.type_ == DOUBLE_TYPES[name], name
+            read = list(parameter.value) if isinstance(value, list) else parameter.value
+            assert read == value, name
+    finally:
+        plant.destroy_node()
+
+
+BOOLS_AND_STRINGS_FOR_DOUBLES = [
+    ('command_timeout', True),
+    ('max_angular_velocity', 'fast'),
+    ('orientation_noise', False),
+    ('initial_orientation', [True, False, False, True]),
+    ('initial_orientation', ['0', '0', '0', '1']),
+]
+
+
+@pytest.mark.parametrize('name, value', BOOLS_AND_STRINGS_FOR_DOUBLES)
+def test_bool_or_string_for_a_double_is_refused_naming_the_parameter(make_rig, name, value):
+    """By the set_parameters service a bool or string for a double is refused, by name."""
+    rig = make_rig()
+    before = _parameter_values(rig.plant)
+    result = rig.set_parameter(name, value)
+    assert not result.successful
+    assert name in result.reason
+    assert _parameter_values(rig.plant) == before
+
+
+@pytest.mark.parametrize('name, value', BOOLS_AND_STRINGS_FOR_DOUBLES)
+def test_bool_or_string_for_a_double_is_refused_at_startup_naming_it(contexts, name, value):
+    """At start-up a bool or string for a double makes MockPlant() raise, naming it."""
+    with pytest.raises(ParameterException, match=f"parameter '{name}'"):
+        MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12],
+                  parameter_overrides=[Parameter(name, value=value)])
 
 
 def _config():
