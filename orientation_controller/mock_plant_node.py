@@ -2,7 +2,9 @@
 The mock_plant node: a rigid body that integrates the commanded angular velocity.
 
 It subscribes to cmd_vel and publishes actual_pose (a PoseStamped, Odometry or Imu),
-closing the loop around the orientation_controller for the tests and the demo.
+closing the loop around the orientation_controller for the tests and the demo. Time is the
+node clock, so with use_sim_time it follows /clock; when that clock steps back (a simulator
+reset, a looping bag) the body keeps its orientation and integrates on from the new time.
 See config/mock_plant.yaml.
 """
 
@@ -17,6 +19,8 @@ from orientation_controller.parameters import (
     check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import ClockChange, JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -66,6 +70,13 @@ PARAMETERS = (
 )
 
 _ZERO = (0.0, 0.0, 0.0)
+
+# rcl calls a clock's jump callbacks on every backward step of ROS time (1 ns and more) and
+# when ROS time is switched on or off; a forward step is simulated time passing, integrated
+# as such by the next event.
+_JUMPS = JumpThreshold(
+    min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=True)
+_CLOCK_CHANGES = (ClockChange.ROS_TIME_ACTIVATED, ClockChange.ROS_TIME_DEACTIVATED)
 
 
 def integrate(q, w, dt, command_frame):
@@ -136,6 +147,13 @@ class MockPlant(NamedRefusals, Node):
                        reliability=ReliabilityPolicy.BEST_EFFORT))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0 / values['rate'], self._tick)
+        self._jump_handle = self.get_clock().create_jump_callback(
+            _JUMPS, pre_callback=self._before_jump, post_callback=self._after_jump)
+
+    def destroy_node(self):
+        """Remove the clock-jump callbacks, then destroy the node."""
+        self._jump_handle.unregister()
+        super().destroy_node()
 
     def orientation_at(self, now_ns):
         """
@@ -205,13 +223,42 @@ class MockPlant(NamedRefusals, Node):
         return SetParametersResult(successful=True)
 
     def _advance(self, now):
-        """Move the state to now; a clock that steps back is held, not integrated twice."""
-        if now <= self._t_state:
+        """
+        Move the state to now.
+
+        A clock that stepped back (a simulator reset, ros2 bag play --loop) re-anchors the
+        integration at now: the state stays what it was at the jump, and a command received
+        after now counts as received at now, so its timeout runs from the jump.
+        """
+        if now < self._t_state:
+            self._reanchor(now)
             return
         self._q, expired = self._integrated(now)
         self._t_state = now
         if expired:
             self._w = _ZERO
+
+    def _reanchor(self, now):
+        self._t_state = now
+        if self._t_command is not None:
+            self._t_command = min(self._t_command, now)
+
+    def _before_jump(self):
+        """Bring the state up to the last time of the clock before it jumps."""
+        self._advance(self.get_clock().now().nanoseconds)
+
+    def _after_jump(self, jump):
+        """
+        Re-anchor at the new time as soon as the clock has jumped, not at the next tick.
+
+        Switching ROS time on or off changes the time base, so its step is no time the body
+        lived through, in either direction.
+        """
+        now = self.get_clock().now().nanoseconds
+        if jump.clock_change in _CLOCK_CHANGES:
+            self._reanchor(now)
+        else:
+            self._advance(now)
 
     def _on_command(self, msg):
         now = self.get_clock().now().nanoseconds

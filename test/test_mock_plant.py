@@ -6,7 +6,9 @@ executor; the test thread spins both in bounded loops. Every plant gets a namesp
 own, so concurrent runs that share a ROS domain cannot feed it commands. Deadlines only
 bound the waiting: no assertion depends on how fast anything runs. Orientations are
 compared through their published header stamps, which are the node-clock times the state
-was integrated to, so the zero-order hold can be checked to rounding.
+was integrated to, so the zero-order hold can be checked to rounding. The simulated-time
+tests drive the plant's clock with /clock messages of their own and wait for the pose
+stamped with each time they set, so what they check does not depend on wall time.
 scipy.spatial.transform.Rotation is the oracle.
 """
 
@@ -31,6 +33,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
@@ -44,6 +47,7 @@ WAIT = 10.0
 EXACT = 1e-9
 HOLD_NS = 400_000_000
 SECOND = 1_000_000_000
+PERIOD_NS = 5_000_000  # of the default rate, 200 Hz
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
@@ -139,6 +143,9 @@ class Rig:
         self.pose_sub = self.probe.create_subscription(
             conversions.MESSAGE_TYPES[pose_type], self.pose_topic, self._on_pose,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        # rclpy's TimeSource subscribes to /clock best effort with depth 1.
+        self.clock_pub = self.probe.create_publisher(
+            Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.parameter_client = self.probe.create_client(
             SetParameters, f'{self.fqn}/set_parameters')
         self.get_parameter_client = self.probe.create_client(
@@ -237,6 +244,57 @@ class Rig:
         """Return the rcl_interfaces/ParameterValue of a plant parameter, by its service."""
         request = GetParameters.Request(names=[name])
         return self.call(self.get_parameter_client, request, 'get_parameters').values[0]
+
+    def set_clock(self, t_ns):
+        """Publish t_ns on /clock until the plant's clock reads it (use_sim_time)."""
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(t_ns, SECOND)
+
+        def reached():
+            if self.plant_now() == t_ns:
+                return True
+            self.clock_pub.publish(msg)
+            return False
+
+        self.spin_until(reached, f'the plant clock to read {t_ns} ns')
+
+    def pose_at(self, t_ns):
+        """Set the clock to t_ns and return the pose stamped t_ns (the tick it causes)."""
+        self.set_clock(t_ns)
+        self.spin_until(lambda: self.poses and self.poses[-1][0] == t_ns,
+                        f'the pose stamped {t_ns} ns')
+        return self.poses[-1]
+
+    def start_clock(self, t_ns):
+        """
+        Connect on simulated time and return the pose stamped t_ns.
+
+        The clock steps one period at a time from 0 until a pose arrives, which shows that
+        the plant's writer has matched the probe's reader, then jumps to t_ns.
+        """
+        self.spin_until(
+            lambda: (self.cmd_pub.get_subscription_count() >= 1
+                     and self.plant.count_publishers(self.cmd_topic) >= 1
+                     and self.clock_pub.get_subscription_count() >= 1
+                     and self.pose_sub.get_publisher_count() >= 1),
+            'cmd_vel, /clock and actual_pose to connect')
+        deadline = time.monotonic() + WAIT
+        step = 0
+        while not self.poses:
+            if time.monotonic() > deadline:
+                pytest.fail(f'no pose within {WAIT} s of simulated-time steps')
+            step += 1
+            self.set_clock(step * PERIOD_NS)
+            end = time.monotonic() + 0.02
+            self.spin_until(lambda: self.poses or time.monotonic() > end, 'a pose')
+        return self.pose_at(t_ns)
+
+    def send_and_wait_until_held(self, angular):
+        """Send a command and wait until the plant holds it (its state would move)."""
+        q = self.plant.orientation_at(self.plant_now())
+        self.send(angular)
+        self.spin_until(lambda: self.plant.orientation_at(self.plant_now() + SECOND) != q,
+                        'the plant to hold the command')
 
     def reset(self):
         """Call ~/reset and return the response."""
@@ -815,6 +873,129 @@ def test_bool_or_string_for_a_double_is_refused_at_startup_naming_it(contexts, n
     with pytest.raises(ParameterException, match=f"parameter '{name}'"):
         MockPlant(context=contexts[0], namespace='/t' + uuid.uuid4().hex[:12],
                   parameter_overrides=[Parameter(name, value=value)])
+
+
+def _rotation_vector(pose):
+    """Return the rotation vector of a (stamp_ns, q, frame_id) pose."""
+    return Rotation.from_quat(pose[1]).as_rotvec()
+
+
+def _sim_rig(make_rig, **parameters):
+    """Return a rig whose plant runs on /clock (use_sim_time), not yet connected."""
+    return make_rig({'use_sim_time': True, **parameters})
+
+
+def test_paused_simulated_time_publishes_nothing_and_holds_the_state(make_rig):
+    """
+    While /clock stands still the plant publishes no pose and its state does not move.
+
+    There is no event to wait for in a pause: for 0.2 s of wall time, 40 periods of a
+    wall-clock timer, /clock is published at the paused time. The next step of simulated
+    time then integrates exactly its own w dt, not the wall time of the pause.
+    """
+    w = (0.0, 0.0, 1.0)
+    rig = _sim_rig(make_rig, command_timeout=0.0)
+    rig.start_clock(SECOND)
+    rig.send_and_wait_until_held(w)
+    paused = rig.pose_at(SECOND + 100_000_000)
+    count = len(rig.poses)
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(paused[0], SECOND)
+    end = time.monotonic() + 0.2
+
+    def paused_for_a_while():
+        rig.clock_pub.publish(msg)
+        return time.monotonic() > end
+
+    rig.spin_until(paused_for_a_while, 'the end of the pause')
+    assert len(rig.poses) == count
+    assert rig.plant_now() == paused[0]
+    assert rig.plant.orientation_at(rig.plant_now()) == paused[1]
+    later = rig.pose_at(paused[0] + 100_000_000)
+    assert np.linalg.norm(_rotation_vector(later) - (0.0, 0.0, 0.2)) <= EXACT
+
+
+def test_simulated_time_integrates_w_dt_independent_of_wall_time(make_rig):
+    """
+    Each step of /clock, 5 ms to 2 s long, rotates the body by exactly w dt, to 1e-9 rad.
+
+    Simulated time runs far faster than wall time here; a plant that integrated wall time
+    would be off by orders of magnitude.
+    """
+    w = (0.3, -0.2, 0.4)
+    rig = _sim_rig(make_rig, command_timeout=0.0, initial_orientation=list(QUARTER_TURN_X))
+    start = rig.start_clock(SECOND)
+    rig.send_and_wait_until_held(w)
+    previous = start
+    for dt_ns in (PERIOD_NS, 13_000_000, 250_000_000, 2 * SECOND):
+        pose = rig.pose_at(previous[0] + dt_ns)
+        assert _zoh_error(previous, pose, w, 'body') <= EXACT
+        previous = pose
+    assert _zoh_error(start, previous, w, 'body') <= EXACT
+    assert _angle(previous[1]) > 1.0
+
+
+@pytest.mark.parametrize('jump_from_s', [1, 100])
+def test_backward_clock_jump_keeps_integrating_from_the_jump(make_rig, jump_from_s):
+    """
+    After /clock steps back to 0 (a simulator reset), 1 rad/s over 0.9 s turns 0.9 rad.
+
+    The body keeps the orientation it had at the jump and integrates on from the new time,
+    instead of holding still until the clock is back where it was (0.9 s or 100 s). The
+    clock then advances one period at a time, and every period brings its pose: the timer
+    keeps the rate after the jump.
+    """
+    w = (0.0, 0.0, 1.0)
+    rig = _sim_rig(make_rig, command_timeout=0.0)
+    jump_from = jump_from_s * SECOND
+    rig.start_clock(jump_from - SECOND // 2)
+    rig.send_and_wait_until_held(w)
+    before = rig.pose_at(jump_from)
+    assert np.linalg.norm(_rotation_vector(before) - (0.0, 0.0, 0.5)) <= EXACT
+    rig.set_clock(0)
+    for step in range(1, 181):
+        pose = rig.pose_at(step * PERIOD_NS)
+        expected = (0.0, 0.0, 0.5 + step * PERIOD_NS * 1e-9)
+        assert np.linalg.norm(_rotation_vector(pose) - expected) <= EXACT, step
+    assert _angle(pose[1]) - _angle(before[1]) == pytest.approx(0.9, abs=EXACT)
+
+
+def test_command_timeout_after_a_backward_jump_counts_from_the_jump(make_rig):
+    """
+    A command received before /clock stepped back expires command_timeout after the jump.
+
+    Received at 1 s, held to 1.2 s (0.2 rad), clock back to 0: the body turns 0.5 rad more,
+    to 0.5 s simulated time, and then stops; not 1.5 s, the expiry of the old time line.
+    """
+    rig = _sim_rig(make_rig, command_timeout=0.5)
+    rig.start_clock(SECOND)
+    rig.send_and_wait_until_held((0.0, 0.0, 1.0))
+    before = rig.pose_at(SECOND + 200_000_000)
+    assert np.linalg.norm(_rotation_vector(before) - (0.0, 0.0, 0.2)) <= EXACT
+    rig.set_clock(0)
+    for t_ns, angle in [(100_000_000, 0.3), (250_000_000, 0.45), (500_000_000, 0.7),
+                        (600_000_000, 0.7), (SECOND, 0.7), (2 * SECOND, 0.7)]:
+        pose = rig.pose_at(t_ns)
+        assert np.linalg.norm(_rotation_vector(pose) - (0.0, 0.0, angle)) <= EXACT, t_ns
+
+
+def test_switching_use_sim_time_off_does_not_integrate_the_change_of_time_base(make_rig):
+    """
+    From simulated time near 1 s to system time, about 1.7e9 s, is no time the body lived.
+
+    The held command turns the body on from where it was, by the wall time since the switch.
+    """
+    w = (0.0, 0.0, 1.0)
+    rig = _sim_rig(make_rig, command_timeout=0.0)
+    rig.start_clock(SECOND)
+    rig.send_and_wait_until_held(w)
+    before = rig.pose_at(SECOND + 200_000_000)
+    switched = time.time_ns()
+    assert rig.set_parameter('use_sim_time', False).successful
+    after = rig.wait_for_poses_after(switched, 1, 'a pose on system time')[0]
+    turned = _rotation_vector(after) - _rotation_vector(before)
+    assert np.linalg.norm(turned[:2]) <= EXACT
+    assert 0.0 <= turned[2] <= (after[0] - switched) * 1e-9 + EXACT
 
 
 def _config():
