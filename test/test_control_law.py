@@ -807,35 +807,302 @@ def test_hysteresis_forgets_the_side_once_the_error_leaves_the_band():
     assert step.error_angle == pytest.approx(math.pi - 0.02, abs=1e-9)
 
 
-# --- Stability hint -------------------------------------------------------------------------
+# --- The sampled loop and the stability hint -----------------------------------------------
 
-def test_stability_hint_thresholds():
-    """The hint is None below lambda_max / rate = 0.25, oscillatory from it, unstable from 1."""
+# (k T, tau / T) across the map: one period of delay, none, the corner tau = T / 4 of Jury's
+# conditions, and between; complex, double, real positive and negative roots.
+LOOP_CASES = [(kt, r) for r in (0.0, 0.1, 0.25, 0.5, 1.0)
+              for kt in (0.1, 0.25, 0.5, 0.9, 1.0, 1.5, 1.9, 2.5)]
+
+
+def _recursion(k, period, pose_age, previous, current, steps):
+    """Return y[0..steps] of y[n+1] = y[n] - k tau y[n-1] - k (T - tau) y[n]."""
+    y = [previous, current]
+    for _ in range(steps):
+        y.append(y[-1] - k * pose_age * y[-2] - k * (period - pose_age) * y[-1])
+    return np.array(y[1:])
+
+
+@pytest.mark.parametrize('kt, ratio', LOOP_CASES)
+def test_sampled_loop_roots_solve_the_recursion(kt, ratio):
+    """y[n] = A z1^n + B z2^n with the roots reproduces the simulated recursion to 1e-9."""
+    period = 0.01
+    k, pose_age = kt / period, ratio * period
+    z1, z2 = control_law.sampled_loop_roots(k, period, pose_age)
+    assert abs(z1) >= abs(z2)
+    b, c = 1.0 - k * (period - pose_age), k * pose_age
+    for z in (z1, z2):
+        assert abs(z * z - b * z + c) <= 1e-12
+    # y[-1] = 1, y[0] = 1: a pose that did not change before the first step.
+    y = _recursion(k, period, pose_age, 1.0, 1.0, 40)
+    n = np.arange(41)
+    if abs(z1 - z2) > 1e-6:
+        # A + B = y[0], A / z1 + B / z2 = y[-1], written without dividing by a zero root.
+        a = (1.0 - z2) * z1 / (z1 - z2)
+        closed = a * z1 ** n + (1.0 - a) * z2 ** n
+    else:
+        # A double root z: y[n] = (A + B n) z^n.
+        z = 0.5 * (z1 + z2)
+        closed = (1.0 + n * (1.0 - z)) * z ** n
+    scale = max(1.0, float(np.abs(y).max()))
+    _assert_close(np.real(closed) / scale, y / scale, 1e-9)
+    assert np.abs(np.imag(closed)).max() <= 1e-9 * scale
+
+
+@pytest.mark.parametrize('kt, expected', [
+    (0.1, 'monotone'), (0.2, 'monotone'),
+    # A double root at z = 1/2: critically damped, no overshoot.
+    (0.25, 'monotone'),
+    (0.25 * (1.0 + 1e-4), 'oscillatory'), (0.5, 'oscillatory'), (0.9, 'oscillatory'),
+    (1.0, 'marginal'), (1.0 + 1e-4, 'unstable'), (1.2, 'unstable')])
+def test_loop_behaviour_with_one_period_of_delay(kt, expected):
+    """With tau = T: monotone to k T = 1/4, oscillatory to 1, marginal at 1, unstable beyond."""
+    assert control_law.loop_behaviour(kt / 0.01, 0.01, 0.01) == expected
+
+
+@pytest.mark.parametrize('kt, expected', [
+    (0.5, 'monotone'), (1.0 - 1e-4, 'monotone'),
+    # The root 1 - k T is 0: dead-beat.
+    (1.0, 'monotone'),
+    (1.0 + 1e-4, 'oscillatory'), (1.5, 'oscillatory'), (2.0 - 1e-4, 'oscillatory'),
+    (2.0, 'marginal'), (2.0 + 1e-4, 'unstable'), (3.0, 'unstable')])
+def test_loop_behaviour_without_delay(kt, expected):
+    """With tau = 0: monotone to k T = 1, alternating to 2, marginal at 2, unstable beyond."""
+    assert control_law.loop_behaviour(kt / 0.01, 0.01, 0.0) == expected
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.01, 0.1, 0.2, 0.25, 0.3, 0.5, 0.9, 1.0])
+@pytest.mark.parametrize('period', [1e-3, 0.02, 5.0])
+def test_gain_limits_are_the_boundaries_of_the_roots(period, ratio):
+    """The closed-form gain limits are where the roots leave [0, 1) and the unit disc."""
+    pose_age = ratio * period
+    monotone = control_law.largest_monotone_gain(period, pose_age)
+    stable = control_law.largest_stable_gain(period, pose_age)
+    assert monotone < stable
+
+    def behaviour(k):
+        return control_law.loop_behaviour(k, period, pose_age)
+
+    assert behaviour(monotone * (1.0 - 1e-4)) == 'monotone'
+    assert behaviour(monotone) == 'monotone'
+    assert behaviour(monotone * (1.0 + 1e-4)) == 'oscillatory'
+    assert behaviour(stable * (1.0 - 1e-4)) == 'oscillatory'
+    assert behaviour(stable) == 'marginal'
+    assert behaviour(stable * (1.0 + 1e-4)) == 'unstable'
+    # At the stable limit the largest root is on the unit circle; at the monotone one the
+    # roots are a double root (or, with tau = 0, the dead-beat root 0).
+    z1, z2 = control_law.sampled_loop_roots(stable, period, pose_age)
+    assert abs(z1) == pytest.approx(1.0, abs=1e-7)
+    z1, z2 = control_law.sampled_loop_roots(monotone, period, pose_age)
+    assert abs(z1 - z2) <= 1e-7 or (ratio == 0.0 and abs(z1) <= 1e-12)
+
+
+def test_gain_limits_closed_forms_at_the_ends():
+    """1 / (4 T) and 1 / T with tau = T; 1 / T and 2 / T with tau = 0; 4 / T at tau = T / 4."""
+    period = 0.02
+    assert control_law.largest_monotone_gain(period, period) == pytest.approx(12.5, rel=1e-15)
+    assert control_law.largest_stable_gain(period, period) == pytest.approx(50.0, rel=1e-15)
+    assert control_law.largest_monotone_gain(period, 0.0) == pytest.approx(50.0, rel=1e-15)
+    assert control_law.largest_stable_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
+    assert control_law.largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
+
+
+def test_jury_conditions_match_the_roots():
+    """On random (k, T, tau): all |z| < 1 iff k tau < 1 and k T < 2 + 2 k tau."""
+    rng = np.random.default_rng(12)
+    for _ in range(2000):
+        period = 10.0 ** rng.uniform(-4.0, 0.0)
+        pose_age = rng.uniform(0.0, 1.0) * period
+        k = rng.uniform(0.0, 6.0) / period
+        jury = (k * pose_age < 1.0, k * period < 2.0 + 2.0 * k * pose_age)
+        margin = min(abs(k * pose_age - 1.0), abs(k * period - 2.0 - 2.0 * k * pose_age))
+        if margin < 1e-3:
+            continue
+        largest = abs(control_law.sampled_loop_roots(k, period, pose_age)[0])
+        assert (largest < 1.0) == all(jury), (k, period, pose_age, largest)
+        assert (largest < 1.0) == (k < control_law.largest_stable_gain(period, pose_age))
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.05, 0.25, 0.3, 1.0])
+def test_loop_behaviour_worsens_monotonically_with_the_gain(ratio):
+    """Along k the verdict only worsens: the oscillatory region is an interval from k_osc."""
+    period = 0.01
+    ks = np.linspace(1e-3, 600.0, 20001)
+    order = [control_law.BEHAVIOURS.index(
+        control_law.loop_behaviour(k, period, ratio * period)) for k in ks]
+    assert min(np.diff(order)) >= 0
+    assert order[0] == 0 and order[-1] == 3
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.1, 0.5, 1.0])
+def test_monotone_loop_decays_from_rest_without_overshoot(ratio):
+    """At the monotone limit the error from rest never changes sign; just above it does."""
+    period = 0.01
+    pose_age = ratio * period
+    k = control_law.largest_monotone_gain(period, pose_age)
+    for previous in (0.0, 1.0):
+        y = _recursion(k, period, pose_age, previous, 1.0, 200)
+        assert y.min() >= 0.0 and np.diff(y).max() <= 0.0
+    y = _recursion(1.05 * k, period, pose_age, 1.0, 1.0, 200)
+    assert y.min() < 0.0
+
+
+@pytest.mark.parametrize('args', [
+    (-1.0, 0.01, 0.0), (math.nan, 0.01, 0.0), (math.inf, 0.01, 0.0), (1.0, 0.0, 0.0),
+    (1.0, -0.01, 0.0), (1.0, math.inf, 0.0), (1.0, 0.01, -1e-9), (1.0, 0.01, 0.02),
+    (1.0, 0.01, math.nan)])
+def test_loop_functions_reject_invalid_arguments(args):
+    """A negative or non-finite gain, a period <= 0 and a pose age outside [0, T] raise."""
+    for function in (control_law.sampled_loop_roots, control_law.loop_behaviour):
+        with pytest.raises(ValueError, match='must be'):
+            function(*args)
+    if args[0] == 1.0:
+        for function in (control_law.largest_monotone_gain, control_law.largest_stable_gain):
+            with pytest.raises(ValueError, match='must be'):
+                function(*args[1:])
+
+
+def test_loop_behaviour_of_an_overflowing_gain_is_unstable():
+    """A k T beyond the float range is unstable; the roots refuse it."""
+    assert control_law.loop_behaviour(1e308, 10.0, 5.0) == 'unstable'
+    assert control_law.loop_behaviour(1e300, 1.0, 0.5) == 'unstable'
+    with pytest.raises(ValueError, match='overflows'):
+        control_law.sampled_loop_roots(1e308, 10.0, 5.0)
+
+
+def _simulated_errors(k, control_rate, pose_interval, phase, duration, start=1e-3):
+    """
+    Return the error angle about z at every control step, until it exceeds 1 rad.
+
+    The node's timing: poses of the plant every pose_interval, control steps every
+    1 / control_rate from phase on (at every pose when control_rate is 0), each using the
+    latest pose and holding its command to the next step. The rotation is about z only,
+    so the plant angle integrates the held command exactly.
+    """
+    config = control_law.ControlSettings(gains=(k, k, k))
+    poses = [(m * pose_interval, 0) for m in range(int(duration / pose_interval) + 1)]
+    if control_rate > 0.0:
+        steps = [(phase + j / control_rate, 1) for j in range(int(duration * control_rate))]
+    else:
+        steps = [(t, 1) for t, _ in poses]
+    angle, w, t, measured, errors = start, 0.0, 0.0, None, []
+    for time, kind in sorted(poses + steps):
+        angle -= w * (time - t)
+        t = time
+        if kind == 0:
+            measured = angle
+        elif measured is not None:
+            # R_d = I and R = Rz(-measured): eps = (0, 0, measured).
+            q = (0.0, 0.0, -math.sin(0.5 * measured), math.cos(0.5 * measured))
+            w = control_law.control_step(config, q, IDENTITY_QUATERNION).angular_velocity[2]
+            errors.append(angle)
+            if abs(angle) > 1.0:
+                break
+    return np.array(errors)
+
+
+def test_stability_hint_review_case_slow_pose_is_unstable_and_blames_the_pose_rate():
+    """Control 1 kHz, pose 50 Hz, k = 120: k T_eff = 2.4 > 2 + 2 k tau; the loop diverges."""
+    config = control_law.ControlSettings(gains=(120.0, 120.0, 120.0))
+    hint = control_law.stability_hint(config, 1000.0, 1.0 / 50.0)
+    assert 'unstable' in hint
+    assert 'T_eff = 20 ms (the pose interval)' in hint and 'tau 0 to 1 ms' in hint
+    assert 'stable below 100' in hint
+    assert 'the pose rate limits it' in hint and 'raise control_rate' not in hint
+    for phase in (1e-4, 5e-4, 9e-4):
+        errors = _simulated_errors(120.0, 1000.0, 1.0 / 50.0, phase, duration=5.0)
+        assert abs(errors[-1]) > 1.0, phase
+    # The pose rate limits it: no control rate makes the hint go away.
+    for rate in (50.0, 200.0, 1e3, 1e4, 1e6):
+        assert 'raise control_rate' not in control_law.stability_hint(config, rate, 0.02)
+
+
+def test_stability_hint_review_case_fast_pose_is_oscillatory():
+    """Control 100 Hz, pose 200 Hz, k = 190: k tau < 1, k T < 2: it converges with overshoot."""
+    config = control_law.ControlSettings(gains=(190.0, 190.0, 190.0))
+    hint = control_law.stability_hint(config, 100.0, 1.0 / 200.0)
+    assert 'oscillatory' in hint and 'unstable' not in hint
+    assert 'T_eff = 10 ms (the control period)' in hint and 'tau 0 to 5 ms' in hint
+    assert 'stable below 200' in hint
+    for phase in (5e-4, 2.5e-3, 4.5e-3):
+        errors = _simulated_errors(190.0, 100.0, 1.0 / 200.0, phase, duration=5.0)
+        assert errors.min() < 0.0, phase
+        assert np.abs(errors[-50:]).max() < 1e-3 * errors[0], phase
+
+
+def test_stability_hint_review_case_event_driven_is_unstable():
+    """Event-driven at 200 Hz, k = 450: tau = 0 and k T = 2.25 > 2; the loop diverges."""
+    config = control_law.ControlSettings(gains=(450.0, 450.0, 450.0))
+    hint = control_law.stability_hint(config, 0.0, 1.0 / 200.0)
+    assert 'unstable' in hint and 'event-driven' in hint and 'tau = 0' in hint
+    assert 'raise control_rate' not in hint
+    errors = _simulated_errors(450.0, 0.0, 1.0 / 200.0, 0.0, duration=5.0)
+    assert abs(errors[-1]) > 1.0
+    monotone = control_law.ControlSettings(gains=(200.0, 200.0, 200.0))
+    assert control_law.stability_hint(monotone, 0.0, 1.0 / 200.0) is None
+
+
+def test_stability_hint_takes_the_worse_end_of_the_pose_age():
+    """Control 250 Hz, pose 50 Hz, k = 150: stable for tau = 4 ms, unstable near tau = 0."""
+    period, control_period = 0.02, 0.004
+    assert control_law.loop_behaviour(150.0, period, control_period) == 'oscillatory'
+    assert control_law.loop_behaviour(150.0, period, 0.0) == 'unstable'
+    config = control_law.ControlSettings(gains=(150.0, 150.0, 150.0))
+    assert 'unstable' in control_law.stability_hint(config, 250.0, period)
+    assert abs(_simulated_errors(150.0, 250.0, period, 2e-4, duration=5.0)[-1]) > 1.0
+    errors = _simulated_errors(150.0, 250.0, period, 3.8e-3, duration=5.0)
+    assert np.abs(errors[-10:]).max() < 1e-3 * errors[0]
+
+
+def test_stability_hint_without_pose_interval_assumes_one_period_of_delay():
+    """With two arguments: None to lambda_max T = 1/4, oscillatory to 1, marginal, unstable."""
     config = control_law.ControlSettings(gains=COUPLED_GAINS)
     lambda_max = config.lambda_max
     assert control_law.stability_hint(config, 20.0) is None
-    assert control_law.stability_hint(config, 4.0 * lambda_max * (1.0 + 1e-9)) is None
-    for rate in (4.0 * lambda_max, 10.0, 2.0 * lambda_max, lambda_max * (1.0 + 1e-9)):
+    assert control_law.stability_hint(config, 4.0 * lambda_max) is None
+    for rate in (4.0 * lambda_max * (1.0 - 1e-4), 10.0, 2.0 * lambda_max,
+                 lambda_max * (1.0 + 1e-4)):
         hint = control_law.stability_hint(config, rate)
-        assert hint is not None and 'oscillatory' in hint and 'unstable' not in hint, rate
-    for rate in (lambda_max, 2.5, 0.1):
-        hint = control_law.stability_hint(config, rate)
-        assert hint is not None and 'unstable' in hint, rate
+        assert 'oscillatory' in hint and 'unstable' not in hint, rate
+        assert f'raise control_rate to {4.0 * lambda_max:.3g} Hz' in hint
+        assert 'tau = T_eff (pose interval not measured)' in hint
+    assert 'marginal' in control_law.stability_hint(config, lambda_max)
+    for rate in (lambda_max * (1.0 - 1e-4), 2.5, 0.1):
+        assert 'unstable' in control_law.stability_hint(config, rate), rate
 
 
 def test_stability_hint_uses_largest_eigenvalue():
     """At rate 10 the coupled K (lambda_max 3, largest diagonal 2) is flagged."""
-    assert 2.0 / 10.0 < control_law.STABILITY_HINT_RATIO <= COUPLED_LAMBDA_MAX / 10.0
     config = control_law.ControlSettings(gains=COUPLED_GAINS)
     assert 'oscillatory' in control_law.stability_hint(config, 10.0)
+    assert 'lambda_max(K) = 3 1/s' in control_law.stability_hint(config, 10.0)
     diagonal = control_law.ControlSettings(gains=(2.0, 2.0, 1.0))
     assert control_law.stability_hint(diagonal, 10.0) is None
 
 
-def test_stability_hint_none_for_zero_rate():
-    """control_rate 0 (one step per pose message) gives no hint."""
+@pytest.mark.parametrize('k, pose_interval', [(30.0, 0.02), (190.0, 0.005), (40.0, 0.001)])
+def test_stability_hint_control_rate_it_names_makes_the_loop_monotone(k, pose_interval):
+    """The control_rate the hint names removes the hint; 1 % below it does not."""
+    config = control_law.ControlSettings(gains=(k, k, k))
+    hint = control_law.stability_hint(config, 10.0, pose_interval)
+    needed = (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
+    assert f'raise control_rate to {needed:.3g} Hz' in hint
+    assert control_law.stability_hint(config, needed * (1.0 + 1e-9), pose_interval) is None
+    assert control_law.stability_hint(config, needed * 0.99, pose_interval) is not None
+
+
+def test_stability_hint_none_without_rate_or_pose_interval():
+    """control_rate 0 (one step per pose message) and no pose_interval gives no hint."""
     config = control_law.ControlSettings(gains=(1e6, 1e6, 1e6))
     assert control_law.stability_hint(config, 0.0) is None
+
+
+@pytest.mark.parametrize('pose_interval', [0.0, -0.01, math.nan, math.inf])
+def test_stability_hint_rejects_invalid_pose_interval(pose_interval):
+    """A pose_interval that is not finite and > 0 raises ValueError."""
+    config = control_law.ControlSettings()
+    with pytest.raises(ValueError, match='pose_interval must be finite and > 0'):
+        control_law.stability_hint(config, 100.0, pose_interval)
 
 
 # --- Non-finite commands --------------------------------------------------------------------
