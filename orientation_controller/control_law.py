@@ -89,7 +89,8 @@ class ControlSettings:
 
     gains: K as 3 (diagonal) or 9 (row-major SPD) numbers, stored as a row-major 9-tuple.
     max_angular_velocity: norm limit of the command in rad/s; 0 means none.
-    error_deadband: rad; below this error angle the feedback term K eps is zero.
+    error_deadband: rad; below this error angle the feedback term K eps is zero; it must be
+        below pi - pi_hysteresis.
     pi_hysteresis: rad; above pi - pi_hysteresis the error axis keeps the previous side.
     command_frame: 'world' publishes w, 'body' publishes R^T w.
     desired_twist_frame: 'world' uses w_d as given, 'body' means it is expressed in the
@@ -117,6 +118,12 @@ class ControlSettings:
         if hysteresis > MAX_PI_HYSTERESIS:
             raise ValueError(f'pi_hysteresis must be <= {MAX_PI_HYSTERESIS}, got {hysteresis}')
         object.__setattr__(self, 'pi_hysteresis', hysteresis)
+        # A deadband reaching into the band would give feedback to an error held the long way
+        # round (angle 2 pi - alpha > pi) and none to the same rotation the short way.
+        if self.error_deadband >= math.pi - hysteresis:
+            raise ValueError(
+                f'error_deadband must be below pi - pi_hysteresis = {math.pi - hysteresis:.6g}, '
+                f'got error_deadband = {self.error_deadband} with pi_hysteresis = {hysteresis}')
         for name in ('command_frame', 'desired_twist_frame'):
             if getattr(self, name) not in FRAMES:
                 raise ValueError(

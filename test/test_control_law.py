@@ -240,6 +240,36 @@ def test_control_settings_accepts_boundary_values():
     assert config.lambda_max == 3.0
 
 
+@pytest.mark.parametrize('deadband, hysteresis', [
+    (3.0, 0.5), (math.pi - 0.05, 0.05), (math.pi, 0.0), (3.1, 0.05)])
+def test_control_settings_rejects_deadband_reaching_the_pi_band(deadband, hysteresis):
+    """error_deadband >= pi - pi_hysteresis raises, naming both parameters and their values."""
+    message = (rf'error_deadband must be below pi - pi_hysteresis = .*, got error_deadband = '
+               rf'{deadband} with pi_hysteresis = {hysteresis}')
+    with pytest.raises(ValueError, match=message):
+        control_law.ControlSettings(error_deadband=deadband, pi_hysteresis=hysteresis)
+
+
+@pytest.mark.parametrize('hysteresis', [0.0, 0.05, control_law.MAX_PI_HYSTERESIS])
+def test_control_settings_accepts_deadband_just_below_the_pi_band(hysteresis):
+    """The largest float below pi - pi_hysteresis is a valid deadband."""
+    deadband = math.nextafter(math.pi - hysteresis, 0.0)
+    config = control_law.ControlSettings(error_deadband=deadband, pi_hysteresis=hysteresis)
+    assert config.error_deadband == deadband
+
+
+def test_deadband_below_the_band_gives_feedback_both_ways_round():
+    """The review's case, deadband 2.6 and hysteresis 0.5: a held error gets feedback too."""
+    config = control_law.ControlSettings(error_deadband=2.6, pi_hysteresis=0.5)
+    q_d = IDENTITY_QUATERNION
+    axis = (0.0, 0.0, 1.0)
+    short = control_law.control_step(config, _pose_with_error(q_d, (0.0, 0.0, 2.9)), q_d)
+    held = control_law.control_step(
+        config, _pose_with_error(q_d, (0.0, 0.0, -2.9)), q_d, axis=axis)
+    _assert_close(short.angular_velocity, (0.0, 0.0, 2.9), 1e-12)
+    _assert_close(held.angular_velocity, (0.0, 0.0, 2.0 * math.pi - 2.9), 1e-12)
+
+
 def test_control_settings_lambda_max_is_largest_eigenvalue():
     """lambda_max is the largest eigenvalue of K, not its largest diagonal entry."""
     config = control_law.ControlSettings(gains=COUPLED_GAINS)

@@ -234,13 +234,17 @@ def control_settings(draw):
     limit = draw(st.one_of(
         st.just(0.0), st.floats(0.0, 1e3), st.floats(SMALLEST_NORMAL, 1e300),
         st.sampled_from([SMALLEST_NORMAL, 1e-300, 1.0, 1e300])))
+    hysteresis = draw(st.one_of(
+        st.floats(0.0, control_law.MAX_PI_HYSTERESIS),
+        st.sampled_from([0.0, control_law.MAX_PI_HYSTERESIS])))
+    # The deadband must be below pi - pi_hysteresis; the largest float below is a valid one.
+    widest = math.nextafter(math.pi - hysteresis, 0.0)
     return control_law.ControlSettings(
         gains=draw(gains()),
         max_angular_velocity=limit,
-        error_deadband=draw(st.one_of(st.just(0.0), st.floats(0.0, math.pi))),
-        pi_hysteresis=draw(st.one_of(
-            st.floats(0.0, control_law.MAX_PI_HYSTERESIS),
-            st.sampled_from([0.0, control_law.MAX_PI_HYSTERESIS]))),
+        error_deadband=draw(st.one_of(
+            st.just(0.0), st.floats(0.0, widest), st.just(widest))),
+        pi_hysteresis=hysteresis,
         command_frame=draw(st.sampled_from(control_law.FRAMES)),
         desired_twist_frame=draw(st.sampled_from(control_law.FRAMES)))
 
