@@ -837,6 +837,92 @@ def test_hysteresis_forgets_the_side_once_the_error_leaves_the_band():
     assert step.error_angle == pytest.approx(math.pi - 0.02, abs=1e-9)
 
 
+def _noisy_flipping_errors(seed, count, hysteresis):
+    """
+    Return error vectors near pi whose axis flips sign every sample, as noise makes it.
+
+    The angle is pi - delta with delta uniform in [1e-4, hysteresis / 2], inside the band,
+    and the axis is off a fixed one by up to 1e-3 rad; the sign alternates.
+    """
+    rng = np.random.default_rng(seed)
+    axis = _unit(rng.standard_normal(3))
+    errors = []
+    for n in range(count):
+        noisy = _unit(axis + 1e-3 * rng.uniform(-1.0, 1.0, 3))
+        delta = rng.uniform(1e-4, 0.5 * hysteresis)
+        errors.append((-1.0) ** n * (math.pi - delta) * noisy)
+    return axis, errors
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+def test_hysteresis_commands_never_reverse_under_axis_noise(seed):
+    """Noise flipping the log-map axis every step near pi never reverses the command."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, pi_hysteresis=0.05)
+    axis, errors = _noisy_flipping_errors(seed, count=50, hysteresis=0.05)
+    q_d = _quaternion(Rotation.random(random_state=seed))
+    actual = [_pose_with_error(q_d, e) for e in errors]
+    commands = _run_sequence(config, q_d, actual)
+    w = np.array([c.angular_velocity for c in commands])
+    dots = np.einsum('ij,ij->i', w[1:], w[:-1])
+    assert dots.min() > 0.0, dots
+    # Every command turns the same way about the fixed axis, the side of the first step.
+    assert (w @ axis).min() > 0.0
+    for command in commands:
+        assert command.axis is not None and np.dot(command.axis, axis) > 0.99
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2, 3])
+def test_without_hysteresis_axis_noise_reverses_the_command_every_step(seed):
+    """The same noisy sequence with pi_hysteresis = 0 reverses the command at every step."""
+    config = control_law.ControlSettings(gains=COUPLED_GAINS, pi_hysteresis=0.0)
+    _, errors = _noisy_flipping_errors(seed, count=50, hysteresis=0.05)
+    q_d = _quaternion(Rotation.random(random_state=seed))
+    commands = _run_sequence(config, q_d, [_pose_with_error(q_d, e) for e in errors])
+    w = np.array([c.angular_velocity for c in commands])
+    assert np.einsum('ij,ij->i', w[1:], w[:-1]).max() < 0.0
+    assert all(c.axis is None for c in commands)
+
+
+def test_hysteresis_holds_the_side_in_the_band_and_forgets_it_outside():
+    """A side set in the band holds a flip there; after the error leaves the band it is gone."""
+    config = control_law.ControlSettings(pi_hysteresis=0.05)
+    q_d = _quaternion(Rotation.random(random_state=13))
+    a = _unit([0.5, -0.2, 0.8])
+
+    def step(error, axis):
+        return control_law.control_step(config, _pose_with_error(q_d, error), q_d, axis=axis)
+
+    first = step((math.pi - 0.01) * a, None)
+    _assert_close(first.axis, a, 1e-9)
+    held = step(-(math.pi - 0.02) * a, first.axis)
+    _assert_close(held.error, (math.pi + 0.02) * a, 1e-9)
+    _assert_close(held.axis, a, 1e-9)
+    # The error leaves the band on the side held: no side is kept from here on.
+    left = step((math.pi - 0.3) * a, held.axis)
+    _assert_close(left.error, (math.pi - 0.3) * a, 1e-9)
+    assert left.axis is None
+    # Back in the band on the other side: it follows the log map, the old side is forgotten.
+    back = step(-(math.pi - 0.01) * a, left.axis)
+    _assert_close(back.error, -(math.pi - 0.01) * a, 1e-9)
+    _assert_close(back.axis, -a, 1e-9)
+
+
+def test_hysteresis_does_not_hold_a_flip_outside_the_band():
+    """After a held step, a flip that lands outside the band follows the log map."""
+    config = control_law.ControlSettings(pi_hysteresis=0.05)
+    q_d = _quaternion(Rotation.random(random_state=14))
+    a = _unit([-0.1, 0.9, 0.4])
+    first = control_law.control_step(
+        config, _pose_with_error(q_d, (math.pi - 0.01) * a), q_d)
+    held = control_law.control_step(
+        config, _pose_with_error(q_d, -(math.pi - 0.01) * a), q_d, axis=first.axis)
+    _assert_close(held.error, (math.pi + 0.01) * a, 1e-9)
+    outside = control_law.control_step(
+        config, _pose_with_error(q_d, -(math.pi - 0.06) * a), q_d, axis=held.axis)
+    _assert_close(outside.error, -(math.pi - 0.06) * a, 1e-9)
+    assert outside.axis is None
+
+
 # --- The sampled loop and the stability hint -----------------------------------------------
 
 # (k T, tau / T) across the map: one period of delay, none, the corner tau = T / 4 of Jury's
