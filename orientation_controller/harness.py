@@ -8,9 +8,28 @@ A launch-free harness: a controller and a mock plant in one process, for tests a
         assert h.wait_for(lambda: h.error_angle() < 1e-3, timeout=10.0)
         times, angles = h.error_history()
 
-The nodes run on a private rclpy Context with their own SingleThreadedExecutor in a
-background thread, so a harness neither needs nor disturbs ``rclpy.init()``; leaving the
-``with`` block destroys the nodes, stops the thread and shuts the context down.
+The nodes run on a private rclpy Context, so a harness neither needs nor disturbs
+``rclpy.init()``; leaving the ``with`` block destroys the nodes and shuts the context down.
+
+Two ways to run:
+
+- Real time (the default): an executor spins all nodes in a background thread, and
+  ``wait_for`` polls on the wall clock.
+- Lockstep (``sim_time=True``): every node runs with ``use_sim_time``, and the harness owns
+  ``/clock``. ``advance(seconds)`` steps simulated time from one timer's due time to the
+  next; at each instant it fires the due timers node by node and delivers every message
+  they published (and every message those caused) before the clock moves on. Nothing then
+  depends on the machine's speed: the same scenario gives bit-identical records in every
+  run, faster than real time. ``wait_for`` advances simulated time; its timeout is
+  simulated seconds.
+
+Delay structure in lockstep: all timers start at simulated time 0, so a controller at
+``control_rate`` f and a plant at ``rate`` g tick at multiples of 1/f and 1/g. At an instant
+where both tick, ``pose_first=True`` (the default) publishes and delivers the plant's pose
+before the control step, which then sees a pose of age 0; ``pose_first=False`` steps first,
+on the pose of the plant's previous tick (age 1/g). Between ticks a step sees the plant's
+latest pose. A command is applied by the plant from the instant it is published (zero-order
+hold, integrated exactly), and the target publisher ticks after the plant.
 """
 
 import gc
@@ -18,6 +37,7 @@ import math
 import threading
 import time
 
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, so3
 from orientation_controller.controller_node import OrientationController
@@ -30,6 +50,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
 
 # The target is republished at this rate, well inside the controller's default 0.5 s
 # pose_timeout; a rotating target is a staircase at this rate, which a controller without
@@ -37,6 +58,10 @@ from rclpy.signals import SignalHandlerOptions
 TARGET_RATE = 50.0
 
 TRUE_ERROR_RATE = 100.0
+
+# Wall-clock bound on one lockstep delivery or clock update, which takes microseconds to
+# milliseconds: past it a message was lost, which lockstep must not hide.
+LOCKSTEP_WALL_TIMEOUT = 10.0
 
 
 def decay_deviation(times, angles, k, duration, max_delay, delay_steps=40):
@@ -58,8 +83,11 @@ def decay_deviation(times, angles, k, duration, max_delay, delay_steps=40):
     return best[0] / a0, best[1]
 
 
-def _overrides(values):
-    return [Parameter(name, value=value) for name, value in (values or {}).items()]
+def _overrides(values, sim_time=False):
+    overrides = [Parameter(name, value=value) for name, value in (values or {}).items()]
+    if sim_time:
+        overrides.append(Parameter('use_sim_time', value=True))
+    return overrides
 
 
 class TargetPublisher(Node):
@@ -72,7 +100,8 @@ class TargetPublisher(Node):
 
     def __init__(self, frame_id='world', rate=TARGET_RATE, **kwargs):
         """Create the publishers; nothing is published until set_target."""
-        super().__init__('target_publisher', start_parameter_services=False, **kwargs)
+        kwargs.setdefault('start_parameter_services', False)
+        super().__init__('target_publisher', **kwargs)
         self._frame_id = frame_id
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._pose_pub = self.create_publisher(PoseStamped, 'desired_pose', reliable)
@@ -128,14 +157,16 @@ class Harness:
     """
     A controller, a mock plant and a target publisher, spinning in a background thread.
 
-    controller, plant: {parameter: value} overrides for each node (doubles as floats).
-    namespace: of all three nodes, so several harnesses can share one process.
+    controller, plant: {parameter: value} overrides for each node.
+    namespace: of all the nodes, so several harnesses can share one process (in lockstep
+    each then has its own clock topic, <namespace>/clock).
+    sim_time, pose_first: lockstep on simulated time, see the module docstring.
     The error (from the controller's ~/error) and the command (cmd_vel) are recorded with
     their receive times on the harness clock; the methods read them from any thread.
     """
 
     def __init__(self, controller=None, plant=None, namespace='', frame_id='world',
-                 target_rate=TARGET_RATE, context=None):
+                 target_rate=TARGET_RATE, context=None, sim_time=False, pose_first=True):
         """Store the configuration; the nodes start in __enter__."""
         self._controller_values = dict(controller or {})
         self._plant_values = dict(plant or {})
@@ -143,11 +174,19 @@ class Harness:
         self._frame_id = frame_id
         self._target_rate = target_rate
         self._shared_context = context
+        self.sim_time = sim_time
+        self._pose_first = pose_first
         self._lock = threading.Lock()
         self._errors = []
         self._true_errors = []
         self._commands = []
         self._thread = None
+        self._executors = {}
+        self._sent = {}
+        self._taken = {}
+        self._instrumented = set()
+        self._phase = None
+        self._deferred = {}
 
     def __enter__(self):
         """Create the context and the nodes, and start spinning."""
@@ -157,13 +196,26 @@ class Harness:
         else:
             self.context = self._shared_context
         kwargs = {'context': self.context, 'namespace': self._namespace}
+        sim = self.sim_time
+        if sim:
+            self._clock_topic = f'{self._namespace}/clock' if self._namespace else '/clock'
+            kwargs['cli_args'] = ['--ros-args', '-r', f'/clock:={self._clock_topic}']
         try:
             self.controller = OrientationController(
-                parameter_overrides=_overrides(self._controller_values), **kwargs)
-            self.plant = MockPlant(parameter_overrides=_overrides(self._plant_values), **kwargs)
+                parameter_overrides=_overrides(self._controller_values, sim), **kwargs)
+            self.plant = MockPlant(
+                parameter_overrides=_overrides(self._plant_values, sim), **kwargs)
             self.target = TargetPublisher(
-                frame_id=self._frame_id, rate=self._target_rate, **kwargs)
-            self._probe = Node('harness_probe', start_parameter_services=False, **kwargs)
+                frame_id=self._frame_id, rate=self._target_rate,
+                parameter_overrides=_overrides({}, sim), **kwargs)
+            self._probe = Node('harness_probe', start_parameter_services=False,
+                               parameter_overrides=_overrides({}, sim), **kwargs)
+            if sim:
+                self._clock_node = Node(
+                    'harness_clock', context=self.context, start_parameter_services=False)
+                self._clock_pub = self._clock_node.create_publisher(
+                    Clock, self._clock_topic, 10)
+                self._sim_ns = 0
         except BaseException:
             self._shutdown()
             raise
@@ -177,16 +229,22 @@ class Harness:
                 SetParameters, f'{node.get_fully_qualified_name()}/set_parameters')
             for node in (self.controller, self.plant)}
         self._probe.create_timer(1.0 / TRUE_ERROR_RATE, self._record_true_error)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        for node in self.nodes:
-            self.executor.add_node(node)
         # As in runtime.run_node: the test process's objects are kept out of the collections
         # that would otherwise stall the loop's thread.
         gc.freeze()
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, name='harness', daemon=True)
-        self._thread.start()
         try:
+            if sim:
+                for node in self.nodes:
+                    self._executors[node] = SingleThreadedExecutor(context=self.context)
+                    self._executors[node].add_node(node)
+                self._instrument()
+            else:
+                self.executor = SingleThreadedExecutor(context=self.context)
+                for node in self.nodes:
+                    self.executor.add_node(node)
+                self._running = True
+                self._thread = threading.Thread(target=self._spin, name='harness', daemon=True)
+                self._thread.start()
             self._wait_for_connections()
         except BaseException:
             self._shutdown()
@@ -201,11 +259,152 @@ class Harness:
         commands of a step would be lost.
         """
         c, p, t = self.controller, self.plant, self.target
-        links = ((c._cmd_pub, 2), (c._error_pub, 1), (p._pose_pub, 1), (t._pose_pub, 1),
-                 (t._twist_pub, 1))
-        if not self.wait_for(
+        links = [(c._cmd_pub, 2), (c._error_pub, 1), (p._pose_pub, 1), (t._pose_pub, 1),
+                 (t._twist_pub, 1)]
+        if self.sim_time:
+            links.append((self._clock_pub, len(self.nodes)))
+        if not self._spin_until(
                 lambda: all(pub.get_subscription_count() >= n for pub, n in links), timeout):
             raise TimeoutError('the harness nodes did not discover each other')
+
+    def _spin_until(self, condition, timeout, nodes=None):
+        """
+        Wait up to timeout wall seconds for condition(), without moving simulated time.
+
+        In lockstep the given nodes' executors (all by default) are spun meanwhile; in real
+        time the background thread spins.
+        """
+        if not self.sim_time:
+            return Harness.wait_for(self, condition, timeout)
+        deadline = time.monotonic() + timeout
+        executors = [self._executors[n] for n in (nodes or self.nodes)]
+        while not condition():
+            if time.monotonic() >= deadline:
+                return condition()
+            for executor in executors:
+                executor.spin_once(timeout_sec=0.001)
+        return True
+
+    # Lockstep ---------------------------------------------------------------------------
+
+    def _instrument(self):
+        """
+        Count what the loop's nodes publish and take, per topic, to know what is in flight.
+
+        Each subscription of a harness node (but the clock's) counts the messages it takes,
+        and each publisher on a topic that one of them reads counts what it sends; a topic is
+        delivered when every reader has taken all that was sent. Each timer's callback runs
+        only in its node's phase of an instant: an executor spun to deliver a message may
+        run a timer that is due already, and that call is deferred to the node's phase, at
+        the same simulated time. Called again after a parameter change, which can replace a
+        publisher or a timer.
+        """
+        for node in self.nodes:
+            self._deferred.setdefault(node, [])
+            for timer in node.timers:
+                if timer not in self._instrumented:
+                    self._instrumented.add(timer)
+                    timer.callback = self._phased_callback(node, timer.callback)
+            for sub in node.subscriptions:
+                if sub in self._instrumented or sub.topic_name == self._clock_topic:
+                    continue
+                self._instrumented.add(sub)
+                key = (node, sub.topic_name)
+                self._taken.setdefault(key, 0)
+                sub.callback = self._counting_callback(key, sub.callback)
+        topics = {topic for _, topic in self._taken}
+        for node in self.nodes:
+            for pub in node.publishers:
+                if pub in self._instrumented or pub.topic_name not in topics:
+                    continue
+                self._instrumented.add(pub)
+                self._sent.setdefault(pub.topic_name, 0)
+                pub.publish = self._counting_publish(pub.topic_name, pub.publish)
+
+    def _phased_callback(self, node, callback):
+        def phased():
+            if self._phase is node:
+                return callback()
+            self._deferred[node].append(callback)
+        return phased
+
+    def _counting_callback(self, key, callback):
+        def counted(msg):
+            self._taken[key] += 1
+            return callback(msg)
+        return counted
+
+    def _counting_publish(self, topic, publish):
+        def counted(msg):
+            self._sent[topic] += 1
+            return publish(msg)
+        return counted
+
+    def _deliver(self):
+        """Spin the readers until every message in flight is taken; raise if one is lost."""
+        deadline = time.monotonic() + LOCKSTEP_WALL_TIMEOUT
+        while True:
+            behind = {node for (node, topic), taken in self._taken.items()
+                      if taken < self._sent.get(topic, 0)}
+            if not behind:
+                return
+            if time.monotonic() >= deadline:
+                raise RuntimeError(
+                    'lockstep: messages not delivered: ' + ', '.join(sorted(
+                        f'{topic} to {node.get_name()}'
+                        for (node, topic), taken in self._taken.items()
+                        if taken < self._sent.get(topic, 0))))
+            for node in behind:
+                self._executors[node].spin_once(timeout_sec=0.001)
+
+    def _step_to(self, t_ns):
+        """Move /clock to t_ns, fire the due timers node by node, deliver what they send."""
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        self._phase = None
+        self._clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+        for node in self.nodes:
+            if not self._spin_until(lambda: node.get_clock().now().nanoseconds == t_ns,
+                                    LOCKSTEP_WALL_TIMEOUT, [node]):
+                raise RuntimeError(f'lockstep: {node.get_name()} did not receive the clock')
+        self._sim_ns = t_ns
+        order = ((self.plant, self.target, self.controller, self._probe) if self._pose_first
+                 else (self.controller, self.plant, self.target, self._probe))
+        self._run_phases(order)
+        # A timer run while a later node was delivered to is deferred to that node's phase;
+        # one deferred to a node whose phase had passed gets another round at this instant.
+        while any(self._deferred[node] for node in order):
+            self._run_phases(order)
+        self._phase = None
+
+    def _run_phases(self, order):
+        """Run each node's deferred and due timer callbacks in turn, delivering after each."""
+        for node in order:
+            self._phase = node
+            deferred = self._deferred[node]
+            while deferred:
+                deferred.pop(0)()
+                self._deliver()
+            executor = self._executors[node]
+            deadline = time.monotonic() + LOCKSTEP_WALL_TIMEOUT
+            while any(timer.is_ready() for timer in node.timers if not timer.is_canceled()):
+                if time.monotonic() >= deadline:
+                    raise RuntimeError(f'lockstep: a timer of {node.get_name()} did not run')
+                executor.spin_once(timeout_sec=0.0)
+                self._deliver()
+
+    def _next_due_ns(self):
+        """Return the simulated time of the next timer due on any node of the harness."""
+        waits = [timer.time_until_next_call() for node in self.nodes for timer in node.timers
+                 if not timer.is_canceled()]
+        return self._sim_ns + max(1, min(w for w in waits if w is not None))
+
+    def advance(self, seconds):
+        """Move simulated time forward by seconds, instant by instant (lockstep only)."""
+        if not self.sim_time:
+            raise RuntimeError('advance() needs Harness(sim_time=True)')
+        end = self._sim_ns + round(seconds * 1e9)
+        while self._sim_ns < end:
+            self._step_to(min(self._next_due_ns(), end))
 
     def __exit__(self, *exc):
         """Stop the thread, destroy the nodes and shut the private context down."""
@@ -229,9 +428,13 @@ class Harness:
             self._thread = None
         if getattr(self, 'executor', None) is not None:
             self.executor.shutdown()
-        for node in self.nodes:
-            node.destroy_node()
-        for name in ('controller', 'plant', 'target', '_probe'):
+        for executor in self._executors.values():
+            executor.shutdown()
+        self._executors.clear()
+        for node in self.nodes + [getattr(self, '_clock_node', None)]:
+            if node is not None:
+                node.destroy_node()
+        for name in ('controller', 'plant', 'target', '_probe', '_clock_node'):
             setattr(self, name, None)
         if self._shared_context is None and self.context.ok():
             rclpy.shutdown(context=self.context)
@@ -264,6 +467,8 @@ class Harness:
     def set_target(self, q, angular_velocity=None, feed_forward=True):
         """Command the target orientation q (x, y, z, w); see TargetPublisher.set_target."""
         self.target.set_target(q, angular_velocity, feed_forward)
+        if self.sim_time:
+            self._deliver()
 
     def clear(self):
         """Forget the recorded errors and commands."""
@@ -305,7 +510,19 @@ class Harness:
             return math.hypot(*self._errors[-1][1]) if self._errors else math.inf
 
     def wait_for(self, condition, timeout):
-        """Poll condition() until it is true or timeout seconds pass; return its last value."""
+        """
+        Poll condition() until it is true or timeout seconds pass; return its last value.
+
+        In lockstep the timeout is simulated time, and condition() is checked after every
+        instant.
+        """
+        if self.sim_time:
+            end = self._sim_ns + round(timeout * 1e9)
+            while True:
+                value = condition()
+                if value or self._sim_ns >= end:
+                    return value
+                self._step_to(min(self._next_due_ns(), end))
         deadline = time.monotonic() + timeout
         while True:
             value = condition()
@@ -321,11 +538,13 @@ class Harness:
         parameter; raises TimeoutError without an answer.
         """
         client = self._parameter_clients[node]
-        if not client.wait_for_service(timeout_sec=5.0):
+        if not self._spin_until(client.service_is_ready, 5.0, [self._probe]):
             raise TimeoutError('no parameter service')
         request = SetParameters.Request(
             parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
         future = client.call_async(request)
-        if not self.wait_for(future.done, timeout=5.0):
+        if not self._spin_until(future.done, timeout=5.0, nodes=[node, self._probe]):
             raise TimeoutError('no answer from the parameter service')
+        if self.sim_time:
+            self._instrument()
         return future.result().results
