@@ -4,7 +4,8 @@ The control law w = w_d + K eps of eq. (21), as a pure step function.
 ``control_step`` reads an immutable ``ControlSettings`` and the inputs of one control cycle,
 and returns a ``Command``. The one piece of state it needs, the side of the error axis chosen
 on the previous cycle (hysteresis near pi), goes in as an argument and comes back in the
-result, so the function stays pure. Conventions are those of ``so3``.
+result, so the function stays pure. Conventions are those of ``so3``; the reasoning behind
+the hysteresis, the saturation and the stability hint is in doc/theory.md.
 """
 
 from dataclasses import dataclass, field
@@ -21,8 +22,8 @@ FRAMES = ('world', 'body')
 # errors that are nowhere near the ambiguity at pi.
 MAX_PI_HYSTERESIS = 0.5
 
-# What the sampled loop does, from best to worst (loop_behaviour, doc/theory.md, The sampled
-# loop).
+# What the sampled loop does, from best to worst: the verdicts of loop_behaviour
+# (doc/theory.md, The sampled loop).
 BEHAVIOURS = ('monotone', 'oscillatory', 'marginal', 'unstable')
 
 # A root within 1e-6 of the unit circle is marginal, and one within 1e-6 of the non-negative
@@ -223,10 +224,11 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     w_desired: the feed-forward w_d, in settings.desired_twist_frame.
     axis: Command.axis of the previous step, or None.
 
-    Near pi the log map jumps from eps to -eps (NOTES.md, item 5). When the error angle
-    exceeds pi - pi_hysteresis and the new axis points against the one the previous step
-    used in that band, the step keeps the previous side: it uses the same rotation the long
-    way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
+    Near pi the log map jumps from eps to -eps (doc/theory.md, The pi hysteresis). When the
+    error angle exceeds pi - pi_hysteresis and the new axis points against the one the
+    previous step used in that band, the step keeps the previous side: it uses the same
+    rotation the long way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the
+    command.
     Above max_angular_velocity the feedback is scaled down first, so the error keeps
     decreasing: w = w_d + s K eps, s in (0, 1), while |w_d| is within the limit, and
     w_d limit / |w_d| otherwise (doc/theory.md, Saturation).

@@ -1,5 +1,5 @@
 """
-Maps on the rotation group SO(3), from the article in ../shared/seed/.
+Maps on SO(3), from Jon Woolfrey, "Orientation Control With Angle-Axis Representation".
 
 Conventions, used by every module of this package:
 

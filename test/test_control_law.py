@@ -1,10 +1,10 @@
 """
 Black-box tests for orientation_controller.control_law, written from its specification.
 
-The law is w = w_d + K eps with eps = vee(log(R_d R^T)) (eq. 21 of the article in
-../shared/seed/, as corrected by NOTES.md). Quaternions are (x, y, z, w) and angular
-velocities are spatial (world frame). scipy.spatial.transform.Rotation serves as the
-test-only oracle.
+The law is w = w_d + K eps with eps = vee(log(R_d R^T)) (eq. 21 of Jon Woolfrey,
+"Orientation Control With Angle-Axis Representation", as corrected in doc/theory.md).
+Quaternions are (x, y, z, w) and angular velocities are spatial (world frame).
+scipy.spatial.transform.Rotation serves as the test-only oracle.
 """
 
 import dataclasses
@@ -700,7 +700,7 @@ def test_error_norm_is_non_increasing_in_closed_loop(seed, initial_angle):
 def test_scalar_gain_decay_matches_discrete_law(w_d):
     """For K = k I under a zero-order hold, alpha[n] = (1 - k dt)^n alpha[0] to 1e-9."""
     # The discrete law is exact when w_d commutes with eps: here w_d is zero or along the
-    # error axis z. Otherwise it holds to first order only (NOTES.md, item 6).
+    # error axis z. Otherwise it holds to first order only (doc/theory.md, The sampled loop).
     k, dt, steps = 2.0, 1e-4, 10000
     config = control_law.ControlSettings(gains=(k, k, k))
     r_d = Rotation.random(random_state=7).as_matrix()
