@@ -4,6 +4,9 @@ import os
 import random
 
 import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.signals import SignalHandlerOptions
 
 # Isolate the ROS 2 traffic of this test run, before any test initialises rclpy:
 # discovery stays on this machine, and a random domain keeps parallel runs (and any
@@ -26,3 +29,30 @@ def pytest_report_header(config):
 def ros_env():
     """Return a copy of the environment for subprocesses that join this run's ROS graph."""
     return dict(os.environ)
+
+
+def _contexts():
+    """Yield a factory of initialised rclpy Contexts, then shut down all it made."""
+    contexts = []
+
+    def make(**kwargs):
+        context = Context()
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
+        contexts.append(context)
+        return context
+
+    yield make
+    for context in reversed(contexts):
+        context.try_shutdown()
+
+
+@pytest.fixture
+def make_context():
+    """Return a factory of initialised rclpy Contexts, all shut down after the test."""
+    yield from _contexts()
+
+
+@pytest.fixture(scope='module')
+def make_module_context():
+    """Return a factory of initialised rclpy Contexts, all shut down after the module."""
+    yield from _contexts()

@@ -25,13 +25,10 @@ from orientation_controller import control_law, conversions, so3
 from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
-import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -191,17 +188,10 @@ def parameter_msg(name, value):
     return Parameter(name, value=value).to_parameter_msg()
 
 
-def make_context():
-    """Return a newly initialised rclpy Context without signal handlers."""
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    return context
-
-
 class Rig:
     """An OrientationController and its probe on two Contexts of their own, spun alternately."""
 
-    def __init__(self, namespace, values):
+    def __init__(self, namespace, values, make_context):
         """Start the node with parameter overrides `values` and wait for discovery."""
         self.values = dict(values)
         self.fed = []
@@ -447,9 +437,9 @@ class Rig:
 
 
 @pytest.fixture(scope='module')
-def module_rig():
+def module_rig(make_module_context):
     """Return the node and probe that all tests of this module share."""
-    rig = Rig(NAMESPACE, BASELINE)
+    rig = Rig(NAMESPACE, BASELINE, make_module_context)
     yield rig
     rig.destroy()
 
@@ -584,9 +574,9 @@ def test_wrong_or_huge_frame_id_is_rejected_as_frame_mismatch(rig, topic, frame)
 
 
 @pytest.mark.parametrize('topic', INPUT_TOPICS)
-def test_warning_about_a_10kb_frame_id_shortens_it(capfd, topic):
+def test_warning_about_a_10kb_frame_id_shortens_it(capfd, make_context, topic):
     """The rejection warning quotes at most 64 characters of a 10 kB frame_id."""
-    rig = Rig(f'{NAMESPACE}_log_{topic}', BASELINE)
+    rig = Rig(f'{NAMESPACE}_log_{topic}', BASELINE, make_context)
     try:
         rig.settle(desired=pose_msg(Q_DESIRED), twist=twist_msg(W_D))
         capfd.readouterr()
@@ -601,13 +591,14 @@ def test_warning_about_a_10kb_frame_id_shortens_it(capfd, topic):
     assert max(map(len, lines)) < 300, lines
 
 
-def test_warning_about_a_frame_mismatch_shortens_a_10kb_frame_of_the_other_pose(capfd):
+def test_warning_about_a_frame_mismatch_shortens_a_10kb_frame_of_the_other_pose(
+        capfd, make_context):
     """
     With frame_id '', a 10 kB frame taken from one pose is shortened in the other's warning.
 
     The frame that the other pose must match came from a message too.
     """
-    rig = Rig(f'{NAMESPACE}_log_other', {**BASELINE, 'frame_id': ''})
+    rig = Rig(f'{NAMESPACE}_log_other', {**BASELINE, 'frame_id': ''}, make_context)
     try:
         rig.settle(desired=pose_msg(Q_DESIRED, frame_id=''), twist=twist_msg(W_D))
         rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=LONG_FRAME),

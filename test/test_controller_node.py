@@ -22,14 +22,11 @@ from orientation_controller import control_law, controller_node
 from orientation_controller.controller_node import OrientationController
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 import yaml
@@ -388,22 +385,6 @@ class Rig:
         assert self.spin_until(lambda: found() is not None, DIAGNOSTICS_WAIT, feed), \
             'no /diagnostics status in time'
         return found()
-
-
-@pytest.fixture
-def make_context():
-    """Return a factory of initialised rclpy Contexts, all shut down after the test."""
-    contexts = []
-
-    def make(**kwargs):
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
-        contexts.append(context)
-        return context
-
-    yield make
-    for context in reversed(contexts):
-        context.try_shutdown()
 
 
 @pytest.fixture
