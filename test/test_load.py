@@ -18,12 +18,11 @@ import time
 
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 import numpy as np
+import psutil
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'
@@ -47,22 +46,12 @@ START = 30.0
 MIB = 1024.0 * 1024.0
 
 
-def rss_bytes(pid):
-    """Return the resident set size (VmRSS) of the process pid, in bytes."""
-    with open(f'/proc/{pid}/status') as status:
-        for line in status:
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError(f'no VmRSS for process {pid}')
-
-
 class Probe:
     """Publishes an identity target at 20 Hz and records ~/error and cmd_vel."""
 
-    def __init__(self, namespace):
-        """Create the node in a Context of its own."""
-        self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+    def __init__(self, namespace, context):
+        """Create the node in context, a Context of its own."""
+        self.context = context
         self.node = rclpy.create_node('load_probe', namespace=namespace, context=self.context,
                                       start_parameter_services=False)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -123,7 +112,7 @@ def start(processes, args, env):
 
 
 def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memory(
-        processes, ros_env, tmp_path):
+        make_context, processes, ros_env, tmp_path):
     """
     Under 5 kHz of actual_pose the controller uses recent poses, keeps commanding, holds RSS.
 
@@ -133,7 +122,7 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memo
     publisher does not count against the controller.
     """
     record = tmp_path / 'sent.int64'
-    probe = Probe(NAMESPACE)
+    probe = Probe(NAMESPACE, make_context())
     try:
         controller = start(processes, [
             str(BIN / 'orientation_controller'), '--ros-args',
@@ -146,10 +135,11 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memo
             '--omega', str(OMEGA), '--t0-ns', str(t0_ns), '--record', str(record)], ros_env)
         assert probe.spin_until(lambda: bool(probe.errors), START), 'no ~/error'
         probe.spin_until(lambda: False, WARM_UP)
-        warm_rss, warm_errors = rss_bytes(controller.pid), len(probe.errors)
+        controller_process = psutil.Process(controller.pid)
+        warm_rss, warm_errors = controller_process.memory_info().rss, len(probe.errors)
         warm_time = time.monotonic()
         probe.spin_until(lambda: False, LOAD)
-        end_rss, end_time = rss_bytes(controller.pid), time.monotonic()
+        end_rss, end_time = controller_process.memory_info().rss, time.monotonic()
         assert controller.poll() is None and publisher.poll() is None
         publisher.send_signal(signal.SIGINT)
         published, _ = publisher.communicate(timeout=10.0)
