@@ -110,6 +110,28 @@ def server_processes(named_commands, log_dir):
                 process.wait()
 
 
+@contextlib.contextmanager
+def probe_and_servers(probe_name, commands, side, log_dir):
+    """
+    Start the server processes and a probe; yield (probe, processes, sides) once matched.
+
+    commands is [(log name, namespace, command)], the controller first. side(probe,
+    namespace) returns the probe's side of one server (actual_pub, desired_pub,
+    command_sub); sides holds one per server. The yield waits until every actual_pub and
+    command_sub has matched, and the controller's desired_pub: the bare nodes do not
+    subscribe to desired_pose. The probe outlives the servers, so that it acknowledges the
+    controller's last (zero) command at once instead of making it wait for the
+    acknowledgement until its timeout.
+    """
+    with Probe(probe_name) as probe:
+        with server_processes([(name, command) for name, _, command in commands],
+                              log_dir) as processes:
+            sides = [side(probe, namespace) for _, namespace, _ in commands]
+            probe.wait_for_discovery([sides[0].desired_pub] + [s.actual_pub for s in sides],
+                                     [s.command_sub for s in sides], processes)
+            yield probe, processes, sides
+
+
 def check_running(processes):
     """Raise RuntimeError when one of the processes has exited."""
     for process in processes:

@@ -107,27 +107,22 @@ def run(log_dir, smoke=False):
     """Return {'controller': ns samples, 'relay': ns samples, 'lost': {...}}."""
     mode = 'smoke' if smoke else 'full'
     prefix = f'/bench_latency_{os.getpid()}'
+    controller_ns, relay_ns = f'{prefix}/controller', f'{prefix}/relay'
     commands = [
-        ('latency_controller', common.controller_command(
-            f'{prefix}/controller', control_rate=0.0, pose_timeout=0.0)),
-        ('latency_relay', common.bare_node_command('relay', f'{prefix}/relay')),
+        ('latency_controller', controller_ns, common.controller_command(
+            controller_ns, control_rate=0.0, pose_timeout=0.0)),
+        ('latency_relay', relay_ns, common.bare_node_command('relay', relay_ns)),
     ]
-    # The probe outlives the servers, so that it acknowledges the controller's last (zero)
-    # command at once instead of making it wait for the acknowledgement until its timeout.
-    with common.Probe('latency_probe') as probe:
-        with common.server_processes(commands, log_dir) as processes:
-            controller = _Target(probe, f'{prefix}/controller')
-            relay = _Target(probe, f'{prefix}/relay')
-            probe.wait_for_discovery(
-                [controller.actual_pub, controller.desired_pub, relay.actual_pub],
-                [controller.command_sub, relay.command_sub], processes)
-            _take(probe, (controller, relay), WARM_UP[mode], False, processes)
-            # The probe's own collections would add pauses to either target's figures.
-            gc.collect()
-            gc.disable()
-            try:
-                _take(probe, (controller, relay), SAMPLES[mode], True, processes)
-            finally:
-                gc.enable()
-            return {'controller': controller.samples, 'relay': relay.samples,
-                    'lost': {'controller': controller.lost, 'relay': relay.lost}}
+    with common.probe_and_servers('latency_probe', commands, _Target, log_dir) as (
+            probe, processes, targets):
+        controller, relay = targets
+        _take(probe, targets, WARM_UP[mode], False, processes)
+        # The probe's own collections would add pauses to either target's figures.
+        gc.collect()
+        gc.disable()
+        try:
+            _take(probe, targets, SAMPLES[mode], True, processes)
+        finally:
+            gc.enable()
+        return {'controller': controller.samples, 'relay': relay.samples,
+                'lost': {'controller': controller.lost, 'relay': relay.lost}}

@@ -24,28 +24,23 @@ SAMPLE_PERIOD = {'full': 1.0, 'smoke': 0.1}
 def run(log_dir, smoke=False):
     """Return the RSS samples [(s since the start of the feed, bytes)] and the figures."""
     mode = 'smoke' if smoke else 'full'
-    prefix = f'/bench_memory_{os.getpid()}'
-    commands = [('memory_controller', common.controller_command(
-        f'{prefix}/controller', control_rate=CONTROL_RATE, stamped_command=True))]
-    # The probe outlives the servers, so that it acknowledges the controller's last (zero)
-    # command at once instead of making it wait for the acknowledgement until its timeout.
-    with common.Probe('memory_probe') as probe:
-        with common.server_processes(commands, log_dir) as processes:
-            feeder = rate_cpu.Feeder(probe, f'{prefix}/controller')
-            probe.wait_for_discovery(
-                [feeder.actual_pub, feeder.desired_pub], [feeder.command_sub], processes)
-            process = psutil.Process(processes[0].pid)
-            feeder.active = True
-            start = time.monotonic()
-            samples = [(0.0, process.memory_info().rss)]
-            commands_at_warm_up = None
-            for i in range(1, round(DURATION[mode] / SAMPLE_PERIOD[mode]) + 1):
-                probe.spin_for(start + i * SAMPLE_PERIOD[mode] - time.monotonic())
-                common.check_running(processes)
-                samples.append((time.monotonic() - start, process.memory_info().rss))
-                if commands_at_warm_up is None and samples[-1][0] >= WARM_UP[mode]:
-                    commands_at_warm_up = (len(feeder.stamps), samples[-1][0])
-            feeder.active = False
+    namespace = f'/bench_memory_{os.getpid()}/controller'
+    commands = [('memory_controller', namespace, common.controller_command(
+        namespace, control_rate=CONTROL_RATE, stamped_command=True))]
+    with common.probe_and_servers('memory_probe', commands, rate_cpu.Feeder, log_dir) as (
+            probe, processes, (feeder,)):
+        process = psutil.Process(processes[0].pid)
+        feeder.active = True
+        start = time.monotonic()
+        samples = [(0.0, process.memory_info().rss)]
+        commands_at_warm_up = None
+        for i in range(1, round(DURATION[mode] / SAMPLE_PERIOD[mode]) + 1):
+            probe.spin_for(start + i * SAMPLE_PERIOD[mode] - time.monotonic())
+            common.check_running(processes)
+            samples.append((time.monotonic() - start, process.memory_info().rss))
+            if commands_at_warm_up is None and samples[-1][0] >= WARM_UP[mode]:
+                commands_at_warm_up = (len(feeder.stamps), samples[-1][0])
+        feeder.active = False
     after = [rss for t, rss in samples if t >= WARM_UP[mode]]
     times = [t for t, _ in samples if t >= WARM_UP[mode]]
     count, t_warm = commands_at_warm_up

@@ -173,40 +173,32 @@ def run(log_dir, smoke=False):
     """
     mode = 'smoke' if smoke else 'full'
     prefix = f'/bench_rate_{os.getpid()}'
+    controller_ns, bare_ns = f'{prefix}/controller', f'{prefix}/bare'
     commands = [
-        ('rate_controller', common.controller_command(
-            f'{prefix}/controller', control_rate=0.0, stamped_command=True)),
-        ('rate_bare', common.bare_node_command(
-            'timer', f'{prefix}/bare', rate=0.0, stamped=True)),
+        ('rate_controller', controller_ns, common.controller_command(
+            controller_ns, control_rate=0.0, stamped_command=True)),
+        ('rate_bare', bare_ns, common.bare_node_command(
+            'timer', bare_ns, rate=0.0, stamped=True)),
     ]
-    # The probe outlives the servers, so that it acknowledges the controller's last (zero)
-    # command at once instead of making it wait for the acknowledgement until its timeout.
-    with common.Probe('rate_probe') as probe:
-        with common.server_processes(commands, log_dir) as processes:
-            controller = Feeder(probe, f'{prefix}/controller')
-            bare = Feeder(probe, f'{prefix}/bare')
-            probe.wait_for_discovery(
-                [controller.actual_pub, controller.desired_pub, bare.actual_pub],
-                [controller.command_sub, bare.command_sub], processes)
-
-            servers = {
-                'controller': _Server(probe, processes[0], controller,
-                                      f'{prefix}/controller/orientation_controller',
-                                      'control_rate'),
-                'bare': _Server(probe, processes[1], bare, f'{prefix}/bare/bare_timer', 'rate'),
-            }
-            results = []
-            for i, rate in enumerate(RATES):
-                blocks = {'controller': [], 'bare': []}
-                loop_ticks, loop_seconds = 0, 0.0
-                pair = ('controller', 'bare') if i % 2 == 0 else ('bare', 'controller')
-                for j in range(BLOCKS[mode]):
-                    for name in (pair + ('loop',) if j % 2 == 0 else ('loop',) + pair[::-1]):
-                        if name == 'loop':
-                            ticks, seconds = _plain_loop(rate, BLOCK_TIME[mode])
-                            loop_ticks, loop_seconds = loop_ticks + ticks, loop_seconds + seconds
-                        else:
-                            blocks[name].append(_block(servers[name], rate, mode, processes))
-                results.append({'setting': rate, 'loop': loop_ticks / loop_seconds, **{
-                    name: _summary(rate, b) for name, b in blocks.items()}})
-            return results
+    with common.probe_and_servers('rate_probe', commands, Feeder, log_dir) as (
+            probe, processes, (controller, bare)):
+        servers = {
+            'controller': _Server(probe, processes[0], controller,
+                                  f'{controller_ns}/orientation_controller', 'control_rate'),
+            'bare': _Server(probe, processes[1], bare, f'{bare_ns}/bare_timer', 'rate'),
+        }
+        results = []
+        for i, rate in enumerate(RATES):
+            blocks = {'controller': [], 'bare': []}
+            loop_ticks, loop_seconds = 0, 0.0
+            pair = ('controller', 'bare') if i % 2 == 0 else ('bare', 'controller')
+            for j in range(BLOCKS[mode]):
+                for name in (pair + ('loop',) if j % 2 == 0 else ('loop',) + pair[::-1]):
+                    if name == 'loop':
+                        ticks, seconds = _plain_loop(rate, BLOCK_TIME[mode])
+                        loop_ticks, loop_seconds = loop_ticks + ticks, loop_seconds + seconds
+                    else:
+                        blocks[name].append(_block(servers[name], rate, mode, processes))
+            results.append({'setting': rate, 'loop': loop_ticks / loop_seconds, **{
+                name: _summary(rate, b) for name, b in blocks.items()}})
+        return results
