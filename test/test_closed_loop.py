@@ -9,8 +9,8 @@ import sys
 
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 import numpy as np
-from orientation_controller import so3
-from orientation_controller.harness import decay_deviation, Harness
+from orientation_controller import control_law, so3
+from orientation_controller.harness import Harness
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -22,13 +22,12 @@ CONTROL_RATE = 100.0
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 CONVERGED = 1e-3
 
-# The decay, tracking and monotonicity checks compare a real-time loop with theory. These
-# machines stall a plain 1 ms sleep loop by up to ~80 ms, and the harness's executor thread
-# by up to ~110 ms (measured), during which the plant keeps integrating the last command. A
-# stall of s seconds costs about (k s)^2 / 2 of the error, 2 % for k = 2 and s = 0.1, so
-# the gains stay moderate and each such test gets two more runs: it fails when three runs
-# in a row miss.
-stall_tolerant = pytest.mark.flaky(reruns=2)
+# The lockstep harness (sim_time=True) makes every run the same: the controller, the plant
+# and the target tick at multiples of their periods on a simulated clock, and a control
+# step sees the pose of a known age. For K = k I, a target about a fixed axis a and a body
+# that starts on that axis, every command lies along a, so the measured error y[n] = eps . a
+# follows the scalar sampled model below exactly; only rounding separates the two.
+EXACT = 1e-9
 
 
 def quaternion_about(axis, angle):
@@ -45,117 +44,233 @@ def converge(h, timeout):
     return h.wait_for(done, timeout)
 
 
-@stall_tolerant
-@pytest.mark.parametrize('k', [1.0, 2.0])
+def sampled_model(y0, k, period, pose_age, steps, drift=0.0):
+    """
+    Return y[0..steps-1] of the sampled loop: y[n+1] = y[n] - k tau u[n-1] - k (T - tau) y[n].
+
+    A step at t_n sees the error at t_n - tau (tau = pose_age) and commands k y[n] from t_n
+    (zero-order hold), so for tau of each period the previous command u[n-1] = k y[n-1]
+    still acts; there is none before the first step. drift is the target's angle per
+    period that no feed-forward cancels.
+    """
+    y, previous = [y0], 0.0
+    for _ in range(steps - 1):
+        y.append(y[-1] + drift - k * pose_age * previous - k * (period - pose_age) * y[-1])
+        previous = y[-2]
+    return np.array(y)
+
+
+def measured_along(h, axis):
+    """Return the stamps and eps . axis of each control step's ~/error."""
+    errors = h.errors()
+    return (np.array([t for t, _ in errors]),
+            np.array([np.dot(e, axis) for _, e in errors]))
+
+
+def lockstep(k, control_rate=CONTROL_RATE, plant_rate=CONTROL_RATE, pose_first=True,
+             controller=None, plant=None, **kwargs):
+    """Return a lockstep Harness with K = k I at the given rates."""
+    return Harness(controller={'gains': [k] * 3, 'control_rate': control_rate,
+                               **(controller or {})},
+                   plant={'rate': plant_rate, **(plant or {})}, sim_time=True,
+                   pose_first=pose_first, **kwargs)
+
+
+@pytest.mark.parametrize('k', [1.0, 2.0, 5.0, 20.0])
 @pytest.mark.parametrize('alpha0', [0.5, 2.0, 3.0])
-def test_regulation_error_decays_as_exp_minus_k_t(k, alpha0):
-    """For K = k I the error angle follows alpha(0) exp(-k t) and ends below 1e-3 rad."""
-    # A 1 kHz plant keeps the age of the measured pose small against the control period.
-    with Harness(controller={'gains': [k] * 3, 'control_rate': CONTROL_RATE},
-                 plant={'rate': 1000.0}) as h:
+def test_regulation_error_follows_the_sampled_model_at_every_step(k, alpha0):
+    """K = k I, pose of age 0: y[n+1] = (1 - k T) y[n] at every step, to 1e-9 rad."""
+    with lockstep(k, plant_rate=200.0) as h:
         h.set_target(quaternion_about(TILTED, alpha0))
-        assert converge(h, timeout=math.log(alpha0 / CONVERGED) / k + 5.0)
-        times, angles = h.error_history()
-    assert angles[0] == pytest.approx(alpha0, abs=1e-9)
-    deviation, delay = decay_deviation(
-        times, angles, k, duration=3.0 / k, max_delay=2.0 / CONTROL_RATE)
-    assert deviation <= 0.05, f'max deviation {deviation:.3g} alpha(0) at delay {delay:.3g} s'
+        # (1 - k T)^n < exp(-k n T): this takes the error below CONVERGED.
+        h.advance(math.log(alpha0 / CONVERGED) / k + 0.05)
+        times, y = measured_along(h, TILTED)
+        final = np.linalg.norm(h.true_errors()[-1][1])
+    model = sampled_model(alpha0, k, 1.0 / CONTROL_RATE, 0.0, len(y))
+    np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
+    np.testing.assert_allclose(np.diff(times), 1.0 / CONTROL_RATE, rtol=0.0, atol=1e-12)
+    assert y[0] == pytest.approx(alpha0, abs=EXACT)
+    assert final < CONVERGED
+    # Sampled, the decay is (1 - k T)^n against exp(-k n T) in continuous time (eq. 22).
+    n = np.arange(len(y))
+    continuous = alpha0 * np.exp(-k * n / CONTROL_RATE)
+    assert np.max(np.abs(y - continuous)) <= alpha0 * (k / CONTROL_RATE)
 
 
-@stall_tolerant
+# The stability map (doc/theory.md, "The sampled loop"): with one sample of delay,
+# x[n+1] = x[n] - k T x[n-1] is monotone up to k T = 0.25 (a double root at 1/2 there),
+# converges with overshoot below 1, is marginal at 1 and unstable beyond; with none,
+# x[n+1] = (1 - k T) x[n] is monotone below 1, alternates between 1 and 2, diverges beyond.
+STABILITY_MAP = {
+    ('one_sample', 0.1): 'monotone', ('one_sample', 0.2): 'monotone',
+    ('one_sample', 0.25): 'monotone', ('one_sample', 0.5): 'oscillatory',
+    ('one_sample', 0.9): 'oscillatory', ('one_sample', 1.0): 'marginal',
+    ('one_sample', 1.2): 'unstable',
+    ('none', 0.5): 'monotone', ('none', 0.9): 'monotone', ('none', 1.5): 'oscillatory',
+    ('none', 1.9): 'oscillatory', ('none', 2.1): 'unstable',
+}
+
+
+def behaviour_of(y, alpha0):
+    """Name what a measured error series does: monotone, oscillatory, marginal, unstable."""
+    if np.max(np.abs(y)) > 2.0:
+        return 'unstable'
+    # Below about 1e-16 rad the measured error is rounding, of either sign.
+    if np.all(y > -1e-15) and np.all(np.diff(y) <= 1e-15):
+        return 'monotone'
+    if np.abs(y[-1]) < 1e-2 * alpha0:
+        return 'oscillatory'
+    if 0.3 * alpha0 < np.max(np.abs(y[-50:])) < 3.0 * alpha0:
+        return 'marginal'
+    return 'unclassified'
+
+
+@pytest.mark.parametrize('delay, kT', sorted(STABILITY_MAP), ids=[
+    f'{d}-kT{kT}' for d, kT in sorted(STABILITY_MAP)])
+def test_stability_map_on_the_running_nodes_matches_the_model_per_step(delay, kT):
+    """Each point of the map: the running loop follows its recursion and does as theory says."""
+    period = 1.0 / CONTROL_RATE
+    k = kT / period
+    alpha0 = 0.05
+    with lockstep(k, pose_first=delay == 'none') as h:
+        h.set_target(quaternion_about(TILTED, alpha0))
+        h.wait_for(lambda: bool(h.errors()) and h.error_angle() > 2.0, timeout=1.5)
+        _, y = measured_along(h, TILTED)
+    tau = 0.0 if delay == 'none' else period
+    model = sampled_model(alpha0, k, period, tau, len(y))
+    np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
+    assert behaviour_of(y, alpha0) == STABILITY_MAP[delay, kT]
+
+
+@pytest.mark.parametrize('feed_forward', [True, False])
+def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_forward):
+    """
+    A target turning at w about a: each step as the sampled model says.
+
+    With w_d on desired_twist the error decays as in regulation; without it, it settles at
+    |w| / k.
+    """
+    k, omega, alpha0 = 2.0, 0.5, 0.4
+    with lockstep(k, target_rate=CONTROL_RATE) as h:
+        h.set_target(quaternion_about(TILTED, alpha0), angular_velocity=omega * TILTED,
+                     feed_forward=feed_forward)
+        h.advance(4.0)
+        _, y = measured_along(h, TILTED)
+        true = h.true_errors()
+    period = 1.0 / CONTROL_RATE
+    drift = 0.0 if feed_forward else omega * period
+    # The first step comes one period after the target started to turn, the body at rest.
+    model = sampled_model(alpha0 + omega * period, k, period, 0.0, len(y), drift)
+    np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
+    settled = np.linalg.norm(true[-1][1])
+    if feed_forward:
+        assert settled < CONVERGED
+    else:
+        assert settled == pytest.approx(omega / k, rel=1e-3)
+
+
 def test_anisotropic_gains_error_never_increases():
-    """With K = diag(1, 3, 6) the error angle is non-increasing (Lyapunov, NOTES item 4)."""
-    with Harness(controller={'gains': [1.0, 3.0, 6.0], 'control_rate': CONTROL_RATE}) as h:
+    """With K = diag(1, 3, 6) the error angle never increases (the Lyapunov argument)."""
+    with Harness(controller={'gains': [1.0, 3.0, 6.0]}, sim_time=True) as h:
         h.set_target(quaternion_about(TILTED, 2.0))
-        h.wait_for(lambda: h.error_angle() < 0.1, timeout=8.0)
+        assert h.wait_for(lambda: h.error_angle() < 0.1, timeout=8.0)
         _, angles = h.error_history()
-    assert angles[-1] < 0.1
     increases = np.diff(angles)
     # The plant is noise-free, so the floor is rounding in the log map.
     assert increases.max() <= 1e-12, f'largest increase {increases.max():.3g} rad'
 
 
-@stall_tolerant
-@pytest.mark.parametrize('feed_forward', [True, False])
-def test_tracking_needs_feed_forward(feed_forward):
-    """A rotating target is tracked to below 1e-3 rad with w_d, and lags by |w_d| / k without."""
-    k, w_d = 2.0, 0.5 * TILTED
-    with Harness(controller={'gains': [k] * 3, 'control_rate': CONTROL_RATE},
-                 plant={'rate': 1000.0}, target_rate=500.0) as h:
-        h.set_target(quaternion_about((0.0, 0.0, 1.0), 1.0), angular_velocity=w_d,
-                     feed_forward=feed_forward)
-        h.wait_for(lambda: False, timeout=5.0)
-        true = h.true_errors()
-        measured = h.errors()
-    t_end = true[-1][0]
-    settled_true = [np.linalg.norm(e) for t, e in true if t > t_end - 1.0]
-    settled_measured = [np.linalg.norm(e) for t, e in measured if t > t_end - 1.0]
-    if feed_forward:
-        assert max(settled_true) < CONVERGED
-        # A late control step sees the target move on; most steps must still be converged.
-        assert np.percentile(settled_measured, 95) < CONVERGED
-    else:
-        lag = np.linalg.norm(w_d) / k
-        assert np.mean(settled_true) == pytest.approx(lag, rel=0.02)
-        assert np.mean(settled_measured) == pytest.approx(lag, rel=0.02)
-
-
 def test_saturation_bounds_every_command_and_still_converges():
     """With max_angular_velocity set, no command exceeds it, and the loop converges."""
     limit = 1.0
-    with Harness(controller={'gains': [2.0] * 3, 'max_angular_velocity': limit}) as h:
+    with Harness(controller={'gains': [2.0] * 3, 'max_angular_velocity': limit},
+                 sim_time=True) as h:
         h.set_target(quaternion_about(TILTED, 2.0))
         assert converge(h, timeout=10.0)
         norms = [np.linalg.norm(w) for _, w in h.commands()]
+        _, angles = h.error_history()
     assert max(norms) <= limit * (1.0 + 1e-12)
-    assert sum(n > limit * (1.0 - 1e-9) for n in norms) > 10, 'saturation was never active'
+    saturated = sum(n > limit * (1.0 - 1e-9) for n in norms)
+    # Saturated from 2 rad down to limit / k = 0.5 rad: 1.5 s of 100 Hz steps.
+    assert saturated == pytest.approx(150, abs=2), 'saturation was not active as long'
+    assert np.diff(angles).max() <= 1e-12
 
 
-def _decay(command_frame, q0, q_target, k=2.0):
+def _curve(command_frame, q0, q_target, k=2.0):
     with Harness(controller={'gains': [k] * 3, 'command_frame': command_frame},
                  plant={'command_frame': command_frame,
-                        'initial_orientation': list(q0)}) as h:
+                        'initial_orientation': list(q0)}, sim_time=True) as h:
         h.set_target(q_target)
-        assert converge(h, timeout=10.0)
+        # From 2.6 rad, exp(-2 t) is below 1e-3 after 3.9 s.
+        h.advance(4.5)
         return h.error_history()
 
 
-@stall_tolerant
 def test_body_frame_gives_the_same_error_curve_as_world_frame():
-    """Controller and plant both in body frame follow the same decay as both in world frame."""
-    k = 2.0
+    """Controller and plant both in the body frame follow the world-frame curve to 1e-12."""
     q0 = quaternion_about((0.0, 1.0, 0.0), 1.2)
     q_target = quaternion_about(TILTED, 1.5)
-    curves = {frame: _decay(frame, q0, q_target, k) for frame in ('world', 'body')}
-    (tw, aw), (tb, ab) = curves['world'], curves['body']
-    assert aw[0] == pytest.approx(ab[0], abs=1e-9)
-    t = np.linspace(0.0, 3.0 / k, 60)
-    world = np.interp(t, np.subtract(tw, tw[0]), aw)
-    body = np.interp(t, np.subtract(tb, tb[0]), ab)
-    assert np.max(np.abs(world - body)) <= 0.05 * aw[0]
+    (tw, aw), (tb, ab) = (_curve(frame, q0, q_target) for frame in ('world', 'body'))
+    assert tw == tb
+    assert aw[0] == pytest.approx(np.linalg.norm(
+        control_law.error_vector_from_quaternions(q_target, q0)), abs=1e-12)
+    np.testing.assert_allclose(ab, aw, rtol=0.0, atol=1e-12)
+    assert aw[-1] < CONVERGED
 
 
-def _first_reversal(commands, angles_at):
-    """Return the index of the first command pointing against the first one, or None."""
-    first = np.asarray(commands[0][1])
-    for i, (t, w) in enumerate(commands):
-        if angles_at(t) > 0.1 and np.dot(w, first) <= 0.0:
-            return i
-    return None
+def _reversals(commands):
+    """Return how many consecutive command pairs point against each other."""
+    w = np.array([c for _, c in commands])
+    return int(np.sum(np.einsum('ij,ij->i', w[1:], w[:-1]) < 0.0))
 
 
-@pytest.mark.parametrize('alpha0, noise', [(3.1, 0.0), (math.pi - 1e-6, 1e-4)])
-def test_near_pi_commands_never_reverse_and_converge(alpha0, noise):
-    """From 3.1 rad, and from pi - 1e-6 with 1e-4 rad of noise, the command never reverses."""
-    with Harness(controller={'gains': [2.0] * 3},
-                 plant={'orientation_noise': noise, 'seed': 7}) as h:
-        h.set_target(quaternion_about(TILTED, alpha0))
-        assert converge(h, timeout=12.0)
-        times, angles = h.error_history()
+@pytest.mark.parametrize('pi_hysteresis', [0.05, 0.0])
+def test_near_pi_under_noise_only_the_hysteresis_keeps_the_command_from_reversing(
+        pi_hysteresis):
+    """
+    A body held within the band near pi under noise: no command reversal with hysteresis.
+
+    The actuator limit holds the body still (1e-6 rad/s), so the measured error stays near
+    pi and its axis, taken sample by sample, flips with the noise; the hysteresis keeps one
+    side. Without it (pi_hysteresis 0) the same inputs reverse the command.
+    """
+    with Harness(controller={'gains': [2.0] * 3, 'pi_hysteresis': pi_hysteresis},
+                 plant={'orientation_noise': 0.01, 'seed': 7, 'max_angular_velocity': 1e-6},
+                 sim_time=True) as h:
+        h.set_target(quaternion_about(TILTED, math.pi - 0.005))
+        h.advance(2.0)
         commands = h.commands()
-    assert max(angles) > math.pi - 0.05
-    reversal = _first_reversal(commands, lambda t: np.interp(t, times, angles))
-    assert reversal is None, f'command {reversal} reversed: {commands[reversal]}'
+        angles = h.error_history()[1]
+    assert len(commands) == 200
+    assert min(angles) > math.pi - 0.05
+    if pi_hysteresis > 0.0:
+        assert _reversals(commands) == 0
+        # The side kept is one of the two; the long way round shows as an angle above pi.
+        assert max(angles) > math.pi
+    else:
+        assert _reversals(commands) > 20
+
+
+def test_lockstep_records_are_identical_in_two_runs():
+    """The same lockstep scenario, noise included, gives bit-identical records twice."""
+    def run():
+        with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
+                     sim_time=True) as h:
+            h.set_target(quaternion_about(TILTED, 2.5), angular_velocity=(0.0, 0.0, 0.3))
+            h.advance(1.0)
+            return h.errors(), h.commands(), h.true_errors()
+    first, second = run(), run()
+    assert first == second
+    assert len(first[0]) == 100
+
+
+def test_the_real_time_harness_still_converges():
+    """On the wall clock (sim_time False), a step converges; no timing is asserted."""
+    with Harness(controller={'gains': [2.0] * 3}) as h:
+        h.set_target(quaternion_about(TILTED, 1.0))
+        # exp(-2 t) takes 1 rad below 1e-3 in 3.5 s; the rest is margin for a loaded
+        # machine, which a stall slows but cannot stop.
+        assert converge(h, timeout=30.0)
 
 
 def test_two_robots_in_namespaces_converge_to_their_own_targets():
