@@ -96,6 +96,11 @@ INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
 # 20 Hz the zero command follows the pose timeout within 50 ms.
 WATCHDOG_PERIOD = 0.05
 
+# Weight of the newest actual_pose interval in the running mean the stability hint uses:
+# about the last 20 intervals, so a change of the pose rate shows within a second at 20 Hz
+# and the jitter of one late message moves the estimate by 5 % of itself.
+POSE_INTERVAL_WEIGHT = 0.05
+
 _ZERO = (0.0, 0.0, 0.0)
 
 # rclpy gives every publisher and subscription two QoS-event handlers by default (a warning
@@ -182,6 +187,8 @@ class OrientationController(NamedRefusals, Node):
         self._state, self._detail = WAITING, 'waiting for actual_pose, desired_pose'
         self._axis = None
         self._last = None
+        self._pose_interval = None
+        self._hint = None
         self._published = 0
         self._rejected = Counter()
         self._rejected_reported = 0
@@ -273,9 +280,13 @@ class OrientationController(NamedRefusals, Node):
             self._control_timer = self.create_timer(WATCHDOG_PERIOD, self._watchdog)
 
     def _warn_stability(self):
-        hint = control_law.stability_hint(self._config.control, self._config.control_rate)
-        if hint:
+        """Log the stability hint when it changes: at start-up, on a change, as poses come."""
+        config = self._config
+        hint = control_law.stability_hint(config.control, config.control_rate,
+                                          self._pose_interval)
+        if hint and hint != self._hint:
             self.get_logger().warning(hint)
+        self._hint = hint
 
     # Inputs -----------------------------------------------------------------------------
 
@@ -304,6 +315,12 @@ class OrientationController(NamedRefusals, Node):
         if q is None:
             return
         self._actual = q
+        previous = self._received['actual_pose']
+        if previous is not None and now > previous:
+            interval = (now - previous) * 1e-9
+            mean = self._pose_interval
+            self._pose_interval = interval if mean is None else (
+                mean + POSE_INTERVAL_WEIGHT * (interval - mean))
         self._received['actual_pose'] = now
         if self._config.control_rate == 0.0:
             self._step(now)
@@ -425,7 +442,7 @@ class OrientationController(NamedRefusals, Node):
         Rejections raise the level to WARN when they rose since the last published status.
         """
         config = self._config
-        hint = control_law.stability_hint(config.control, config.control_rate)
+        hint = self._hint
         rejected = sum(self._rejected.values())
         publishers = self.count_publishers(self._cmd_pub.topic_name)
         level, message = DiagnosticStatus.OK, self._detail
@@ -441,7 +458,7 @@ class OrientationController(NamedRefusals, Node):
             message += f'; {rejected - self._rejected_reported} inputs rejected'
         if hint:
             level = max(level, DiagnosticStatus.WARN)
-            message += '; gains too high for the rate'
+            message += '; gains too high for the sampled loop (see stability_hint)'
         unmatched = self.unmatched_publishers()
         for topic, count in unmatched.items():
             if count > 0:
@@ -457,6 +474,8 @@ class OrientationController(NamedRefusals, Node):
             'gains': ', '.join(f'{k:g}' for k in config.control.gains),
             'control_rate': f'{config.control_rate:g}',
             'stability_hint': hint or 'ok',
+            'pose_interval': 'none' if self._pose_interval is None else (
+                f'{self._pose_interval:.6g}'),
             'commands_published': str(self._published),
             'cmd_vel_publishers': str(publishers),
         }
@@ -493,6 +512,7 @@ class OrientationController(NamedRefusals, Node):
         return counts
 
     def _publish_diagnostics(self):
+        self._warn_stability()
         for topic, count in self.unmatched_publishers().items():
             if count > 0:
                 # Fast DDS raises no incompatible-type event, so the graph is what tells.

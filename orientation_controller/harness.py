@@ -64,25 +64,6 @@ TRUE_ERROR_RATE = 100.0
 LOCKSTEP_WALL_TIMEOUT = 10.0
 
 
-def decay_deviation(times, angles, k, duration, max_delay, delay_steps=40):
-    """
-    Compare a recorded error angle with the decay alpha(0) exp(-k t) of eq. (22).
-
-    times, angles: the record, from the first sample of the step on. The theory is
-    alpha(0) exp(-k max(0, t - t0 - d)), with a delay d in [0, max_delay] fitted to minimise
-    the largest deviation over t - t0 <= duration. Returns (largest deviation / alpha(0), d).
-    """
-    t0, a0 = times[0], angles[0]
-    window = [(t - t0, a) for t, a in zip(times, angles) if t - t0 <= duration]
-    best = None
-    for i in range(delay_steps + 1):
-        d = max_delay * i / delay_steps
-        deviation = max(abs(a - a0 * math.exp(-k * max(0.0, t - d))) for t, a in window)
-        if best is None or deviation < best[0]:
-            best = (deviation, d)
-    return best[0] / a0, best[1]
-
-
 def _overrides(values, sim_time=False):
     overrides = [Parameter(name, value=value) for name, value in (values or {}).items()]
     if sim_time:

@@ -142,6 +142,39 @@ def test_stability_map_on_the_running_nodes_matches_the_model_per_step(delay, kT
     assert behaviour_of(y, alpha0) == STABILITY_MAP[delay, kT]
 
 
+# Each boundary of the stability hint on the running nodes: (plant rate, pose_first) with
+# the control at 100 Hz, and the largest stable gain there. The hint cannot know the phase
+# between the clocks, so it judges the worst pose age; each case is set up at that age.
+# Poses at 50 Hz: T_eff = 20 ms, stable below 2 / T_eff = 100 with a fresh pose. At 100 Hz
+# with the step first, one period of delay: stable below 1 / T = 100. At 200 Hz with the
+# step first, a pose 5 ms old: stable below 1 / tau = 200.
+HINT_BOUNDARIES = {'pose_slower': (50.0, True, 100.0), 'pose_equal': (100.0, False, 100.0),
+                   'pose_faster': (200.0, False, 200.0)}
+
+
+@pytest.mark.parametrize('margin', [0.9, 1.1])
+@pytest.mark.parametrize('case', sorted(HINT_BOUNDARIES))
+def test_stability_hint_of_the_node_agrees_with_the_loop_at_each_boundary(case, margin):
+    """Just below the stable gain the hint does not say unstable and the loop converges;
+    just above, the hint says unstable and the loop diverges."""
+    plant_rate, pose_first, k_stable = HINT_BOUNDARIES[case]
+    alpha0 = 0.05
+    with lockstep(margin * k_stable, plant_rate=plant_rate, pose_first=pose_first) as h:
+        h.set_target(quaternion_about(TILTED, alpha0))
+        # The node measures the pose interval and judges it on its 1 Hz diagnostics.
+        h.advance(1.0)
+        hint = h.controller.diagnostic_status()
+        kv = {v.key: v.value for v in hint.values}
+        diverged = h.wait_for(lambda: h.error_angle() > 2.0, timeout=3.0)
+        final = h.error_angle()
+    assert float(kv['pose_interval']) == pytest.approx(1.0 / plant_rate, rel=1e-9)
+    assert ('is unstable' in kv['stability_hint']) == (margin > 1.0), kv['stability_hint']
+    assert diverged == (margin > 1.0), f'final error {final:.3g}'
+    if margin < 1.0:
+        assert kv['stability_hint'] != 'ok'
+        assert final < alpha0 / 100.0
+
+
 @pytest.mark.parametrize('feed_forward', [True, False])
 def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_forward):
     """

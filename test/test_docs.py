@@ -34,9 +34,6 @@ def test_readme_parameter_tables_list_every_parameter_with_its_default(heading, 
         assert yaml.safe_load(rows[spec.name]) == spec.default, spec.name
 
 
-# The example is a closed-loop decay check like those of test_closed_loop.py, and as
-# sensitive to the machine's stalls: it gets the same two more runs.
-@pytest.mark.flaky(reruns=2)
 def test_readme_harness_example_runs():
     """The harness example in the README is a passing test."""
     code = re.search(r'```python\n(.*?)```', README, re.S).group(1)
