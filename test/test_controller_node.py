@@ -545,6 +545,7 @@ INVALID_VALUES = {
     'nan_max_angular_velocity': ('max_angular_velocity', NAN),
     'bool_max_angular_velocity': ('max_angular_velocity', True),
     'negative_error_deadband': ('error_deadband', -0.1),
+    'error_deadband_reaching_the_pi_band': ('error_deadband', math.pi - 0.05),
     'pi_hysteresis_too_wide': ('pi_hysteresis', 1.0),
     'negative_pose_timeout': ('pose_timeout', -1.0),
     'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
