@@ -155,8 +155,12 @@ HINT_BOUNDARIES = {'pose_slower': (50.0, True, 100.0), 'pose_equal': (100.0, Fal
 @pytest.mark.parametrize('margin', [0.9, 1.1])
 @pytest.mark.parametrize('case', sorted(HINT_BOUNDARIES))
 def test_stability_hint_of_the_node_agrees_with_the_loop_at_each_boundary(case, margin):
-    """Just below the stable gain the hint does not say unstable and the loop converges;
-    just above, the hint says unstable and the loop diverges."""
+    """
+    At each boundary the node's hint and the loop agree.
+
+    Just below the stable gain the hint does not say unstable and the loop converges; just
+    above, the hint says unstable and the loop diverges.
+    """
     plant_rate, pose_first, k_stable = HINT_BOUNDARIES[case]
     alpha0 = 0.05
     with lockstep(margin * k_stable, plant_rate=plant_rate, pose_first=pose_first) as h:

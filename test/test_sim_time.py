@@ -1,0 +1,359 @@
+"""
+The installed executables on simulated time: a /clock of the test's own drives them.
+
+The test publishes rosgraph_msgs/Clock, actual_pose and desired_pose, and reads cmd_vel as
+TwistStamped, whose stamps are the controller's clock. Each step of the clock waits for
+the command that step must give, so no check depends on how fast the machine is.
+"""
+
+import math
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+import numpy as np
+from orientation_controller import so3
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+ZERO = (0.0, 0.0, 0.0)
+PERIOD_NS = 10_000_000  # the control period at control_rate 100
+POSE_TIMEOUT = 0.5
+WAIT = 30.0  # wall s, for what takes milliseconds: discovery, one command
+CLOCK_REPEAT = 0.05  # wall s between two copies of the same /clock message
+AXIS = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+
+
+def stamp_ns(stamp):
+    """Return a builtin_interfaces/Time in ns."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def quaternion_about(axis, angle):
+    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
+    return tuple(so3.quaternion_from_rotation_vector(*(angle * np.asarray(axis))))
+
+
+def start(executable, config, *arguments):
+    """Start an installed executable with its shipped YAML file and more arguments."""
+    exe = Path(sys.executable).parent / executable
+    assert exe.is_file(), f'{exe} is not installed: run make venv'
+    return subprocess.Popen(
+        [str(exe), '--ros-args', '--params-file', str(CONFIG / config),
+         '-p', 'use_sim_time:=true', *arguments],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+class ClockProbe:
+    """The test's side: /clock, the poses, and what the controller publishes."""
+
+    def __init__(self, context):
+        """Create the publishers and subscriptions on a node of the test's own."""
+        node = self.node = Node('sim_time_probe', context=context,
+                                start_parameter_services=False)
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.clock_pub = node.create_publisher(Clock, '/clock', 10)
+        self.actual_pub = node.create_publisher(PoseStamped, 'actual_pose', reliable)
+        self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
+        self.commands = []
+        self.diagnostics = []
+        self.command_sub = node.create_subscription(
+            TwistStamped, 'cmd_vel', self.commands.append,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.diagnostics_sub = node.create_subscription(
+            DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
+        self.poses = []
+        self.now_ns = 0
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(node)
+
+    def spin_until(self, condition, timeout=WAIT, process=None):
+        """
+        Spin until condition() holds or timeout wall s pass; return condition().
+
+        /clock is best effort (rclpy's time source reads it so), and a message can be lost,
+        the first one in particular, before the reader has matched the writer. The clock is
+        therefore published again every CLOCK_REPEAT s while waiting: the same time again
+        moves nothing.
+        """
+        deadline = time.monotonic() + timeout
+        repeat = time.monotonic() + CLOCK_REPEAT
+        while not condition():
+            if process is not None and process.poll() is not None:
+                raise AssertionError(f'exited with {process.returncode}:\n'
+                                     f'{process.communicate()[0]}')
+            now = time.monotonic()
+            if now >= deadline:
+                return condition()
+            if self.now_ns and now >= repeat:
+                self.set_clock(self.now_ns)
+                repeat = now + CLOCK_REPEAT
+            self.executor.spin_once(timeout_sec=0.005)
+        return True
+
+    def settle(self, t_ns, process):
+        """
+        Move the clock to t_ns and wait until the node has run the timers it made due.
+
+        The first clock message jumps the node's time from 0, which makes every timer due
+        once; the diagnostics one stamps its message with t_ns.
+        """
+        self.set_clock(t_ns)
+        assert self.spin_until(lambda: any(
+            stamp_ns(d.header.stamp) == t_ns for d in self.diagnostics), process=process), \
+            'no /diagnostics at the new time'
+
+    def set_clock(self, t_ns):
+        """Publish /clock = t_ns."""
+        self.now_ns = t_ns
+        sec, nanosec = divmod(t_ns, 1_000_000_000)
+        self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+
+    def publish_poses(self, q_actual=None, q_desired=None):
+        """Publish actual_pose and/or desired_pose, stamped with the probe's clock."""
+        sec, nanosec = divmod(self.now_ns, 1_000_000_000)
+        for q, pub in ((q_actual, self.actual_pub), (q_desired, self.desired_pub)):
+            if q is None:
+                continue
+            msg = PoseStamped()
+            msg.header.frame_id = 'world'
+            msg.header.stamp = Time(sec=sec, nanosec=nanosec)
+            o = msg.pose.orientation
+            o.x, o.y, o.z, o.w = q
+            pub.publish(msg)
+
+    def command_at(self, t_ns, process):
+        """Wait for the command stamped t_ns and return its angular part."""
+        def found():
+            return next((c for c in self.commands if stamp_ns(c.header.stamp) == t_ns), None)
+        if not self.spin_until(lambda: found() is not None, process=process):
+            last = [stamp_ns(c.header.stamp) for c in self.commands[-3:]]
+            raise AssertionError(f'no command stamped {t_ns} ns; the last were {last}')
+        a = found().twist.angular
+        return (a.x, a.y, a.z)
+
+    def destroy(self):
+        """Stop the executor and destroy the node."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def controller(make_context):
+    """Start the controller on simulated time (100 Hz, stamped) and its probe; stop both."""
+    probe = ClockProbe(make_context())
+    process = start('orientation_controller', 'orientation_controller.yaml',
+                    '-p', 'stamped_command:=true', '-p', f'pose_timeout:={POSE_TIMEOUT}')
+    try:
+        assert probe.spin_until(lambda: all(
+            pub.get_subscription_count() >= 1
+            for pub in (probe.clock_pub, probe.actual_pub, probe.desired_pub)) and all(
+            sub.get_publisher_count() >= 1
+            for sub in (probe.command_sub, probe.diagnostics_sub)), process=process), \
+            'the controller was not discovered'
+        yield probe, process
+    finally:
+        process.terminate()
+        output, _ = process.communicate(timeout=WAIT)
+        probe.destroy()
+    assert process.returncode == 0, output
+
+
+Q_ACTUAL = quaternion_about(AXIS, 0.2)
+Q_DESIRED = quaternion_about(AXIS, 0.7)
+
+
+def run_clock(probe, process, start_ns, steps, poses=True):
+    """Step the clock by one control period `steps` times; return the commands at each."""
+    commands = []
+    for i in range(steps):
+        t = start_ns + i * PERIOD_NS
+        probe.set_clock(t)
+        if poses:
+            probe.publish_poses(Q_ACTUAL)
+        commands.append(probe.command_at(t, process))
+    return commands
+
+
+def first_zero_command(probe, process, start_ns, limit_s=3 * POSE_TIMEOUT):
+    """
+    Step the clock from start_ns without poses; return the stamp of the first zero command.
+
+    Every step before it gives a command (the node is active), so each step waits for its
+    own command; the zero one is the halt.
+    """
+    t = start_ns
+    while t < start_ns + int(limit_s * 1e9):
+        probe.set_clock(t)
+        if probe.command_at(t, process) == ZERO:
+            return t
+        t += PERIOD_NS
+    raise AssertionError(f'no zero command within {limit_s} s of simulated time')
+
+
+def first_step_after_jump(probe, process, jump, before):
+    """
+    Step the clock on from a backward jump; return the stamp of the first command after it.
+
+    rcl restarts a timer on a backward jump, a period after the time the node saw. Two
+    clock messages can reach it as one (depth 1), so the first step is a period or two after
+    the jump: each step waits half a second for it before the clock moves on, which a slow
+    machine can only make wait longer, never miss.
+    """
+    t = jump
+    while t < jump + 10 * PERIOD_NS:
+        t += PERIOD_NS
+        probe.set_clock(t)
+        if probe.spin_until(lambda: any(
+                stamp_ns(c.header.stamp) < before for c in probe.commands), 0.5, process):
+            return next(stamp_ns(c.header.stamp) for c in probe.commands
+                        if stamp_ns(c.header.stamp) < before)
+    raise AssertionError('no command after the jump')
+
+
+def test_a_paused_clock_gives_no_commands_and_stamps_follow_the_clock(controller):
+    """Paused: no command however long the wall waits; stepped: one command a step."""
+    probe, process = controller
+    probe.settle(10 * 1_000_000_000, process)
+    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
+    # A timer on the wall clock would fire 50 times in this half second; a stall only
+    # lowers that number, so the check cannot fail for a slow machine.
+    probe.spin_until(lambda: False, timeout=0.5)
+    assert probe.commands == []
+    commands = run_clock(probe, process, 10 * 1_000_000_000 + PERIOD_NS, 20)
+    assert all(c != ZERO for c in commands)
+    stamps = [stamp_ns(c.header.stamp) for c in probe.commands]
+    assert stamps == sorted(set(stamps)), 'one command per step, in the order of the clock'
+    assert all(s % PERIOD_NS == 0 for s in stamps)
+
+
+def test_paused_clock_makes_nothing_stale_and_the_timeout_runs_on_simulated_time(controller):
+    """Poses stop: nothing goes stale while the clock stands; pose_timeout later it does."""
+    probe, process = controller
+    t0 = 20 * 1_000_000_000
+    probe.settle(t0, process)
+    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
+    run_clock(probe, process, t0 + PERIOD_NS, 10)
+    last_pose = t0 + 10 * PERIOD_NS
+    # Twice the pose timeout of wall time with the clock standing still.
+    probe.spin_until(lambda: False, timeout=2 * POSE_TIMEOUT)
+    assert all(c.twist.angular.x != 0.0 for c in probe.commands)
+    zero = first_zero_command(probe, process, last_pose + PERIOD_NS)
+    # Stale at the first step whose age exceeds the timeout. The last pose and the clock
+    # reach the node on two topics, so the pose was received at last_pose or a period
+    # before it.
+    timeout = int(POSE_TIMEOUT * 1e9)
+    assert last_pose - PERIOD_NS + timeout < zero <= last_pose + timeout + PERIOD_NS
+
+
+def test_inputs_that_stop_right_after_a_backward_jump_go_stale_a_timeout_after_it(controller):
+    """Clock back from 100 s to 1 s and no more poses: stale at 1 s + pose_timeout."""
+    probe, process = controller
+    t0 = 100 * 1_000_000_000
+    probe.settle(t0, process)
+    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
+    run_clock(probe, process, t0 + PERIOD_NS, 5)
+    jump = 1_000_000_000
+    probe.set_clock(jump)
+    first = first_step_after_jump(probe, process, jump, before=t0)
+    assert first <= jump + 2 * PERIOD_NS
+    zero = first_zero_command(probe, process, first + PERIOD_NS)
+    # The pose counts as received at the first step after the jump, and goes stale at the
+    # first step more than pose_timeout after it.
+    timeout = int(POSE_TIMEOUT * 1e9)
+    assert first + timeout < zero <= first + timeout + PERIOD_NS
+
+
+def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
+    """
+    Run mock_plant (200 Hz) and the controller (100 Hz, K = 2 I) on the test's clock.
+
+    The clock moves in steps of one plant period, each at least wall_per_step wall seconds
+    long, and only once the plant's pose of that step, and on a control step the command,
+    have arrived. Returns {ns since the first command: error angle} of ~/error.
+    """
+    probe = ClockProbe(make_context())
+    poses = []
+    errors = {}
+    probe.node.create_subscription(
+        PoseStamped, 'actual_pose', poses.append,
+        QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+    probe.node.create_subscription(
+        Vector3Stamped, 'orientation_controller/error',
+        lambda m: errors.__setitem__(stamp_ns(m.header.stamp), math.hypot(
+            m.vector.x, m.vector.y, m.vector.z)), 1000)
+    processes = [start('mock_plant', 'mock_plant.yaml', '-p', 'stamped_command:=true'),
+                 start('orientation_controller', 'orientation_controller.yaml',
+                       '-p', 'stamped_command:=true', '-p', 'gains:=[2, 2, 2]')]
+    step = 5_000_000
+    try:
+        assert probe.spin_until(lambda: all(
+            pub.get_subscription_count() >= n
+            for pub, n in ((probe.clock_pub, 2), (probe.desired_pub, 1))) and all(
+            sub.get_publisher_count() >= 1 for sub in (probe.command_sub, probe.diagnostics_sub)
+        ) and probe.node.count_subscribers('/cmd_vel') >= 2), 'not discovered'
+        t = 1_000_000_000
+        probe.settle(t, processes[1])
+        probe.publish_poses(q_desired=quaternion_about(AXIS, 1.0))
+
+        def step_to(t):
+            probe.set_clock(t)
+            assert probe.spin_until(lambda: any(
+                stamp_ns(p.header.stamp) == t for p in poses[-3:])), f'no pose at {t}'
+
+        # Until the controller has both poses a control step gives no command, so each step
+        # waits half a second of wall time for the first one before the clock moves on
+        # (a slow machine can only make it wait longer). From then on every control step
+        # gives one, and each step waits for it.
+        while not probe.commands:
+            t += step
+            step_to(t)
+            probe.spin_until(lambda: bool(probe.commands), 0.5, processes[1])
+        first = stamp_ns(probe.commands[0].header.stamp)
+        t = max(t, first)
+        for _ in range(steps):
+            started = time.monotonic()
+            t += step
+            step_to(t)
+            if t % PERIOD_NS == 0:
+                probe.command_at(t, processes[1])
+            remaining = wall_per_step - (time.monotonic() - started)
+            if remaining > 0.0:
+                time.sleep(remaining)
+    finally:
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.communicate(timeout=WAIT)
+        probe.destroy()
+    return {stamp - first: angle for stamp, angle in errors.items() if stamp >= first}
+
+
+def test_a_clock_ten_times_faster_than_the_wall_gives_the_same_loop_per_simulated_second(
+        make_context):
+    """The installed nodes on a clock at 1x and at 10x the wall give the same error curve."""
+    slow = closed_loop_on_simulated_time(make_context, 0.005)
+    fast = closed_loop_on_simulated_time(make_context, 0.0005)
+    common = sorted(set(slow) & set(fast))
+    assert len(common) >= 190
+    assert slow[0] == pytest.approx(1.0, abs=1e-6)
+    assert fast[0] == pytest.approx(1.0, abs=1e-6)
+    # Processes that are not in lockstep: a step sees the plant's pose of its instant or
+    # of the one before, and the plant may take a command a plant period late. Each moves
+    # the error by at most k * 5 ms of itself, 1 % at k = 2: 2 % together, and 3 % allowed
+    # for the rounding of those two bounds.
+    for t in common:
+        assert abs(slow[t] - fast[t]) <= 0.03 * max(slow[t], fast[t]), t
+    # 2 s of exp(-2 t) sampled at 100 Hz, 1.0 (1 - 0.02)^n, with the same delays as above.
+    n = common[-1] // PERIOD_NS
+    for errors in (slow, fast):
+        assert errors[common[-1]] == pytest.approx(0.98 ** n, rel=0.05)
