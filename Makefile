@@ -11,7 +11,7 @@ STAMP := $(VENV)/.stamp
 BOOTSTRAP := pip==23.2.1 setuptools==65.5.0 wheel==0.45.1
 PYTEST := $(VPY) -m pytest -p no:cacheprovider
 
-.PHONY: venv test lint demo bench soak clean
+.PHONY: venv test lint demo bench soak stability-map clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,10 @@ bench: venv
 
 soak: venv
 	$(VPY) benchmarks/soak.py
+
+# doc/stability_map.png, from lockstep runs of the nodes (about 5 s).
+stability-map: venv
+	$(VPY) doc/stability_map.py
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .hypothesis *.egg-info demo.png

@@ -64,6 +64,26 @@ TRUE_ERROR_RATE = 100.0
 LOCKSTEP_WALL_TIMEOUT = 10.0
 
 
+def sampled_error_model(y0, k, period, pose_age, steps, drift=0.0):
+    """
+    Return y[0..steps-1] of the sampled loop: y[n+1] = y[n] - k tau y[n-1] - k (T - tau) y[n].
+
+    The model of a lockstep run with K = k I, a target about a fixed axis a and a body that
+    starts on it: every command lies along a, and y[n] = eps . a of each control step
+    follows this scalar recursion to rounding (doc/theory.md, "The sampled loop").
+
+    A step at t_n sees the error at t_n - tau (tau = pose_age) and commands k y[n] from t_n
+    (zero-order hold), so for tau of each period the previous command u[n-1] = k y[n-1]
+    still acts; there is none before the first step. drift is the target's angle per
+    period that no feed-forward cancels.
+    """
+    y, previous = [y0], 0.0
+    for _ in range(steps - 1):
+        y.append(y[-1] + drift - k * pose_age * previous - k * (period - pose_age) * y[-1])
+        previous = y[-2]
+    return y
+
+
 def _overrides(values, sim_time=False):
     overrides = [Parameter(name, value=value) for name, value in (values or {}).items()]
     if sim_time:

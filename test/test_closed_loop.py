@@ -10,7 +10,7 @@ import sys
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 import numpy as np
 from orientation_controller import control_law, so3
-from orientation_controller.harness import Harness
+from orientation_controller.harness import Harness, sampled_error_model
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -44,22 +44,6 @@ def converge(h, timeout):
     return h.wait_for(done, timeout)
 
 
-def sampled_model(y0, k, period, pose_age, steps, drift=0.0):
-    """
-    Return y[0..steps-1] of the sampled loop: y[n+1] = y[n] - k tau u[n-1] - k (T - tau) y[n].
-
-    A step at t_n sees the error at t_n - tau (tau = pose_age) and commands k y[n] from t_n
-    (zero-order hold), so for tau of each period the previous command u[n-1] = k y[n-1]
-    still acts; there is none before the first step. drift is the target's angle per
-    period that no feed-forward cancels.
-    """
-    y, previous = [y0], 0.0
-    for _ in range(steps - 1):
-        y.append(y[-1] + drift - k * pose_age * previous - k * (period - pose_age) * y[-1])
-        previous = y[-2]
-    return np.array(y)
-
-
 def measured_along(h, axis):
     """Return the stamps and eps . axis of each control step's ~/error."""
     errors = h.errors()
@@ -86,7 +70,7 @@ def test_regulation_error_follows_the_sampled_model_at_every_step(k, alpha0):
         h.advance(math.log(alpha0 / CONVERGED) / k + 0.05)
         times, y = measured_along(h, TILTED)
         final = np.linalg.norm(h.true_errors()[-1][1])
-    model = sampled_model(alpha0, k, 1.0 / CONTROL_RATE, 0.0, len(y))
+    model = sampled_error_model(alpha0, k, 1.0 / CONTROL_RATE, 0.0, len(y))
     np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
     np.testing.assert_allclose(np.diff(times), 1.0 / CONTROL_RATE, rtol=0.0, atol=1e-12)
     assert y[0] == pytest.approx(alpha0, abs=EXACT)
@@ -137,7 +121,7 @@ def test_stability_map_on_the_running_nodes_matches_the_model_per_step(delay, kT
         h.wait_for(lambda: bool(h.errors()) and h.error_angle() > 2.0, timeout=1.5)
         _, y = measured_along(h, TILTED)
     tau = 0.0 if delay == 'none' else period
-    model = sampled_model(alpha0, k, period, tau, len(y))
+    model = sampled_error_model(alpha0, k, period, tau, len(y))
     np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
     assert behaviour_of(y, alpha0) == STABILITY_MAP[delay, kT]
 
@@ -197,7 +181,7 @@ def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_f
     period = 1.0 / CONTROL_RATE
     drift = 0.0 if feed_forward else omega * period
     # The first step comes one period after the target started to turn, the body at rest.
-    model = sampled_model(alpha0 + omega * period, k, period, 0.0, len(y), drift)
+    model = sampled_error_model(alpha0 + omega * period, k, period, 0.0, len(y), drift)
     np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
     settled = np.linalg.norm(true[-1][1])
     if feed_forward:

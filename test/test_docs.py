@@ -2,6 +2,7 @@
 
 from pathlib import Path
 import re
+import runpy
 
 from orientation_controller import controller_node, mock_plant_node
 import pytest
@@ -43,3 +44,11 @@ def test_readme_harness_example_runs():
     assert tests
     for test in tests:
         test()
+
+
+def test_stability_map_script_draws_the_figure(tmp_path):
+    """doc/stability_map.py (make stability-map) runs and writes its figure."""
+    script = runpy.run_path(str(ROOT / 'doc' / 'stability_map.py'))
+    out = tmp_path / 'map.png'
+    script['main'](['--out', str(out), '--duration', '0.1'])
+    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
