@@ -1,5 +1,7 @@
 """Closed-loop tests: the controller drives the mock plant, and the numbers follow eq. (22)."""
 
+import contextlib
+import io
 import math
 import os
 from pathlib import Path
@@ -283,6 +285,47 @@ def test_lockstep_records_are_identical_in_two_runs():
     first, second = run(), run()
     assert first == second
     assert len(first[0]) == 100
+
+
+def test_a_gain_change_through_the_parameter_service_applies_from_the_next_step():
+    """In lockstep, set_parameters takes no simulated time; the next step uses the new K."""
+    alpha0, period = 1.0, 1.0 / CONTROL_RATE
+    with lockstep(2.0, plant_rate=200.0) as h:
+        h.set_target(quaternion_about(TILTED, alpha0))
+        h.advance(0.5)
+        before = len(h.errors())
+        results = h.set_parameters(h.controller, gains=[8, 8, 8])
+        assert [r.successful for r in results] == [True]
+        h.advance(0.5)
+        _, y = measured_along(h, TILTED)
+    assert before == 50
+    first = sampled_error_model(alpha0, 2.0, period, 0.0, before + 1)
+    model = first[:before] + sampled_error_model(first[-1], 8.0, period, 0.0, len(y) - before)
+    np.testing.assert_allclose(y, model, rtol=0.0, atol=EXACT)
+
+
+LOCKSTEP_SCENARIO = """
+import hashlib, math
+from orientation_controller.harness import Harness
+with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
+             sim_time=True) as h:
+    h.set_target((0.0, 0.0, math.sin(1.25), math.cos(1.25)), angular_velocity=(0.0, 0.0, 0.3))
+    h.advance(1.0)
+    print(hashlib.sha256(repr((h.errors(), h.commands(), h.true_errors())).encode()).hexdigest())
+"""
+
+
+def test_lockstep_records_are_identical_across_processes():
+    """The same scenario in this process and in two others hashes the same, bit for bit."""
+    digests = [subprocess.run(
+        [sys.executable, '-c', LOCKSTEP_SCENARIO], capture_output=True, text=True,
+        check=True, timeout=120).stdout.split()[-1] for _ in range(2)]
+    here = io.StringIO()
+    with contextlib.redirect_stdout(here):
+        exec(LOCKSTEP_SCENARIO, {})
+    digests.append(here.getvalue().split()[-1])
+    assert len(set(digests)) == 1, digests
+    assert len(digests[0]) == 64
 
 
 def test_the_real_time_harness_still_converges():
