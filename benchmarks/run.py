@@ -7,7 +7,8 @@ Run the benchmarks of issue 6 and write benchmarks/results.md (the entry point o
 Four sections: the kernel (so3.log and a control step against scipy, in this process), the
 latency of the event-driven controller against a bare relay, the achieved rate, period
 jitter and CPU of the controller in timer mode against a bare timer node, and the growth of
-the controller's resident set at 1 kHz. Every ratio is of two figures measured in the same
+the controller's resident set at 1 kHz; and the wall-clock cost of a simulated second of the
+lockstep harness. Every ratio is of two figures measured in the same
 run, interleaved, because the machine is shared and absolute figures drift with its load.
 """
 
@@ -26,6 +27,7 @@ import time
 import common
 import kernel
 import latency
+import lockstep
 import memory
 import numpy as np
 import rate_cpu
@@ -40,6 +42,8 @@ CPU_RATIO = 1.5
 ACHIEVED_FRACTION = 0.995
 ACHIEVED_AT = 1000.0
 MEMORY_GROWTH = 1024 * 1024
+# Lockstep must run faster than real time at the default rates (issue 11).
+LOCKSTEP_WALL_PER_SIMULATED = 1.0
 
 # Resamples of the bootstrap interval of a latency ratio: enough for the 2.5 % and 97.5 %
 # points to two digits, in well under a second.
@@ -186,6 +190,19 @@ def memory_table(figures, targets):
     return table
 
 
+def lockstep_table(figures, targets):
+    """Return the table of wall and CPU seconds per simulated second of the lockstep harness."""
+    table = Table('Lockstep harness (Harness(sim_time=True), one process)', 'rates',
+                  'wall s per simulated s', 'CPU s per simulated s', 'control steps')
+    for name, f in figures.items():
+        table.add(name, f'{f["wall"]:.3f}', f'{f["cpu"]:.3f}', str(f['steps']))
+    default = next(iter(figures.values()))
+    targets.check(f'lockstep at the default rates: wall s per simulated s < '
+                  f'{LOCKSTEP_WALL_PER_SIMULATED:g}', f'{default["wall"]:.3f}',
+                  default['wall'] < LOCKSTEP_WALL_PER_SIMULATED)
+    return table
+
+
 METHOD = """\
 How the figures are taken (benchmarks/*.py). Every ratio is of two figures from this run,
 interleaved in ABBA order, because the machine is shared and its load drifts; the absolute
@@ -216,7 +233,10 @@ its own topics (see controller_node.py), so it can come out below its floor.
   ticks it is a period late for, as an rcl timer does, run for 5 s in the same ABBA order:
   the share of ticks the machine's scheduler leaves to any periodic task at that rate.
 - Memory: a fresh controller at 1 kHz, fed the same way, RSS (psutil) once a second for
-  60 s; growth = RSS at the end - RSS after the 10 s warm-up."""
+  60 s; growth = RSS at the end - RSS after the 10 s warm-up.
+- Lockstep: `Harness(sim_time=True)` with a step to 1 rad, `advance(10.0)`, timed with
+  `time.perf_counter()` and `time.process_time()` around it, at the default rates and with
+  controller and plant at 1 kHz."""
 
 
 def write_report(path, tables, info, smoke, seconds, command):
@@ -242,6 +262,7 @@ SECTIONS = {
     'latency': (latency.run, latency_table),
     'rate': (rate_cpu.run, rate_table),
     'memory': (memory.run, memory_table),
+    'lockstep': (lockstep.run, lockstep_table),
 }
 
 
