@@ -20,7 +20,8 @@ TABLES = {
         'kernel: control_step / scipy step', 'latency: p50 controller / relay',
         'latency: p99 controller / relay', 'rate: controller achieves',
         'CPU at 100 Hz', 'CPU at 500 Hz', 'CPU at 1000 Hz', 'CPU at 2000 Hz',
-        'rate: lowest rate at which the controller is below', 'memory: growth after warm-up'],
+        'rate: lowest rate at which the controller is below', 'memory: growth after warm-up',
+        'lockstep at the default rates'],
     'Kernel': [
         'so3.log(R)', 'control_law.control_step', 'scipy Rotation.from_matrix(R).as_rotvec()',
         'scipy step', 'so3.log / scipy from_matrix().as_rotvec()',
@@ -29,6 +30,7 @@ TABLES = {
     'Rate and CPU': ['100 Hz', '500 Hz', '1000 Hz', '2000 Hz'],
     'Memory': ['RSS at', 'RSS at', 'largest RSS after warm-up', 'growth after warm-up',
                'slope of a line fitted after warm-up', 'achieved rate'],
+    'Lockstep harness': ['defaults', 'controller and plant at 1 kHz'],
 }
 
 
