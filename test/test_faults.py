@@ -90,6 +90,8 @@ class Probe:
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
         self.target = None
+        # Whether the target is published; the target stays known for true_angle().
+        self.publishing = True
         self._next_target = 0.0
         self.commands, self.errors, self.poses, self.diagnostics = [], [], [], []
         # Deep queues: nothing is lost while the test process is descheduled.
@@ -126,7 +128,7 @@ class Probe:
 
     def _publish_target(self):
         now = time.monotonic()
-        if self.target is None or now < self._next_target:
+        if self.target is None or not self.publishing or now < self._next_target:
             return
         self._next_target = now + TARGET_PERIOD
         msg = PoseStamped()
@@ -293,23 +295,41 @@ def test_plant_killed_mid_run_gives_one_zero_command_then_silence_and_a_new_plan
     assert resumed and not is_zero(resumed[0].value)
 
 
-def test_target_publisher_stopping_gives_one_zero_command_then_silence_and_it_resumes(
+def test_streamed_target_stopping_gives_one_zero_command_then_silence_and_it_resumes(
         launch, probe_in):
-    """No more desired_pose: one zero command, silence; the target back, the loop converges."""
+    """
+    With desired_pose_timeout set, no more desired_pose stops the loop.
+
+    One zero command, then silence; the target back, the loop converges.
+    """
     probe = probe_in('f2')
-    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST)
+    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST,
+                               f'desired_pose_timeout:={POSE_TIMEOUT}')
     assert probe.spin_until(lambda: probe.reached(1.0), SETTLE)
-    target, probe.target = probe.target, None
+    probe.publishing = False
     stopped_ns = time.time_ns()
     wait_for_halt(probe, stopped_ns)
     zero = assert_one_zero_command_then_silence(probe, stopped_ns)
     halted_at = probe.true_angle()
-    assert halted_at > 10 * CONVERGED, 'the loop had converged before the target stopped'
+    assert 10 * CONVERGED < halted_at < math.pi, 'converged before the target stopped'
 
-    probe.target = target
+    probe.publishing = True
     assert probe.spin_until(lambda: probe.converged(zero.sent), SETTLE), (
         f'error {probe.error_angle():.3g} rad after the target came back: '
         f'{output(controller)}')
+
+
+def test_held_target_publisher_stopping_leaves_the_loop_converging_without_a_halt(
+        launch, probe_in):
+    """By default the target is held: its publisher gone, the loop goes on and converges."""
+    probe = probe_in('f5')
+    _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST)
+    assert probe.spin_until(lambda: probe.reached(1.0), SETTLE)
+    probe.publishing = False
+    stopped_ns = time.time_ns()
+    assert probe.spin_until(lambda: probe.converged(stopped_ns), SETTLE), (
+        f'error {probe.error_angle():.3g} rad with the target held: {output(controller)}')
+    assert not any(is_zero(c.value) for c in probe.commands if c.sent > stopped_ns)
 
 
 def test_controller_killed_mid_manoeuvre_a_new_one_picks_up_and_stays_saturated(
