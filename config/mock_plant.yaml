@@ -32,3 +32,8 @@
     child_frame_id: base_link
     # Subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel (read-only).
     stamped_command: false
+    # rclpy executor that spins the node (read-only): events (rclpy.experimental.
+    # EventsExecutor, about a third of the CPU per command), single_threaded (rclpy's
+    # default SingleThreadedExecutor), or auto: events on the wall clock, single_threaded
+    # with use_sim_time.
+    executor: auto

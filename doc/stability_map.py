@@ -10,13 +10,9 @@ model y[n+1] = y[n] - k tau y[n-1] - k (T - tau) y[n] as a line: with one sample
 import argparse
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.harness import Harness, sampled_error_model
-
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402 (the backend is chosen first)
 
 RATE = 100.0
 ALPHA0 = 0.05
@@ -42,6 +38,11 @@ def main(argv=None):
     parser.add_argument('--duration', type=float, default=0.6,
                         help='simulated seconds per case')
     args = parser.parse_args(argv)
+    # Imported here, as in the demo, so that the backend is chosen before pyplot loads.
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
     period = 1.0 / RATE
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, (delay, (pose_first, products)) in zip(axes, CASES.items()):

@@ -17,7 +17,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
     check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
-from orientation_controller.runtime import run_node
+from orientation_controller.runtime import check_executor, EXECUTOR_PARAMETER, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -86,6 +86,7 @@ PARAMETERS = (
         'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
         '(nav_msgs/Odometry) or imu (sensor_msgs/Imu)',
         constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
+    EXECUTOR_PARAMETER,
 )
 
 WAITING, ACTIVE, STALE, FAULT = 'waiting', 'active', 'stale', 'fault'
@@ -143,6 +144,7 @@ class ControllerConfig:
                 raise ValueError(f'{name} must be >= 0, got {values[name]}')
         if values['control_rate'] > MAX_CONTROL_RATE:
             raise ValueError(f'control_rate must be <= {MAX_CONTROL_RATE}')
+        check_executor(values['executor'])
         if values['actual_pose_type'] not in conversions.ORIENTATION_TYPES:
             raise ValueError(
                 f'actual_pose_type must be one of {conversions.ORIENTATION_TYPES}, '

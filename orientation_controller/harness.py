@@ -42,10 +42,10 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, so3
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.mock_plant_node import MockPlant
+from orientation_controller.runtime import check_executor, make_executor
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -162,13 +162,17 @@ class Harness:
     namespace: of all the nodes, so several harnesses can share one process (in lockstep
     each then has its own clock topic, <namespace>/clock).
     sim_time, pose_first: lockstep on simulated time, see the module docstring.
+    executor: 'events' or 'single_threaded', the executor the nodes are spun with, as the
+        executables' executor parameter chooses it.
     The error (from the controller's ~/error) and the command (cmd_vel) are recorded with
     their receive times on the harness clock; the methods read them from any thread.
     """
 
     def __init__(self, controller=None, plant=None, namespace='', frame_id='world',
-                 target_rate=TARGET_RATE, context=None, sim_time=False, pose_first=True):
+                 target_rate=TARGET_RATE, context=None, sim_time=False, pose_first=True,
+                 executor='events'):
         """Store the configuration; the nodes start in __enter__."""
+        self._executor_name = check_executor(executor)
         self._controller_values = dict(controller or {})
         self._plant_values = dict(plant or {})
         self._namespace = namespace
@@ -188,6 +192,7 @@ class Harness:
         self._instrumented = set()
         self._phase = None
         self._deferred = {}
+        self._calls = {}
 
     def __enter__(self):
         """Create the context and the nodes, and start spinning."""
@@ -236,11 +241,11 @@ class Harness:
         try:
             if sim:
                 for node in self.nodes:
-                    self._executors[node] = SingleThreadedExecutor(context=self.context)
+                    self._executors[node] = make_executor(self._executor_name, self.context)
                     self._executors[node].add_node(node)
                 self._instrument()
             else:
-                self.executor = SingleThreadedExecutor(context=self.context)
+                self.executor = make_executor(self._executor_name, self.context)
                 for node in self.nodes:
                     self.executor.add_node(node)
                 self._running = True
@@ -294,9 +299,10 @@ class Harness:
 
         Each subscription of a harness node (but the clock's) counts the messages it takes,
         and each publisher on a topic that one of them reads counts what it sends; a topic is
-        delivered when every reader has taken all that was sent. Each timer's callback runs
-        only in its node's phase of an instant: an executor spun to deliver a message may
-        run a timer that is due already, and that call is deferred to the node's phase, at
+        delivered when every reader has taken all that was sent. Each timer counts its calls,
+        and its callback runs only in its node's phase of an instant: an executor spun to
+        deliver a message may run a timer that is due already (the EventsExecutor runs
+        timers from a thread of its own), and that call is deferred to the node's phase, at
         the same simulated time. Called again after a parameter change, which can replace a
         publisher or a timer.
         """
@@ -305,7 +311,8 @@ class Harness:
             for timer in node.timers:
                 if timer not in self._instrumented:
                     self._instrumented.add(timer)
-                    timer.callback = self._phased_callback(node, timer.callback)
+                    self._calls[timer] = 0
+                    timer.callback = self._phased_callback(node, timer, timer.callback)
             for sub in node.subscriptions:
                 if sub in self._instrumented or sub.topic_name == self._clock_topic:
                     continue
@@ -322,8 +329,9 @@ class Harness:
                 self._sent.setdefault(pub.topic_name, 0)
                 pub.publish = self._counting_publish(pub.topic_name, pub.publish)
 
-    def _phased_callback(self, node, callback):
+    def _phased_callback(self, node, timer, callback):
         def phased():
+            self._calls[timer] += 1
             if self._phase is node:
                 return callback()
             self._deferred[node].append(callback)
@@ -361,6 +369,9 @@ class Harness:
     def _step_to(self, t_ns):
         """Move /clock to t_ns, fire the due timers node by node, deliver what they send."""
         sec, nanosec = divmod(t_ns, 1_000_000_000)
+        # The timers due at t_ns, and the calls each will have made once it has run.
+        due = {timer: self._calls[timer] + 1 for node in self.nodes for timer in node.timers
+               if not timer.is_canceled() and timer.time_until_next_call() <= t_ns - self._sim_ns}
         self._phase = None
         self._clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
         for node in self.nodes:
@@ -370,27 +381,35 @@ class Harness:
         self._sim_ns = t_ns
         order = ((self.plant, self.target, self.controller, self._probe) if self._pose_first
                  else (self.controller, self.plant, self.target, self._probe))
-        self._run_phases(order)
+        self._run_phases(order, due)
         # A timer run while a later node was delivered to is deferred to that node's phase;
         # one deferred to a node whose phase had passed gets another round at this instant.
         while any(self._deferred[node] for node in order):
-            self._run_phases(order)
+            self._run_phases(order, due)
         self._phase = None
 
-    def _run_phases(self, order):
-        """Run each node's deferred and due timer callbacks in turn, delivering after each."""
+    def _run_phases(self, order, due):
+        """
+        Run each node's due timer callbacks in turn, delivering after each.
+
+        A timer is done once it has been called as often as due says, which does not depend
+        on how the executor finds it ready.
+        """
         for node in order:
             self._phase = node
-            deferred = self._deferred[node]
-            while deferred:
-                deferred.pop(0)()
-                self._deliver()
             executor = self._executors[node]
             deadline = time.monotonic() + LOCKSTEP_WALL_TIMEOUT
-            while any(timer.is_ready() for timer in node.timers if not timer.is_canceled()):
+            deferred = self._deferred[node]
+            while True:
+                while deferred:
+                    deferred.pop(0)()
+                    self._deliver()
+                if all(self._calls[timer] >= calls for timer, calls in due.items()
+                       if timer in node.timers):
+                    break
                 if time.monotonic() >= deadline:
                     raise RuntimeError(f'lockstep: a timer of {node.get_name()} did not run')
-                executor.spin_once(timeout_sec=0.0)
+                executor.spin_once(timeout_sec=0.001)
                 self._deliver()
 
     def _next_due_ns(self):

@@ -17,7 +17,7 @@ import numpy as np
 from orientation_controller import conversions, so3
 from orientation_controller.parameters import (
     check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
-from orientation_controller.runtime import run_node
+from orientation_controller.runtime import check_executor, EXECUTOR_PARAMETER, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import ClockChange, JumpThreshold
 from rclpy.duration import Duration
@@ -67,6 +67,7 @@ PARAMETERS = (
         'stamped_command', False,
         'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
         read_only=True),
+    EXECUTOR_PARAMETER,
 )
 
 _ZERO = (0.0, 0.0, 0.0)
@@ -204,6 +205,7 @@ class MockPlant(NamedRefusals, Node):
         for name, value in values.items():
             check_value(name, value)
         so3.check_quaternion(list(values['initial_orientation']))
+        check_executor(values['executor'])
         if values['command_frame'] not in ('world', 'body'):
             raise ValueError(
                 f"command_frame must be 'world' or 'body', got {values['command_frame']!r}")

@@ -3,11 +3,56 @@
 import gc
 import signal
 
+from orientation_controller.parameters import ParameterSpec
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 import rclpy.logging
 from rclpy.signals import SignalHandlerOptions
+
+# The executors a node can be spun with (its read-only executor parameter). rclpy's
+# SingleThreadedExecutor walks every entity of the node in Python on each spin; the
+# EventsExecutor (C++) dispatches what rmw reports ready, and costs about a third of the
+# CPU per command at 1 kHz (benchmarks/results.md). It is experimental in Jazzy, so the
+# default one stays available.
+EXECUTORS = {'events': EventsExecutor, 'single_threaded': SingleThreadedExecutor}
+AUTO = 'auto'
+
+EXECUTOR_PARAMETER = ParameterSpec(
+    'executor', AUTO,
+    'rclpy executor that spins the node: events (rclpy.experimental.EventsExecutor, the '
+    'cheapest), single_threaded (rclpy.executors.SingleThreadedExecutor, the default of '
+    "rclpy's own spin), or auto: events on the wall clock, single_threaded with "
+    'use_sim_time', constraints=', '.join((AUTO, *EXECUTORS)), read_only=True)
+
+
+def check_executor(name, allow_auto=True):
+    """Return name when it names an executor of EXECUTORS (or auto), else raise ValueError."""
+    names = (AUTO, *EXECUTORS) if allow_auto else tuple(EXECUTORS)
+    if name not in names:
+        raise ValueError(f'executor must be one of {names}, got {name!r}')
+    return name
+
+
+def executor_name_for(node):
+    """
+    Return the executor the node's executor parameter chooses, auto resolved.
+
+    auto takes the EventsExecutor on the wall clock and the SingleThreadedExecutor with
+    use_sim_time: on simulated time the EventsExecutor's timers manager re-reads its timers
+    on every clock jump and can dispatch one twice, after which rcl skips its next period
+    (seen here after a backward jump: two commands at 1.01 s and none at 1.02 s).
+    """
+    name = check_executor(node.get_parameter('executor').value)
+    if name != AUTO:
+        return name
+    return 'single_threaded' if node.get_parameter('use_sim_time').value else 'events'
+
+
+def make_executor(name, context=None):
+    """Return a new executor of the kind name (a key of EXECUTORS) on context."""
+    return EXECUTORS[check_executor(name, allow_auto=False)](context=context)
 
 
 def run_node(node_factory, args=None, before_exit=None):
@@ -35,7 +80,7 @@ def run_node(node_factory, args=None, before_exit=None):
     # What start-up allocated lives as long as the process: moved out of the collector's
     # reach, it no longer lengthens the collections that would stall the control loop.
     gc.freeze()
-    executor = SingleThreadedExecutor()
+    executor = make_executor(executor_name_for(node))
     executor.add_node(node)
     try:
         while not stop and rclpy.ok():

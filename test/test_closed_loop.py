@@ -13,6 +13,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.harness import Harness, sampled_error_model
+from orientation_controller.runtime import EXECUTORS
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -274,16 +275,17 @@ def test_near_pi_under_noise_only_the_hysteresis_keeps_the_command_from_reversin
         assert _reversals(commands) > 20
 
 
-def test_lockstep_records_are_identical_in_two_runs():
-    """The same lockstep scenario, noise included, gives bit-identical records twice."""
-    def run():
+def test_lockstep_records_are_identical_in_two_runs_and_on_both_executors():
+    """The same lockstep scenario, noise included, gives bit-identical records each time."""
+    def run(executor):
         with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
-                     sim_time=True) as h:
+                     sim_time=True, executor=executor) as h:
             h.set_target(quaternion_about(TILTED, 2.5), angular_velocity=(0.0, 0.0, 0.3))
             h.advance(1.0)
             return h.errors(), h.commands(), h.true_errors()
-    first, second = run(), run()
-    assert first == second
+    first = run('events')
+    assert run('events') == first
+    assert run('single_threaded') == first
     assert len(first[0]) == 100
 
 
@@ -328,19 +330,22 @@ def test_lockstep_records_are_identical_across_processes():
     assert len(digests[0]) == 64
 
 
-def test_the_real_time_harness_still_converges():
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_the_real_time_harness_still_converges(executor):
     """On the wall clock (sim_time False), a step converges; no timing is asserted."""
-    with Harness(controller={'gains': [2.0] * 3}) as h:
+    with Harness(controller={'gains': [2.0] * 3}, executor=executor) as h:
         h.set_target(quaternion_about(TILTED, 1.0))
         # exp(-2 t) takes 1 rad below 1e-3 in 3.5 s; the rest is margin for a loaded
         # machine, which a stall slows but cannot stop.
         assert converge(h, timeout=30.0)
 
 
-def test_two_robots_in_namespaces_converge_to_their_own_targets():
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_two_robots_in_namespaces_converge_to_their_own_targets(executor):
     """Pairs in /r1 and /r2, in one process, each reach their own target with no crosstalk."""
     targets = {'/r1': quaternion_about(TILTED, 1.0), '/r2': quaternion_about((0, 0, 1), -2.0)}
-    harnesses = {ns: Harness(controller={'gains': [3.0] * 3}, namespace=ns) for ns in targets}
+    harnesses = {ns: Harness(controller={'gains': [3.0] * 3}, namespace=ns, executor=executor)
+                 for ns in targets}
     for h in harnesses.values():
         h.__enter__()
     try:

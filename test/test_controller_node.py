@@ -20,6 +20,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, controller_node
 from orientation_controller.controller_node import OrientationController
+from orientation_controller.runtime import executor_name_for, EXECUTORS, make_executor
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.exceptions import ParameterException
@@ -67,6 +68,7 @@ GOOD_VALUES = {
     'desired_twist_frame': 'body',
     'stamped_command': True,
     'actual_pose_type': 'odometry',
+    'executor': 'single_threaded',
 }
 
 BAD_FILE_VALUES = {
@@ -76,6 +78,7 @@ BAD_FILE_VALUES = {
     'bool_control_rate': ('control_rate', True),
     'string_gains': ('gains', 'fast'),
     'unknown_actual_pose_type': ('actual_pose_type', 'laser'),
+    'unknown_executor': ('executor', 'multi_threaded'),
 }
 
 
@@ -269,7 +272,8 @@ class Rig:
         self.node = OrientationController(
             context=node_context,
             parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-        self.executor = SingleThreadedExecutor(context=node_context)
+        # As the executable does: the executor its executor parameter names.
+        self.executor = make_executor(executor_name_for(self.node), node_context)
         self.executor.add_node(self.node)
         self.probe = Probe(probe_context, stamped, actual_reliability,
                            values.get('actual_pose_type', 'pose_stamped'))
@@ -551,6 +555,7 @@ INVALID_VALUES = {
     'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
     'string_desired_pose_timeout': ('desired_pose_timeout', '1.0'),
     'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
+    'read_only_executor': ('executor', 'single_threaded'),
     'nan_twist_timeout': ('twist_timeout', NAN),
     'control_rate_too_high': ('control_rate', 1e9),
     'string_control_rate': ('control_rate', '50'),
@@ -586,9 +591,11 @@ def test_invalid_parameter_value_is_refused_with_a_reason_and_the_old_value_stay
     assert len(rig.probe.commands) == commands
 
 
-def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(make_rig):
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(
+        make_rig, executor):
     """Setting stamped_command live changes the type of cmd_vel, both ways."""
-    rig = make_rig(**event_driven(frame_id='odom', command_frame='world'))
+    rig = make_rig(**event_driven(frame_id='odom', command_frame='world', executor=executor))
     expected = expected_command(Q_ACTUAL, Q_DESIRED, command_frame='world').angular_velocity
     rig.send_desired(Q_DESIRED, frame_id='')
     command, _ = rig.send_actual(Q_ACTUAL, frame_id='')
@@ -608,9 +615,10 @@ def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(
     assert [p.topic_name for p in rig.node.publishers].count('/cmd_vel') == 1
 
 
-def test_live_control_rate_change_replaces_the_timer(make_rig):
+@pytest.mark.parametrize('executor', EXECUTORS)
+def test_live_control_rate_change_replaces_the_timer(make_rig, executor):
     """From control_rate 0.0 to 50.0 commands come without new actual_pose, and back."""
-    rig = make_rig(**event_driven())
+    rig = make_rig(**event_driven(executor=executor))
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
     rig.send_desired(Q_DESIRED)
     rig.send_actual(Q_ACTUAL)
@@ -657,12 +665,14 @@ def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
     assert received not in status.message
 
 
+@pytest.mark.parametrize('executor', EXECUTORS)
 @pytest.mark.parametrize('control_rate', [100.0, 0.0])
 @pytest.mark.parametrize('stale', ['actual_pose', 'desired_pose'])
 def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
-        make_rig, stale, control_rate):
+        make_rig, stale, control_rate, executor):
     """A pose older than its timeout gives one zero command, then none until it resumes."""
-    rig = make_rig(control_rate=control_rate, pose_timeout=0.3, desired_pose_timeout=0.3)
+    rig = make_rig(control_rate=control_rate, pose_timeout=0.3, desired_pose_timeout=0.3,
+                   executor=executor)
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
     commands = rig.probe.commands
 
@@ -866,9 +876,10 @@ def test_executable_with_a_bad_parameter_file_exits_non_zero_with_the_reason(
 # 6. The installed executable ---------------------------------------------------------------
 
 
+@pytest.mark.parametrize('executor', EXECUTORS)
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
-        make_context, ros_env, tmp_path, signum):
+        make_context, ros_env, tmp_path, signum, executor):
     """The executable answers a pose pair, and on a signal sends a zero command, exits 0."""
     assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
     probe = Probe(make_context())
@@ -894,7 +905,7 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
     with open(log_path, 'w') as log:
         proc = subprocess.Popen(
             [str(EXECUTABLE), '--ros-args', '--params-file', str(CONFIG),
-             '-p', 'control_rate:=0.0', '-p', 'pose_timeout:=0.0'],
+             '-p', 'control_rate:=0.0', '-p', 'pose_timeout:=0.0', '-p', f'executor:={executor}'],
             env=ros_env, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log,
             stderr=subprocess.STDOUT)
     try:
@@ -1125,3 +1136,16 @@ def test_wrong_message_type_on_actual_pose_is_reported(make_rig, make_context):
         assert 'incompatible publishers on /actual_pose' in status.message
     finally:
         other.destroy_node()
+
+
+@pytest.mark.parametrize('executor, use_sim_time, expected', [
+    ('auto', False, 'events'), ('auto', True, 'single_threaded'),
+    ('events', True, 'events'), ('single_threaded', False, 'single_threaded')])
+def test_executor_parameter_chooses_the_executor(make_context, executor, use_sim_time, expected):
+    """Auto is the EventsExecutor on the wall clock and the SingleThreadedExecutor on /clock."""
+    node = OrientationController(context=make_context(), parameter_overrides=[
+        Parameter('executor', value=executor), Parameter('use_sim_time', value=use_sim_time)])
+    try:
+        assert executor_name_for(node) == expected
+    finally:
+        node.destroy_node()

@@ -41,7 +41,7 @@ import yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mock_plant.yaml'
 NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
-READ_ONLY = {'rate', 'seed', 'stamped_command', 'actual_pose_type'}
+READ_ONLY = {'rate', 'seed', 'stamped_command', 'actual_pose_type', 'executor'}
 
 WAIT = 10.0
 EXACT = 1e-9
@@ -518,7 +518,7 @@ def test_parameters_have_descriptions_and_ranges(make_rig):
     assert sorted(NAMES) == sorted([
         'initial_orientation', 'rate', 'command_frame', 'command_timeout',
         'max_angular_velocity', 'orientation_noise', 'seed', 'actual_pose_type', 'frame_id',
-        'child_frame_id', 'stamped_command'])
+        'child_frame_id', 'stamped_command', 'executor'])
     for descriptor in plant.describe_parameters(NAMES):
         name = descriptor.name
         assert descriptor.description.strip(), name

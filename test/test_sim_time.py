@@ -147,12 +147,19 @@ class ClockProbe:
         self.node.destroy_node()
 
 
+# The executors the tests run the controller on. auto is the SingleThreadedExecutor on
+# simulated time; the EventsExecutor runs the forward-only cases too, but not the backward
+# jump, after which it can fire a timer twice and skip its next period (runtime.py).
+BOTH = pytest.mark.parametrize('controller', ['auto', 'events'], indirect=True)
+
+
 @pytest.fixture
-def controller(make_context):
+def controller(make_context, request):
     """Start the controller on simulated time (100 Hz, stamped) and its probe; stop both."""
     probe = ClockProbe(make_context())
     process = start('orientation_controller', 'orientation_controller.yaml',
-                    '-p', 'stamped_command:=true', '-p', f'pose_timeout:={POSE_TIMEOUT}')
+                    '-p', 'stamped_command:=true', '-p', f'pose_timeout:={POSE_TIMEOUT}',
+                    '-p', f'executor:={getattr(request, "param", "auto")}')
     try:
         assert probe.spin_until(lambda: all(
             pub.get_subscription_count() >= 1
@@ -220,6 +227,7 @@ def first_step_after_jump(probe, process, jump, before):
     raise AssertionError('no command after the jump')
 
 
+@BOTH
 def test_a_paused_clock_gives_no_commands_and_stamps_follow_the_clock(controller):
     """Paused: no command however long the wall waits; stepped: one command a step."""
     probe, process = controller
@@ -236,6 +244,7 @@ def test_a_paused_clock_gives_no_commands_and_stamps_follow_the_clock(controller
     assert all(s % PERIOD_NS == 0 for s in stamps)
 
 
+@BOTH
 def test_paused_clock_makes_nothing_stale_and_the_timeout_runs_on_simulated_time(controller):
     """Poses stop: nothing goes stale while the clock stands; pose_timeout later it does."""
     probe, process = controller
