@@ -60,10 +60,16 @@ def ros_environment():
         os.environ.pop(name, None)
 
 
+# Parameters every benchmarked controller gets on top of the shipped file: run.py's
+# --controller-executor sets 'executor' here, to measure one executor against the other.
+CONTROLLER_PARAMETERS = {}
+
+
 def controller_command(namespace, **parameters):
     """Return the command line of the installed controller with the shipped parameter file."""
     return [str(CONTROLLER), '--ros-args', '--params-file', str(CONFIG),
-            '-r', f'__ns:={namespace}'] + _parameter_arguments(parameters)
+            '-r', f'__ns:={namespace}'] + _parameter_arguments(
+                {**CONTROLLER_PARAMETERS, **parameters})
 
 
 def bare_node_command(kind, namespace, **parameters):

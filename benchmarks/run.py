@@ -266,7 +266,7 @@ SECTIONS = {
 }
 
 
-def run_sections(smoke, log_dir):
+def run_sections(smoke, log_dir, controller_executor=None):
     """
     Run each section in a process of its own and return {section: its figures}.
 
@@ -279,7 +279,9 @@ def run_sections(smoke, log_dir):
         for name in SECTIONS:
             output = log_dir / f'{name}.json'
             command = [sys.executable, __file__, '--section', name, '--output', str(output),
-                       '--log-dir', str(log_dir)] + (['--smoke'] if smoke else [])
+                       '--log-dir', str(log_dir)] + (['--smoke'] if smoke else []) + (
+                           ['--controller-executor', controller_executor]
+                           if controller_executor else [])
             print(f'{name}...', file=sys.stderr, flush=True)
             processes[name] = (subprocess.Popen(command), output)
             if not smoke:
@@ -311,8 +313,12 @@ def main(argv=None):
     parser.add_argument('--section', choices=list(SECTIONS),
                         help='run only this section and write its figures as JSON to --output')
     parser.add_argument('--log-dir', help='where the servers of a --section run write logs')
+    parser.add_argument('--controller-executor', choices=['auto', 'events', 'single_threaded'],
+                        help="the controller's executor parameter (default: the shipped file's)")
     args = parser.parse_args(argv)
     common.ros_environment()
+    if args.controller_executor:
+        common.CONTROLLER_PARAMETERS['executor'] = args.controller_executor
     if args.section is not None:
         run_section = SECTIONS[args.section][0]
         figures = run_section(Path(args.log_dir or tempfile.gettempdir()), args.smoke)
@@ -322,7 +328,7 @@ def main(argv=None):
     start = time.monotonic()
     log_dir = Path(tempfile.mkdtemp(prefix='orientation_controller_bench_'))
     try:
-        figures = run_sections(args.smoke, log_dir)
+        figures = run_sections(args.smoke, log_dir, args.controller_executor)
     except BaseException:
         print(f'the server logs are in {log_dir}', file=sys.stderr)
         raise

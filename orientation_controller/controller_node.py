@@ -401,11 +401,14 @@ class OrientationController(NamedRefusals, Node):
         self._axis = command.axis
         self._last = command
         self._publish_command(command.angular_velocity, now)
-        error_msg = self._error_msg
-        error_msg.header.stamp = self._stamp(now)
-        error_msg.header.frame_id = config.world_frame_id(self._frames)
-        error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = command.error
-        self._error_pub.publish(error_msg)
+        # ~/error is for plotting: with nobody listening, one count saves a serialisation
+        # and a publish per step.
+        if self._error_pub.get_subscription_count():
+            error_msg = self._error_msg
+            error_msg.header.stamp = self._stamp(now)
+            error_msg.header.frame_id = config.world_frame_id(self._frames)
+            error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = command.error
+            self._error_pub.publish(error_msg)
 
     def _halt(self, state, detail):
         """Enter a state without output; leaving ACTIVE publishes one zero command."""
