@@ -44,6 +44,9 @@ def executor_name_for(node):
     on every clock jump and can dispatch one twice, after which rcl skips its next period
     (seen here after a backward jump: two commands at 1.01 s and none at 1.02 s).
     """
+    if not node.has_parameter('executor'):
+        # A node without the parameter (the benchmarks' bare nodes) gets rclpy's default.
+        return 'single_threaded'
     name = check_executor(node.get_parameter('executor').value)
     if name != AUTO:
         return name
