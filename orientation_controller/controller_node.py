@@ -11,13 +11,13 @@ from dataclasses import dataclass
 import math
 import sys
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
     check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
-from orientation_controller.runtime import check_executor, EXECUTOR_PARAMETER, run_node
+from orientation_controller.runtime import (
+    argument_free, check_executor, EXECUTOR_PARAMETER, run_node)
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -277,9 +277,10 @@ class OrientationController(NamedRefusals, Node):
         if self._control_timer is not None:
             self.destroy_timer(self._control_timer)
         if rate > 0.0:
-            self._control_timer = self.create_timer(1.0 / rate, self._tick)
+            self._control_timer = self.create_timer(1.0 / rate, argument_free(self._tick))
         else:
-            self._control_timer = self.create_timer(WATCHDOG_PERIOD, self._watchdog)
+            self._control_timer = self.create_timer(
+                WATCHDOG_PERIOD, argument_free(self._watchdog))
 
     def _warn_stability(self):
         """Log the stability hint when it changes: at start-up, on a change, as poses come."""
@@ -405,7 +406,7 @@ class OrientationController(NamedRefusals, Node):
         # and a publish per step.
         if self._error_pub.get_subscription_count():
             error_msg = self._error_msg
-            error_msg.header.stamp = self._stamp(now)
+            _set_stamp(error_msg.header.stamp, now)
             error_msg.header.frame_id = config.world_frame_id(self._frames)
             error_msg.vector.x, error_msg.vector.y, error_msg.vector.z = command.error
             self._error_pub.publish(error_msg)
@@ -418,16 +419,11 @@ class OrientationController(NamedRefusals, Node):
             self.get_logger().warning(f'halted: {detail}')
         self._state, self._detail = state, detail
 
-    @staticmethod
-    def _stamp(now):
-        sec, nanosec = divmod(now, 1_000_000_000)
-        return Time(sec=sec, nanosec=nanosec)
-
     def _publish_command(self, w, now):
         twist = self._cmd_twist
         twist.angular.x, twist.angular.y, twist.angular.z = w
         if self._config.stamped_command:
-            self._cmd_msg.header.stamp = self._stamp(now)
+            _set_stamp(self._cmd_msg.header.stamp, now)
             self._cmd_msg.header.frame_id = self._config.command_frame_id(self._frames)
         self._cmd_pub.publish(self._cmd_msg)
         self._published += 1
@@ -528,6 +524,11 @@ class OrientationController(NamedRefusals, Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
         self._rejected_reported = sum(self._rejected.values())
+
+
+def _set_stamp(stamp, now):
+    """Set a builtin_interfaces/Time in place to now, in ns: no new message per command."""
+    stamp.sec, stamp.nanosec = divmod(now, 1_000_000_000)
 
 
 def _type_name(msg_type):

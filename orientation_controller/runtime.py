@@ -1,6 +1,7 @@
 """Process entry point shared by the nodes: signals, spinning and the exit status."""
 
 import gc
+import inspect
 import signal
 
 from orientation_controller.parameters import ParameterSpec
@@ -53,6 +54,20 @@ def executor_name_for(node):
     return 'single_threaded' if node.get_parameter('use_sim_time').value else 'events'
 
 
+def argument_free(method):
+    """
+    Return a timer callback that calls method() and says up front that it takes nothing.
+
+    The EventsExecutor asks inspect.signature() of a timer callback on every call, to know
+    whether to pass a TimerInfo: 10 us for a bound method here, 2 us for a function that
+    carries its __signature__, which at 1 kHz is 3 % of the controller's CPU.
+    """
+    def call():
+        return method()
+    call.__signature__ = inspect.Signature()
+    return call
+
+
 def make_executor(name, context=None):
     """Return a new executor of the kind name (a key of EXECUTORS) on context."""
     return EXECUTORS[check_executor(name, allow_auto=False)](context=context)
@@ -86,8 +101,9 @@ def run_node(node_factory, args=None, before_exit=None):
     executor = make_executor(executor_name_for(node))
     executor.add_node(node)
     try:
-        while not stop and rclpy.ok():
-            # A bounded wait returns to Python, where the signal handlers run.
+        while not stop:
+            # A bounded wait returns to Python, where the signal handlers run. A context shut
+            # down from elsewhere raises ExternalShutdownException from spin_once.
             executor.spin_once(timeout_sec=0.1)
         if before_exit is not None:
             before_exit(node)
