@@ -1,5 +1,5 @@
 """
-Run the benchmarks of issue 6 and write benchmarks/results.md (the entry point of make bench).
+Run the benchmarks and write benchmarks/results.md (the entry point of make bench).
 
     .venv/bin/python benchmarks/run.py                      # the full run, a few minutes
     .venv/bin/python benchmarks/run.py --smoke --output x.md  # seconds, figures meaningless
@@ -34,11 +34,15 @@ import rate_cpu
 
 DEFAULT_OUTPUT = common.BENCHMARKS / 'results.md'
 
-# The targets of issue 6.
+# The targets of issue 12 (issue 6's kernel and memory targets stay). The bare nodes are
+# spun by rclpy's default executor, the floor that the controller is to get below.
 STEP_OVER_SCIPY = 0.25
-LATENCY_P50_RATIO = 1.15
-LATENCY_P99_RATIO = 1.3
-CPU_RATIO = 1.5
+LATENCY_P50_RATIO = 0.9
+LATENCY_P99_RATIO = 1.0
+CPU_PER_COMMAND_RATIO = 0.5
+CPU_PER_COMMAND_AT = 1000.0
+CPU_AT_2KHZ = 0.5
+ACHIEVED_OF_PLAIN_LOOP = 0.995
 ACHIEVED_FRACTION = 0.995
 ACHIEVED_AT = 1000.0
 MEMORY_GROWTH = 1024 * 1024
@@ -74,7 +78,7 @@ class Table:
 
 
 class Targets(Table):
-    """The targets of issue 6, each with the figure it is judged on and the verdict."""
+    """The targets, each with the figure it is judged on and the verdict."""
 
     def __init__(self):
         """Start with no targets."""
@@ -156,16 +160,27 @@ def rate_table(figures, targets):
         if c['rate'] / rate < ACHIEVED_FRACTION and stops is None:
             stops = rate
         if rate == ACHIEVED_AT:
+            of_loop = c['rate'] / servers['loop']
             targets.check(
-                f'rate: controller achieves >= {100.0 * ACHIEVED_FRACTION:g} % of '
-                f'{ACHIEVED_AT:g} Hz', f'{c["rate"]:.1f} Hz ({_percent(c["rate"] / rate)}; '
-                f'bare node {_percent(b["rate"] / rate)}, plain loop '
-                f'{_percent(servers["loop"] / rate)})',
-                c['rate'] / rate >= ACHIEVED_FRACTION)
+                f'rate: controller achieves >= {ACHIEVED_OF_PLAIN_LOOP:g} x the plain loop at '
+                f'{ACHIEVED_AT:g} Hz', f'{of_loop:.3f} ({_percent(c["rate"] / rate)}; bare '
+                f'node {_percent(b["rate"] / rate)}, plain loop '
+                f'{_percent(servers["loop"] / rate)})', of_loop >= ACHIEVED_OF_PLAIN_LOOP)
+            targets.add(f'rate: {100.0 * ACHIEVED_FRACTION:g} % of {ACHIEVED_AT:g} Hz (a '
+                        'figure of the machine)', _percent(c['rate'] / rate), '')
     for servers in figures:
-        ratio = servers['controller']['cpu'] / servers['bare']['cpu']
-        targets.check(f'CPU at {servers["setting"]:g} Hz: controller / bare <= {CPU_RATIO}',
-                      f'{ratio:.3f}', ratio <= CPU_RATIO)
+        c, b, rate = servers['controller'], servers['bare'], servers['setting']
+        ratio = c['cpu_per_command'] / b['cpu_per_command']
+        if rate == CPU_PER_COMMAND_AT:
+            targets.check(
+                f'CPU per command at {rate:g} Hz: controller / bare <= {CPU_PER_COMMAND_RATIO}',
+                f'{ratio:.3f}', ratio <= CPU_PER_COMMAND_RATIO)
+        else:
+            targets.add(f'CPU per command at {rate:g} Hz: controller / bare', f'{ratio:.3f}',
+                        '')
+        if rate == 2000.0:
+            targets.check(f'CPU at 2000 Hz: at most {_percent(CPU_AT_2KHZ)} of one core',
+                          _percent(c['cpu']), c['cpu'] <= CPU_AT_2KHZ)
     targets.add(f'rate: lowest rate at which the controller is below '
                 f'{100.0 * ACHIEVED_FRACTION:g} %', 'none' if stops is None else f'{stops:g} Hz',
                 '')
@@ -241,7 +256,7 @@ its own topics (see controller_node.py), so it can come out below its floor.
 
 def write_report(path, tables, info, smoke, seconds, command):
     """Write results.md: how it was produced, the machine, the method and the tables."""
-    lines = ['# Benchmarks (issue 6)', '']
+    lines = ['# Benchmarks', '']
     if smoke:
         lines += ['**Smoke run: tiny sample counts, the figures mean nothing.**', '']
     lines += [

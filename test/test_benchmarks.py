@@ -18,8 +18,9 @@ SMOKE_TIMEOUT = 120.0
 TABLES = {
     'Targets': [
         'kernel: control_step / scipy step', 'latency: p50 controller / relay',
-        'latency: p99 controller / relay', 'rate: controller achieves',
-        'CPU at 100 Hz', 'CPU at 500 Hz', 'CPU at 1000 Hz', 'CPU at 2000 Hz',
+        'latency: p99 controller / relay', 'rate: controller achieves', 'rate: 99.5 % of',
+        'CPU per command at 100 Hz', 'CPU per command at 500 Hz',
+        'CPU per command at 1000 Hz', 'CPU per command at 2000 Hz', 'CPU at 2000 Hz',
         'rate: lowest rate at which the controller is below', 'memory: growth after warm-up',
         'lockstep at the default rates'],
     'Kernel': [
