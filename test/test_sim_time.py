@@ -157,9 +157,13 @@ BOTH = pytest.mark.parametrize('controller', ['auto', 'events'], indirect=True)
 def controller(make_context, request):
     """Start the controller on simulated time (100 Hz, stamped) and its probe; stop both."""
     probe = ClockProbe(make_context())
+    # request.param: the executor, or (the executor, control_rate).
+    executor, control_rate = (getattr(request, 'param', 'auto'), '100.0')
+    if isinstance(executor, tuple):
+        executor, control_rate = executor
     process = start('orientation_controller', 'orientation_controller.yaml',
                     '-p', 'stamped_command:=true', '-p', f'pose_timeout:={POSE_TIMEOUT}',
-                    '-p', f'executor:={getattr(request, "param", "auto")}')
+                    '-p', f'executor:={executor}', '-p', f'control_rate:={control_rate}')
     try:
         assert probe.spin_until(lambda: all(
             pub.get_subscription_count() >= 1
@@ -366,3 +370,36 @@ def test_a_clock_ten_times_faster_than_the_wall_gives_the_same_loop_per_simulate
     n = common[-1] // PERIOD_NS
     for errors in (slow, fast):
         assert errors[common[-1]] == pytest.approx(0.98 ** n, rel=0.05)
+
+
+@pytest.mark.parametrize('controller', [('auto', '0.0')], indirect=True)
+def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
+    """control_rate 0: poses stop, and the watchdog halts pose_timeout later in /clock time."""
+    probe, process = controller
+    t = 30 * 1_000_000_000
+    probe.settle(t, process)
+    probe.publish_poses(q_desired=Q_DESIRED)
+    for i in range(1, 6):
+        t += PERIOD_NS
+        probe.set_clock(t)
+        probe.publish_poses(Q_ACTUAL)
+        # Event-driven: one command per pose.
+        assert probe.spin_until(lambda: len(probe.commands) >= i, process=process)
+    last_pose = t
+    commands = len(probe.commands)
+    # Standing still for twice the timeout of wall time changes nothing.
+    probe.spin_until(lambda: False, timeout=2 * POSE_TIMEOUT)
+    assert len(probe.commands) == commands
+    # The watchdog ticks every 50 ms of simulated time; no pose comes, so each step waits
+    # half a second of wall time for the zero command before the clock moves on.
+    watchdog_ns = 50_000_000
+    timeout = int(POSE_TIMEOUT * 1e9)
+    while t < last_pose + 3 * timeout:
+        t += watchdog_ns
+        probe.set_clock(t)
+        if probe.spin_until(lambda: len(probe.commands) > commands, 0.5, process):
+            break
+    zero = probe.commands[-1]
+    assert (zero.twist.angular.x, zero.twist.angular.y, zero.twist.angular.z) == ZERO
+    assert last_pose + timeout < stamp_ns(zero.header.stamp) <= (
+        last_pose + timeout + 2 * watchdog_ns)
