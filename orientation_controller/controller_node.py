@@ -282,12 +282,17 @@ class OrientationController(NamedRefusals, Node):
             self._control_timer = self.create_timer(
                 WATCHDOG_PERIOD, argument_free(self._watchdog))
 
-    def _warn_stability(self):
-        """Log the stability hint when it changes: at start-up, on a change, as poses come."""
+    def _warn_stability(self, settings_changed=True):
+        """
+        Log the stability hint at start-up and on each change of the settings, or of its verdict.
+
+        From the diagnostics timer (settings_changed False) the text alone, which quotes the
+        measured pose interval, changes with its jitter: only a new verdict is logged then.
+        """
         config = self._config
         hint = control_law.stability_hint(config.control, config.control_rate,
                                           self._pose_interval)
-        if hint and hint != self._hint:
+        if hint and (settings_changed or _verdict(hint) != _verdict(self._hint)):
             self.get_logger().warning(hint)
         self._hint = hint
 
@@ -513,7 +518,7 @@ class OrientationController(NamedRefusals, Node):
         return counts
 
     def _publish_diagnostics(self):
-        self._warn_stability()
+        self._warn_stability(settings_changed=False)
         for topic, count in self.unmatched_publishers().items():
             if count > 0:
                 # Fast DDS raises no incompatible-type event, so the graph is what tells.
@@ -524,6 +529,11 @@ class OrientationController(NamedRefusals, Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
         self._rejected_reported = sum(self._rejected.values())
+
+
+def _verdict(hint):
+    """Return the verdict of a stability hint ('oscillatory', 'unstable', ...), or None."""
+    return None if hint is None else hint.split('the sampled loop is ', 1)[-1].split()[0]
 
 
 def _set_stamp(stamp, now):

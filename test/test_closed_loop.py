@@ -166,6 +166,23 @@ def test_stability_hint_of_the_node_agrees_with_the_loop_at_each_boundary(case, 
         assert final < alpha0 / 100.0
 
 
+def test_stability_hint_is_logged_once_while_its_verdict_holds(capfd):
+    """
+    An oscillatory K logs the hint at start-up, and no more while the verdict stays.
+
+    k = 40 at 100 Hz: with the pose interval not yet measured (one period of delay assumed)
+    and with the measured 5 ms poses alike, the loop overshoots (monotone only up to 34.3).
+    The diagnostics of five seconds re-judge it and must not log it again.
+    """
+    with lockstep(40.0, plant_rate=200.0) as h:
+        h.set_target(quaternion_about(TILTED, 0.5))
+        h.advance(5.0)
+        kv = {v.key: v.value for v in h.controller.diagnostic_status().values}
+    assert 'is oscillatory' in kv['stability_hint']
+    assert float(kv['pose_interval']) == pytest.approx(0.005, rel=1e-9)
+    assert capfd.readouterr().err.count('the sampled loop is') == 1
+
+
 @pytest.mark.parametrize('feed_forward', [True, False])
 def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_forward):
     """

@@ -195,6 +195,14 @@ def run_clock(probe, process, start_ns, steps, poses=True):
     return commands
 
 
+def run_active(probe, process, t0, steps):
+    """Settle the clock at t0, send both poses, run `steps` steps; return the last one's time."""
+    probe.settle(t0, process)
+    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
+    run_clock(probe, process, t0 + PERIOD_NS, steps)
+    return t0 + steps * PERIOD_NS
+
+
 def first_zero_command(probe, process, start_ns, limit_s=3 * POSE_TIMEOUT):
     """
     Step the clock from start_ns without poses; return the stamp of the first zero command.
@@ -252,11 +260,7 @@ def test_a_paused_clock_gives_no_commands_and_stamps_follow_the_clock(controller
 def test_paused_clock_makes_nothing_stale_and_the_timeout_runs_on_simulated_time(controller):
     """Poses stop: nothing goes stale while the clock stands; pose_timeout later it does."""
     probe, process = controller
-    t0 = 20 * 1_000_000_000
-    probe.settle(t0, process)
-    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
-    run_clock(probe, process, t0 + PERIOD_NS, 10)
-    last_pose = t0 + 10 * PERIOD_NS
+    last_pose = run_active(probe, process, 20 * 1_000_000_000, 10)
     # Twice the pose timeout of wall time with the clock standing still.
     probe.spin_until(lambda: False, timeout=2 * POSE_TIMEOUT)
     assert all(c.twist.angular.x != 0.0 for c in probe.commands)
@@ -272,9 +276,7 @@ def test_inputs_that_stop_right_after_a_backward_jump_go_stale_a_timeout_after_i
     """Clock back from 100 s to 1 s and no more poses: stale at 1 s + pose_timeout."""
     probe, process = controller
     t0 = 100 * 1_000_000_000
-    probe.settle(t0, process)
-    probe.publish_poses(Q_ACTUAL, Q_DESIRED)
-    run_clock(probe, process, t0 + PERIOD_NS, 5)
+    run_active(probe, process, t0, 5)
     jump = 1_000_000_000
     probe.set_clock(jump)
     first = first_step_after_jump(probe, process, jump, before=t0)
