@@ -129,14 +129,17 @@ def test_stability_map_on_the_running_nodes_matches_the_model_per_step(delay, kT
     assert behaviour_of(y, alpha0) == STABILITY_MAP[delay, kT]
 
 
-# Each boundary of the stability hint on the running nodes: (plant rate, pose_first) with
-# the control at 100 Hz, and the largest stable gain there. The hint cannot know the phase
-# between the clocks, so it judges the worst pose age; each case is set up at that age.
-# Poses at 50 Hz: T_eff = 20 ms, stable below 2 / T_eff = 100 with a fresh pose. At 100 Hz
-# with the step first, one period of delay: stable below 1 / T = 100. At 200 Hz with the
-# step first, a pose 5 ms old: stable below 1 / tau = 200.
-HINT_BOUNDARIES = {'pose_slower': (50.0, True, 100.0), 'pose_equal': (100.0, False, 100.0),
-                   'pose_faster': (200.0, False, 200.0)}
+# Each boundary of the stability hint on the running nodes: (plant rate, pose_first,
+# control_rate) and the largest stable gain there. The hint cannot know the phase between
+# the clocks, so it judges the worst pose age; each case is set up at that age. Poses at
+# 50 Hz: T_eff = 20 ms, stable below 2 / T_eff = 100 with a fresh pose. At 100 Hz with the
+# step first, one period of delay: stable below 1 / T = 100. At 200 Hz with the step first,
+# a pose 5 ms old: stable below 1 / tau = 200. Event-driven (control_rate 0) on 200 Hz
+# poses: a step per pose, of age 0, stable below 2 / T = 400.
+HINT_BOUNDARIES = {'pose_slower': (50.0, True, CONTROL_RATE, 100.0),
+                   'pose_equal': (100.0, False, CONTROL_RATE, 100.0),
+                   'pose_faster': (200.0, False, CONTROL_RATE, 200.0),
+                   'event_driven': (200.0, True, 0.0, 400.0)}
 
 
 @pytest.mark.parametrize('margin', [0.9, 1.1])
@@ -148,9 +151,10 @@ def test_stability_hint_of_the_node_agrees_with_the_loop_at_each_boundary(case, 
     Just below the stable gain the hint does not say unstable and the loop converges; just
     above, the hint says unstable and the loop diverges.
     """
-    plant_rate, pose_first, k_stable = HINT_BOUNDARIES[case]
+    plant_rate, pose_first, control_rate, k_stable = HINT_BOUNDARIES[case]
     alpha0 = 0.05
-    with lockstep(margin * k_stable, plant_rate=plant_rate, pose_first=pose_first) as h:
+    with lockstep(margin * k_stable, control_rate=control_rate, plant_rate=plant_rate,
+                  pose_first=pose_first) as h:
         h.set_target(quaternion_about(TILTED, alpha0))
         # The node measures the pose interval and judges it on its 1 Hz diagnostics.
         h.advance(1.0)
