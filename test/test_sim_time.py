@@ -195,12 +195,31 @@ def run_clock(probe, process, start_ns, steps, poses=True):
     return commands
 
 
+def until_commanding(probe, process, t):
+    """
+    Step the clock from t, a pose each step, until the node commands; return that step's time.
+
+    desired_pose (sent once) and actual_pose come on two topics, so the first steps may see
+    only one of them and give no command. Each step waits half a second of wall time for the
+    first one before the clock moves on, which a slow machine can only make longer.
+    """
+    limit = t + 20 * PERIOD_NS
+    while not probe.commands:
+        assert t < limit, 'the node never commanded'
+        t += PERIOD_NS
+        probe.set_clock(t)
+        probe.publish_poses(Q_ACTUAL)
+        probe.spin_until(lambda: bool(probe.commands), 0.5, process)
+    return t
+
+
 def run_active(probe, process, t0, steps):
-    """Settle the clock at t0, send both poses, run `steps` steps; return the last one's time."""
+    """Settle at t0, send both poses, then run `steps` commanding steps; return the last one."""
     probe.settle(t0, process)
     probe.publish_poses(Q_ACTUAL, Q_DESIRED)
-    run_clock(probe, process, t0 + PERIOD_NS, steps)
-    return t0 + steps * PERIOD_NS
+    t = until_commanding(probe, process, t0)
+    run_clock(probe, process, t + PERIOD_NS, steps)
+    return t + steps * PERIOD_NS
 
 
 def first_zero_command(probe, process, start_ns, limit_s=3 * POSE_TIMEOUT):
@@ -381,12 +400,14 @@ def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
     t = 30 * 1_000_000_000
     probe.settle(t, process)
     probe.publish_poses(q_desired=Q_DESIRED)
-    for i in range(1, 6):
+    t = until_commanding(probe, process, t)
+    for _ in range(4):
         t += PERIOD_NS
         probe.set_clock(t)
+        commands = len(probe.commands)
         probe.publish_poses(Q_ACTUAL)
         # Event-driven: one command per pose.
-        assert probe.spin_until(lambda: len(probe.commands) >= i, process=process)
+        assert probe.spin_until(lambda: len(probe.commands) > commands, process=process)
     last_pose = t
     commands = len(probe.commands)
     # Standing still for twice the timeout of wall time changes nothing.
