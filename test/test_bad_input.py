@@ -850,6 +850,8 @@ BAD_PARAMETERS = {
     'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
     'bool_gains': ('gains', [True, True, True]),
     'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
+    'unknown_actual_pose_type': ('actual_pose_type', 'laser'),
+    'unknown_executor': ('executor', 'multi_threaded'),
     'string_gains': ('gains', 'fast'),
     'string_array_gains': ('gains', ['1.0', '1.0', '1.0']),
     'bool_control_rate': ('control_rate', True),
@@ -904,6 +906,7 @@ START_UP_CASES = (
     'negative_pose_timeout', 'negative_twist_timeout', 'negative_control_rate',
     'non_symmetric_matrix_gain', 'indefinite_matrix_gain',
     'unknown_command_frame', 'unknown_desired_twist_frame', 'control_rate_of_1e9',
+    'unknown_actual_pose_type', 'unknown_executor',
 )
 
 # Settings a refused change must leave in force: none of them a default, K coupled, and the

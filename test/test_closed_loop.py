@@ -351,10 +351,10 @@ def test_lockstep_records_are_identical_across_processes():
     assert len(digests[0]) == 64
 
 
-@pytest.mark.parametrize('executor', EXECUTORS)
-def test_the_real_time_harness_still_converges(executor):
+def test_the_real_time_harness_still_converges():
     """On the wall clock (sim_time False), a step converges; no timing is asserted."""
-    with Harness(controller={'gains': [2.0] * 3}, executor=executor) as h:
+    # Both executors run the real-time harness in the namespaces test above.
+    with Harness(controller={'gains': [2.0] * 3}) as h:
         h.set_target(quaternion_about(TILTED, 1.0))
         # exp(-2 t) takes 1 rad below 1e-3 in 3.5 s; the rest is margin for a loaded
         # machine, which a stall slows but cannot stop.

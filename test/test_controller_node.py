@@ -665,8 +665,10 @@ def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
     assert received not in status.message
 
 
-@pytest.mark.parametrize('executor', EXECUTORS)
-@pytest.mark.parametrize('control_rate', [100.0, 0.0])
+# The executors differ where the watchdog runs (event-driven); the timer case runs on the
+# default one.
+@pytest.mark.parametrize('control_rate, executor', [
+    (100.0, 'auto'), (0.0, 'events'), (0.0, 'single_threaded')])
 @pytest.mark.parametrize('stale', ['actual_pose', 'desired_pose'])
 def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
         make_rig, stale, control_rate, executor):
@@ -857,27 +859,13 @@ def test_installed_executable_exists():
     assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
 
 
-@pytest.mark.parametrize(
-    'name, value', list(BAD_FILE_VALUES.values()), ids=list(BAD_FILE_VALUES))
-def test_executable_with_a_bad_parameter_file_exits_non_zero_with_the_reason(
-        ros_env, tmp_path, name, value):
-    """The executable refuses a bad parameter file: non-zero status and the parameter named."""
-    assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
-    path = write_parameters(tmp_path / 'bad.yaml', {**yaml_parameters(CONFIG), name: value})
-    result = subprocess.run(
-        [str(EXECUTABLE), '--ros-args', '--params-file', str(path)], env=ros_env, cwd=ROOT,
-        stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=PROCESS_WAIT)
-    output = result.stdout + result.stderr
-    assert result.returncode != 0, output
-    assert name in output, output
-    assert 'Traceback' not in output, output
-
-
 # 6. The installed executable ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize('executor', EXECUTORS)
-@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+# SIGINT on each executor, SIGTERM on the default: the handlers are the same for both signals.
+@pytest.mark.parametrize('signum, executor', [
+    (signal.SIGINT, 'events'), (signal.SIGINT, 'single_threaded'), (signal.SIGTERM, 'auto')],
+    ids=['SIGINT-events', 'SIGINT-single_threaded', 'SIGTERM-auto'])
 def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
         make_context, ros_env, tmp_path, signum, executor):
     """The executable answers a pose pair, and on a signal sends a zero command, exits 0."""

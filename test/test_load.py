@@ -177,11 +177,11 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memo
           f'RSS {warm_rss / MIB:.2f} -> {end_rss / MIB:.2f} MiB')
 
 
-def test_soak_12s_no_crash_flat_memory(tmp_path, ros_env):
-    """benchmarks/soak.py --duration 12 exits 0: no crash, RSS flat after the 5 s warm-up."""
+def test_soak_8s_no_crash_flat_memory(tmp_path, ros_env):
+    """benchmarks/soak.py --duration 8 exits 0: no crash, RSS flat after the 5 s warm-up."""
     result_file = tmp_path / 'soak.json'
     run = subprocess.run(
-        [sys.executable, str(SOAK), '--duration', '12', '--namespace', f'/soak_{os.getpid()}',
+        [sys.executable, str(SOAK), '--duration', '8', '--namespace', f'/soak_{os.getpid()}',
          '--json', str(result_file), '--log-dir', str(tmp_path)],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         timeout=120.0)

@@ -102,15 +102,21 @@ class ClockProbe:
 
     def settle(self, t_ns, process):
         """
-        Move the clock to t_ns and wait until the node has run the timers it made due.
+        Move the clock to t_ns, or on by whole seconds, until the node has run its timers.
 
         The first clock message jumps the node's time from 0, which makes every timer due
-        once; the diagnostics one stamps its message with t_ns.
+        once; the diagnostics one stamps its message with the new time. That one message can
+        be lost while the node's writer has not matched the probe yet (it is volatile), so
+        after a second of wall time without it the clock moves on by one diagnostics period,
+        which makes the timer due again. Returns the time the node settled at.
         """
-        self.set_clock(t_ns)
-        assert self.spin_until(lambda: any(
-            stamp_ns(d.header.stamp) == t_ns for d in self.diagnostics), process=process), \
-            'no /diagnostics at the new time'
+        for _ in range(10):
+            self.set_clock(t_ns)
+            if self.spin_until(lambda: any(
+                    stamp_ns(d.header.stamp) >= t_ns for d in self.diagnostics), 1.0, process):
+                return t_ns
+            t_ns += 1_000_000_000
+        raise AssertionError('no /diagnostics at the new time')
 
     def set_clock(self, t_ns):
         """Publish /clock = t_ns."""
@@ -215,9 +221,9 @@ def until_commanding(probe, process, t):
 
 def run_active(probe, process, t0, steps):
     """Settle at t0, send both poses, then run `steps` commanding steps; return the last one."""
-    probe.settle(t0, process)
+    t = probe.settle(t0, process)
     probe.publish_poses(Q_ACTUAL, Q_DESIRED)
-    t = until_commanding(probe, process, t0)
+    t = until_commanding(probe, process, t)
     run_clock(probe, process, t + PERIOD_NS, steps)
     return t + steps * PERIOD_NS
 
@@ -262,13 +268,13 @@ def first_step_after_jump(probe, process, jump, before):
 def test_a_paused_clock_gives_no_commands_and_stamps_follow_the_clock(controller):
     """Paused: no command however long the wall waits; stepped: one command a step."""
     probe, process = controller
-    probe.settle(10 * 1_000_000_000, process)
+    t0 = probe.settle(10 * 1_000_000_000, process)
     probe.publish_poses(Q_ACTUAL, Q_DESIRED)
     # A timer on the wall clock would fire 50 times in this half second; a stall only
     # lowers that number, so the check cannot fail for a slow machine.
     probe.spin_until(lambda: False, timeout=0.5)
     assert probe.commands == []
-    commands = run_clock(probe, process, 10 * 1_000_000_000 + PERIOD_NS, 20)
+    commands = run_clock(probe, process, t0 + PERIOD_NS, 20)
     assert all(c != ZERO for c in commands)
     stamps = [stamp_ns(c.header.stamp) for c in probe.commands]
     assert stamps == sorted(set(stamps)), 'one command per step, in the order of the clock'
@@ -335,8 +341,7 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
             for pub, n in ((probe.clock_pub, 2), (probe.desired_pub, 1))) and all(
             sub.get_publisher_count() >= 1 for sub in (probe.command_sub, probe.diagnostics_sub)
         ) and probe.node.count_subscribers('/cmd_vel') >= 2), 'not discovered'
-        t = 1_000_000_000
-        probe.settle(t, processes[1])
+        t = probe.settle(1_000_000_000, processes[1])
         probe.publish_poses(q_desired=quaternion_about(AXIS, 1.0))
 
         def step_to(t):
@@ -397,8 +402,7 @@ def test_a_clock_ten_times_faster_than_the_wall_gives_the_same_loop_per_simulate
 def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
     """control_rate 0: poses stop, and the watchdog halts pose_timeout later in /clock time."""
     probe, process = controller
-    t = 30 * 1_000_000_000
-    probe.settle(t, process)
+    t = probe.settle(30 * 1_000_000_000, process)
     probe.publish_poses(q_desired=Q_DESIRED)
     t = until_commanding(probe, process, t)
     for _ in range(4):
@@ -413,14 +417,16 @@ def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
     # Standing still for twice the timeout of wall time changes nothing.
     probe.spin_until(lambda: False, timeout=2 * POSE_TIMEOUT)
     assert len(probe.commands) == commands
-    # The watchdog ticks every 50 ms of simulated time; no pose comes, so each step waits
-    # half a second of wall time for the zero command before the clock moves on.
+    # The watchdog ticks every 50 ms of simulated time. Up to the timeout no zero command
+    # can be due, so the clock moves on at once; from there each step waits half a second of
+    # wall time for it before the clock moves on.
     watchdog_ns = 50_000_000
     timeout = int(POSE_TIMEOUT * 1e9)
     while t < last_pose + 3 * timeout:
         t += watchdog_ns
         probe.set_clock(t)
-        if probe.spin_until(lambda: len(probe.commands) > commands, 0.5, process):
+        wait = 0.5 if t > last_pose + timeout else 0.0
+        if probe.spin_until(lambda: len(probe.commands) > commands, wait, process):
             break
     zero = probe.commands[-1]
     assert (zero.twist.angular.x, zero.twist.angular.y, zero.twist.angular.z) == ZERO
