@@ -7,11 +7,15 @@
     # symmetric positive definite matrix). For K = k I the error decays as exp(-k t).
     gains: [1.0, 1.0, 1.0]
     # Hz, 0.0 to 5000.0. 0.0 computes once per actual_pose message (lowest latency).
-    # Keep lambda_max(K) / control_rate below 0.25: above it the sampled loop oscillates.
+    # With poses at this rate or faster, keep lambda_max(K) / control_rate below 0.25: the
+    # node warns (and says what would help) when the sampled loop, judged on the measured
+    # actual_pose interval, would overshoot or diverge.
     control_rate: 100.0
-    # rad/s, limit on the norm of the command (its direction is kept); 0.0 = none.
+    # rad/s, limit on the norm of the command; the feedback K eps is scaled down to meet
+    # it, so the error keeps decreasing while |w_d| is below it. 0.0 = none.
     max_angular_velocity: 0.0
-    # rad; below this error angle the feedback K eps is zero (w_d still applies).
+    # rad; below this error angle the feedback K eps is zero (w_d still applies). Must stay
+    # below pi - pi_hysteresis.
     error_deadband: 0.0
     # rad, 0.0 to 0.5; above pi - pi_hysteresis the error axis keeps its previous side,
     # so measurement noise at 180 degrees cannot flip the command.

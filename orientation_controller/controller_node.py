@@ -39,11 +39,13 @@ PARAMETERS = (
         (0.0, MAX_CONTROL_RATE)),
     ParameterSpec(
         'max_angular_velocity', 0.0,
-        'rad/s limit on the norm of the command, which keeps its direction; 0 = none',
+        'rad/s limit on the norm of the command, met by scaling the feedback K eps (the error '
+        'keeps decreasing while |w_d| is below it); 0 = none',
         (0.0, 1000.0)),
     ParameterSpec(
         'error_deadband', 0.0,
-        'rad; below this error angle the feedback K eps is zero (w_d still applies)',
+        'rad; below this error angle the feedback K eps is zero (w_d still applies); must stay '
+        'below pi - pi_hysteresis',
         (0.0, math.pi)),
     ParameterSpec(
         'pi_hysteresis', 0.05,
