@@ -324,7 +324,7 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
     probe = ClockProbe(make_context())
     poses = []
     errors = {}
-    probe.node.create_subscription(
+    pose_sub = probe.node.create_subscription(
         PoseStamped, 'actual_pose', poses.append,
         QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
     probe.node.create_subscription(
@@ -339,30 +339,32 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
         assert probe.spin_until(lambda: all(
             pub.get_subscription_count() >= n
             for pub, n in ((probe.clock_pub, 2), (probe.desired_pub, 1))) and all(
-            sub.get_publisher_count() >= 1 for sub in (probe.command_sub, probe.diagnostics_sub)
+            sub.get_publisher_count() >= 1
+            for sub in (probe.command_sub, probe.diagnostics_sub, pose_sub)
         ) and probe.node.count_subscribers('/cmd_vel') >= 2), 'not discovered'
         t = probe.settle(1_000_000_000, processes[1])
         probe.publish_poses(q_desired=quaternion_about(AXIS, 1.0))
 
-        def step_to(t):
+        def step_to(t, timeout=WAIT):
             probe.set_clock(t)
-            assert probe.spin_until(lambda: any(
-                stamp_ns(p.header.stamp) == t for p in poses[-3:])), f'no pose at {t}'
+            return probe.spin_until(lambda: any(
+                stamp_ns(p.header.stamp) == t for p in poses[-3:]), timeout)
 
-        # Until the controller has both poses a control step gives no command, so each step
-        # waits half a second of wall time for the first one before the clock moves on
-        # (a slow machine can only make it wait longer). From then on every control step
-        # gives one, and each step waits for it.
+        # Until the controller has both poses a control step gives no command, and a pose
+        # (best effort) sent before its writer has matched the probe is lost: each step waits
+        # half a second of wall time for both before the clock moves on (a slow machine can
+        # only make it wait longer). From then on every step must give its pose, and every
+        # control step its command, and each waits for them.
         while not probe.commands:
             t += step
-            step_to(t)
+            step_to(t, 0.5)
             probe.spin_until(lambda: bool(probe.commands), 0.5, processes[1])
         first = stamp_ns(probe.commands[0].header.stamp)
         t = max(t, first)
         for _ in range(steps):
             started = time.monotonic()
             t += step
-            step_to(t)
+            assert step_to(t), f'no pose at {t}'
             if t % PERIOD_NS == 0:
                 probe.command_at(t, processes[1])
             remaining = wall_per_step - (time.monotonic() - started)
