@@ -353,8 +353,9 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
         # Until the controller has both poses a control step gives no command, and a pose
         # (best effort) sent before its writer has matched the probe is lost: each step waits
         # half a second of wall time for both before the clock moves on (a slow machine can
-        # only make it wait longer). From then on every step must give its pose, and every
-        # control step its command, and each waits for them.
+        # only make it wait longer). From then on every control step must give its command
+        # (reliable), and each step waits for its pose a second of wall time: the plant's
+        # poses are best effort, and the step goes on without one that is lost.
         while not probe.commands:
             t += step
             step_to(t, 0.5)
@@ -364,7 +365,7 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
         for _ in range(steps):
             started = time.monotonic()
             t += step
-            assert step_to(t), f'no pose at {t}'
+            step_to(t, 1.0)
             if t % PERIOD_NS == 0:
                 probe.command_at(t, processes[1])
             remaining = wall_per_step - (time.monotonic() - started)
@@ -411,9 +412,13 @@ def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
         t += PERIOD_NS
         probe.set_clock(t)
         commands = len(probe.commands)
-        probe.publish_poses(Q_ACTUAL)
-        # Event-driven: one command per pose.
-        assert probe.spin_until(lambda: len(probe.commands) > commands, process=process)
+        # Event-driven: one command per pose received. The node reads poses best effort, so
+        # one that is lost is sent again after half a second of wall time.
+        for _ in range(20):
+            probe.publish_poses(Q_ACTUAL)
+            if probe.spin_until(lambda: len(probe.commands) > commands, 0.5, process):
+                break
+        assert len(probe.commands) > commands, f'no command for the pose at {t}'
     last_pose = t
     commands = len(probe.commands)
     # Standing still for twice the timeout of wall time changes nothing.
