@@ -32,8 +32,8 @@
     child_frame_id: base_link
     # Subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel (read-only).
     stamped_command: false
-    # rclpy executor that spins the node (read-only): events (rclpy.experimental.
-    # EventsExecutor, about a third of the CPU per command), single_threaded (rclpy's
-    # default SingleThreadedExecutor), or auto: events on the wall clock, single_threaded
-    # with use_sim_time.
-    executor: auto
+    # rclpy executor that spins the node (read-only): single_threaded (rclpy's default
+    # SingleThreadedExecutor), events (rclpy.experimental.EventsExecutor, about half the
+    # CPU per command; once seen not to exit on SIGINT, see the README), or auto: events on
+    # the wall clock, single_threaded with use_sim_time.
+    executor: single_threaded

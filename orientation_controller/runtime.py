@@ -20,8 +20,11 @@ from rclpy.signals import SignalHandlerOptions
 EXECUTORS = {'events': EventsExecutor, 'single_threaded': SingleThreadedExecutor}
 AUTO = 'auto'
 
+# The default stays rclpy's own: a node on the EventsExecutor once failed to exit within 15 s
+# of SIGINT (1 run in about 10 of a closed-loop test, not reproduced in 22 tries alone), and
+# no cause is known yet.
 EXECUTOR_PARAMETER = ParameterSpec(
-    'executor', AUTO,
+    'executor', 'single_threaded',
     'rclpy executor that spins the node: events (rclpy.experimental.EventsExecutor, the '
     'cheapest), single_threaded (rclpy.executors.SingleThreadedExecutor, the default of '
     "rclpy's own spin), or auto: events on the wall clock, single_threaded with "

@@ -351,19 +351,14 @@ def test_lockstep_records_are_identical_across_processes():
     assert len(digests[0]) == 64
 
 
-def test_the_real_time_harness_still_converges():
-    """On the wall clock (sim_time False), a step converges; no timing is asserted."""
-    # Both executors run the real-time harness in the namespaces test above.
-    with Harness(controller={'gains': [2.0] * 3}) as h:
-        h.set_target(quaternion_about(TILTED, 1.0))
-        # exp(-2 t) takes 1 rad below 1e-3 in 3.5 s; the rest is margin for a loaded
-        # machine, which a stall slows but cannot stop.
-        assert converge(h, timeout=30.0)
-
-
 @pytest.mark.parametrize('executor', EXECUTORS)
 def test_two_robots_in_namespaces_converge_to_their_own_targets(executor):
-    """Pairs in /r1 and /r2, in one process, each reach their own target with no crosstalk."""
+    """
+    Pairs in /r1 and /r2, in one process, each reach their own target with no crosstalk.
+
+    The real-time harness (sim_time False) on each executor: no timing is asserted, and the
+    10 s bound is for a step that exp(-3 t) takes below 1e-3 rad in under 3 s.
+    """
     targets = {'/r1': quaternion_about(TILTED, 1.0), '/r2': quaternion_about((0, 0, 1), -2.0)}
     harnesses = {ns: Harness(controller={'gains': [3.0] * 3}, namespace=ns, executor=executor)
                  for ns in targets}

@@ -68,7 +68,7 @@ GOOD_VALUES = {
     'desired_twist_frame': 'body',
     'stamped_command': True,
     'actual_pose_type': 'odometry',
-    'executor': 'single_threaded',
+    'executor': 'events',
 }
 
 BAD_FILE_VALUES = {
@@ -555,7 +555,7 @@ INVALID_VALUES = {
     'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
     'string_desired_pose_timeout': ('desired_pose_timeout', '1.0'),
     'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
-    'read_only_executor': ('executor', 'single_threaded'),
+    'read_only_executor': ('executor', 'events'),
     'nan_twist_timeout': ('twist_timeout', NAN),
     'control_rate_too_high': ('control_rate', 1e9),
     'string_control_rate': ('control_rate', '50'),
