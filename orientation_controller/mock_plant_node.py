@@ -14,7 +14,7 @@ import sys
 
 from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
-from orientation_controller import conversions, so3
+from orientation_controller import control_law, conversions, so3
 from orientation_controller.parameters import (
     check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
 from orientation_controller.runtime import check_executor, EXECUTOR_PARAMETER, run_node
@@ -95,14 +95,6 @@ def integrate(q, w, dt, command_frame):
     return so3.unit_quaternion_from_floats(*q)
 
 
-def body_from_world(q, w):
-    """Return R^T w, the world-frame vector w in the body frame of the unit quaternion q."""
-    m = so3.matrix9_from_unit_quaternion(*q)
-    return (m[0] * w[0] + m[3] * w[1] + m[6] * w[2],
-            m[1] * w[0] + m[4] * w[1] + m[7] * w[2],
-            m[2] * w[0] + m[5] * w[1] + m[8] * w[2])
-
-
 def _set_quaternion(msg, q):
     msg.x, msg.y, msg.z, msg.w = q
 
@@ -178,7 +170,9 @@ class MockPlant(NamedRefusals, Node):
         w = self._applied_angular_velocity()
         if self._values['command_frame'] == 'body':
             return w
-        return body_from_world(self._q, w)
+        x, y, z, qw = self._q
+        # R^T w, as the controller's body-frame command: the rotation of the conjugate.
+        return control_law.rotate((-x, -y, -z, qw), w)
 
     def _integrated(self, now):
         """
