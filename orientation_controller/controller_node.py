@@ -147,10 +147,7 @@ class ControllerConfig:
         if values['control_rate'] > MAX_CONTROL_RATE:
             raise ValueError(f'control_rate must be <= {MAX_CONTROL_RATE}')
         check_executor(values['executor'])
-        if values['actual_pose_type'] not in conversions.ORIENTATION_TYPES:
-            raise ValueError(
-                f'actual_pose_type must be one of {conversions.ORIENTATION_TYPES}, '
-                f"got {values['actual_pose_type']!r}")
+        conversions.check_orientation_type(values['actual_pose_type'])
         return cls(control, values['control_rate'], values['pose_timeout'],
                    values['desired_pose_timeout'], values['twist_timeout'], values['frame_id'],
                    values['body_frame_id'], values['stamped_command'],

@@ -25,6 +25,14 @@ ORIENTATION_TYPES = (POSE_STAMPED, ODOMETRY, IMU)
 MESSAGE_TYPES = {POSE_STAMPED: PoseStamped, ODOMETRY: Odometry, IMU: Imu}
 
 
+def check_orientation_type(name):
+    """Return name when it is one of ORIENTATION_TYPES, else raise ValueError saying so."""
+    if name not in ORIENTATION_TYPES:
+        raise ValueError(
+            f"actual_pose_type must be one of {', '.join(ORIENTATION_TYPES)}, got {name!r}")
+    return name
+
+
 class RejectedMessage(ValueError):
     """A message that must not reach the control law; ``reason`` is one of REASONS."""
 

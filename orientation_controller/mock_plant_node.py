@@ -203,10 +203,7 @@ class MockPlant(NamedRefusals, Node):
         if values['command_frame'] not in ('world', 'body'):
             raise ValueError(
                 f"command_frame must be 'world' or 'body', got {values['command_frame']!r}")
-        if values['actual_pose_type'] not in conversions.ORIENTATION_TYPES:
-            raise ValueError(
-                f"actual_pose_type must be one of {', '.join(conversions.ORIENTATION_TYPES)}, "
-                f"got {values['actual_pose_type']!r}")
+        conversions.check_orientation_type(values['actual_pose_type'])
 
     def _validate_parameters(self, parameters):
         try:
