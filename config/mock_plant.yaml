@@ -32,8 +32,7 @@
     child_frame_id: base_link
     # Subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel (read-only).
     stamped_command: false
-    # rclpy executor that spins the node (read-only): single_threaded (rclpy's default
-    # SingleThreadedExecutor), events (rclpy.experimental.EventsExecutor, about half the
-    # CPU per command; once seen not to exit on SIGINT, see the README), or auto: events on
-    # the wall clock, single_threaded with use_sim_time.
-    executor: single_threaded
+    # rclpy executor that spins the node (read-only): auto (events on the wall clock,
+    # single_threaded with use_sim_time), events (rclpy.experimental.EventsExecutor, about
+    # half the CPU per command) or single_threaded (rclpy's default SingleThreadedExecutor).
+    executor: auto

@@ -46,8 +46,7 @@
     # odometry (nav_msgs/Odometry: pose.pose.orientation) or imu (sensor_msgs/Imu:
     # orientation). Remap the topic to connect a driver: -r actual_pose:=/imu/data.
     actual_pose_type: pose_stamped
-    # rclpy executor that spins the node (read-only): single_threaded (rclpy's default
-    # SingleThreadedExecutor), events (rclpy.experimental.EventsExecutor, about half the
-    # CPU per command; once seen not to exit on SIGINT, see the README), or auto: events on
-    # the wall clock, single_threaded with use_sim_time.
-    executor: single_threaded
+    # rclpy executor that spins the node (read-only): auto (events on the wall clock,
+    # single_threaded with use_sim_time), events (rclpy.experimental.EventsExecutor, about
+    # half the CPU per command) or single_threaded (rclpy's default SingleThreadedExecutor).
+    executor: auto

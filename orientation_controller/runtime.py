@@ -1,8 +1,13 @@
 """Process entry point shared by the nodes: signals, spinning and the exit status."""
 
+import faulthandler
 import gc
 import inspect
+import os
 import signal
+import sys
+import threading
+import time
 
 from orientation_controller.parameters import ParameterSpec
 import rclpy
@@ -20,15 +25,17 @@ from rclpy.signals import SignalHandlerOptions
 EXECUTORS = {'events': EventsExecutor, 'single_threaded': SingleThreadedExecutor}
 AUTO = 'auto'
 
-# The default stays rclpy's own: a node on the EventsExecutor once failed to exit within 15 s
-# of SIGINT (1 run in about 10 of a closed-loop test, not reproduced in 22 tries alone), and
-# no cause is known yet.
 EXECUTOR_PARAMETER = ParameterSpec(
-    'executor', 'single_threaded',
-    'rclpy executor that spins the node: events (rclpy.experimental.EventsExecutor, the '
-    'cheapest), single_threaded (rclpy.executors.SingleThreadedExecutor, the default of '
-    "rclpy's own spin), or auto: events on the wall clock, single_threaded with "
-    'use_sim_time', constraints=', '.join((AUTO, *EXECUTORS)), read_only=True)
+    'executor', AUTO,
+    'rclpy executor that spins the node: auto (events on the wall clock, single_threaded '
+    'with use_sim_time), events (rclpy.experimental.EventsExecutor, the cheapest) or '
+    "single_threaded (rclpy.executors.SingleThreadedExecutor, the default of rclpy's own "
+    'spin)', constraints=', '.join((AUTO, *EXECUTORS)), read_only=True)
+
+# From the first SIGINT or SIGTERM, the process ends within this many seconds whatever hangs.
+# Teardown takes well under a second here (one zero command acknowledged, then the endpoints
+# destroyed); a supervisor that escalates to SIGKILL usually waits 10 s or more.
+EXIT_DEADLINE = 5.0
 
 
 def check_executor(name, allow_auto=True):
@@ -76,22 +83,55 @@ def make_executor(name, context=None):
     return EXECUTORS[check_executor(name, allow_auto=False)](context=context)
 
 
+def exit_after_signal(deadline, stopped):
+    """
+    From the first signal on, end the process within deadline s, whatever does not return.
+
+    A thread learns of the signal from the C-level handler's wakeup fd, so it also fires when
+    the main thread never returns to Python to run the Python handler. If the process is
+    still there at the deadline, it dumps every thread's stack to stderr (where it hung) and
+    exits: status 0 when stopped() says the node stopped (its zero command is out), else 1.
+    """
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+
+    def watch():
+        # The wakeup fd carries the number of each signal that has a Python handler.
+        while os.read(read_fd, 1)[0] not in (signal.SIGINT, signal.SIGTERM):
+            pass
+        time.sleep(deadline)
+        status = 0 if stopped() else 1
+        sys.stderr.write(
+            f'[FATAL] the process did not end within {deadline:g} s of the signal '
+            f'({"after" if status == 0 else "before"} the node stopped); exiting with status '
+            f'{status}. Where each thread was:\n')
+        faulthandler.dump_traceback(all_threads=True)
+        sys.stderr.flush()
+        os._exit(status)
+
+    threading.Thread(target=watch, name='exit_after_signal', daemon=True).start()
+
+
 def run_node(node_factory, args=None, before_exit=None):
     """
     Spin the node that node_factory() makes until SIGINT or SIGTERM; return the exit status.
 
     rclpy's own signal handlers shut the context down before anything can be published, so
     they are replaced by ones that only end the loop, after which before_exit(node), if given,
-    can still publish. A node that cannot start (a bad parameter) logs why and returns 1.
+    can still publish. A node that cannot start (a bad parameter) logs why and returns 1. From
+    the signal on, the process ends within EXIT_DEADLINE s (see exit_after_signal).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
+    stopped = []
 
     def request_stop(signum, frame):
         stop.append(signum)
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, request_stop)
+    exit_after_signal(EXIT_DEADLINE, lambda: bool(stopped))
     try:
         node = node_factory()
     except (ParameterException, ValueError) as error:
@@ -110,6 +150,7 @@ def run_node(node_factory, args=None, before_exit=None):
             executor.spin_once(timeout_sec=0.1)
         if before_exit is not None:
             before_exit(node)
+        stopped.append(True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
