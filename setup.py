@@ -30,6 +30,8 @@ setup(
     entry_points={
         'console_scripts': [
             'orientation_controller = orientation_controller.controller_node:main',
+            'managed_orientation_controller = '
+            'orientation_controller.managed_controller_node:main',
             'mock_plant = orientation_controller.mock_plant_node:main',
         ],
     },

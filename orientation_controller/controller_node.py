@@ -91,7 +91,7 @@ PARAMETERS = (
     EXECUTOR_PARAMETER,
 )
 
-WAITING, ACTIVE, STALE, FAULT = 'waiting', 'active', 'stale', 'fault'
+WAITING, ACTIVE, STALE, FAULT, INACTIVE = 'waiting', 'active', 'stale', 'fault', 'inactive'
 NON_FINITE_COMMAND = 'non_finite_command'
 INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
 
@@ -170,17 +170,42 @@ class ControllerConfig:
         return self.frame_id or frames['actual_pose'] or frames['desired_pose']
 
 
-class OrientationController(NamedRefusals, Node):
-    """Orientation feedback w = w_d + K eps (eq. 21) between pose topics and cmd_vel."""
+class ControllerBehaviour:
+    """
+    The controller's behaviour: a mixin on an rclpy Node, Node or LifecycleNode.
 
-    def __init__(self, **kwargs):
-        """Declare the parameters, validate them, and create topics and timers."""
-        super().__init__('orientation_controller', **kwargs)
-        self._config = ControllerConfig.from_values(declare_from_specs(self, PARAMETERS))
+    OrientationController and the managed (lifecycle) one in managed_controller_node differ
+    only in when they call these methods.
+
+    The node declares the parameters and calls _init_behaviour(); _create_endpoints() then
+    makes the subscriptions, publishers and the diagnostics timer, _start_commanding() the
+    control timer, and _stop_commanding() and _destroy_endpoints() undo them.
+    """
+
+    def _init_behaviour(self, refused_at_startup=None):
+        """
+        Install the parameter callbacks and set the state of a node without endpoints.
+
+        refused_at_startup: {name: reason} of start-up values held back (a managed node's);
+        a successful change of such a parameter removes it.
+        """
         self._pending = None
+        self._refused_at_startup = {} if refused_at_startup is None else refused_at_startup
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        self._inputs = []
+        self._error_pub = self._diagnostics_pub = self._diagnostics_timer = None
+        self._cmd_pub = None
+        self._control_timer = None
+        self._commanding = False
+        self._reset_inputs()
+        self._published = 0
+        self._rejected = Counter()
+        self._rejected_reported = 0
+        self._incompatible = Counter()
 
+    def _reset_inputs(self):
+        """Forget every input, the pi-hysteresis side and the last command."""
         self._actual = self._desired = self._twist = None
         # Receive times on the node clock, in ns, of the latest accepted message of each input.
         self._received = dict.fromkeys(INPUT_TOPICS)
@@ -190,11 +215,9 @@ class OrientationController(NamedRefusals, Node):
         self._last = None
         self._pose_interval = None
         self._hint = None
-        self._published = 0
-        self._rejected = Counter()
-        self._rejected_reported = 0
-        self._incompatible = Counter()
 
+    def _create_endpoints(self):
+        """Create the subscriptions, the publishers and the diagnostics timer of _config."""
         best_effort = QoSProfile(
             depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -211,16 +234,45 @@ class OrientationController(NamedRefusals, Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, '/diagnostics', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._error_msg = Vector3Stamped()
-        self._cmd_pub = None
-        self._control_timer = None
         self._make_command_publisher(self._config.stamped_command)
-        self._make_control_timer(self._config.control_rate)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self._diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
             f'commanding {"TwistStamped" if self._config.stamped_command else "Twist"} on '
             f'{self._cmd_pub.topic_name} in the {self._config.control.command_frame} frame; '
             f'{actual_type.__name__} on {self._inputs[0].topic_name}')
         self._warn_stability()
+
+    def _destroy_endpoints(self):
+        """Destroy what _create_endpoints and _start_commanding made; forget the inputs."""
+        self._stop_commanding()
+        for sub in self._inputs:
+            self.destroy_subscription(sub)
+        for pub in (self._error_pub, self._diagnostics_pub, self._cmd_pub):
+            if pub is not None:
+                self.destroy_publisher(pub)
+        if self._diagnostics_timer is not None:
+            self.destroy_timer(self._diagnostics_timer)
+        self._inputs = []
+        self._error_pub = self._diagnostics_pub = self._diagnostics_timer = None
+        self._cmd_pub = None
+        self._reset_inputs()
+
+    def _start_commanding(self):
+        """Command from the next control step on (the control timer, or each actual_pose)."""
+        self._commanding = True
+        self._make_control_timer(self._config.control_rate)
+
+    def _publish_zero(self):
+        """Publish one zero command and forget the pi-hysteresis side."""
+        self._publish_command(_ZERO, self.get_clock().now().nanoseconds)
+        self._axis = None
+
+    def _stop_commanding(self):
+        """Send no further command; the control timer is gone."""
+        self._commanding = False
+        if self._control_timer is not None:
+            self.destroy_timer(self._control_timer)
+            self._control_timer = None
 
     def _input_events(self, topic):
         """Return event callbacks that warn about a publisher this input cannot hear."""
@@ -244,7 +296,7 @@ class OrientationController(NamedRefusals, Node):
             config = ControllerConfig.from_values(values)
         except (ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
-        if config.stamped_command != self._config.stamped_command:
+        if self._cmd_pub is not None and config.stamped_command != self._config.stamped_command:
             # Done here rather than after the change so that a failure can refuse it: one
             # process cannot hold cmd_vel with two message types (Fast DDS refuses it).
             try:
@@ -258,7 +310,12 @@ class OrientationController(NamedRefusals, Node):
 
     def _apply_parameters(self, parameters):
         old, self._config = self._config, self._pending
-        if old.control_rate != self._config.control_rate:
+        for parameter in parameters:
+            self._refused_at_startup.pop(parameter.name, None)
+        if self._cmd_pub is None:
+            # Not configured: the endpoints will be made from the new config.
+            return
+        if self._commanding and old.control_rate != self._config.control_rate:
             self._make_control_timer(self._config.control_rate)
         self._warn_stability()
 
@@ -329,7 +386,7 @@ class OrientationController(NamedRefusals, Node):
             self._pose_interval = interval if mean is None else (
                 mean + POSE_INTERVAL_WEIGHT * (interval - mean))
         self._received['actual_pose'] = now
-        if self._config.control_rate == 0.0:
+        if self._commanding and self._config.control_rate == 0.0:
             self._step(now)
 
     def _on_desired_pose(self, msg):
@@ -418,8 +475,7 @@ class OrientationController(NamedRefusals, Node):
     def _halt(self, state, detail):
         """Enter a state without output; leaving ACTIVE publishes one zero command."""
         if self._state == ACTIVE:
-            self._publish_command(_ZERO, self.get_clock().now().nanoseconds)
-            self._axis = None
+            self._publish_zero()
             self.get_logger().warning(f'halted: {detail}')
         self._state, self._detail = state, detail
 
@@ -433,8 +489,15 @@ class OrientationController(NamedRefusals, Node):
         self._published += 1
 
     def halt_for_shutdown(self, timeout_sec=1.0):
-        """Publish one zero command and wait until reliable subscribers acknowledge it."""
-        self._publish_command(_ZERO, self.get_clock().now().nanoseconds)
+        """
+        Stop commanding with one zero command; wait until reliable subscribers acknowledge it.
+
+        A node that is not commanding (a managed one that is not active) sends nothing.
+        """
+        if not self._commanding:
+            return
+        self._stop_commanding()
+        self._publish_zero()
         self._state, self._detail = WAITING, 'shut down'
         self._cmd_pub.wait_for_all_acked(Duration(seconds=timeout_sec))
 
@@ -528,6 +591,18 @@ class OrientationController(NamedRefusals, Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
         self._rejected_reported = sum(self._rejected.values())
+
+
+class OrientationController(ControllerBehaviour, NamedRefusals, Node):
+    """Orientation feedback w = w_d + K eps (eq. 21) between pose topics and cmd_vel."""
+
+    def __init__(self, **kwargs):
+        """Declare the parameters, validate them, and create topics and timers."""
+        super().__init__('orientation_controller', **kwargs)
+        self._config = ControllerConfig.from_values(declare_from_specs(self, PARAMETERS))
+        self._init_behaviour()
+        self._create_endpoints()
+        self._start_commanding()
 
 
 def _verdict(hint):

@@ -14,6 +14,7 @@ import math
 from typing import Any, NamedTuple, Optional, Tuple
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
 
@@ -74,7 +75,7 @@ def double_from_integer(spec, parameter):
     return parameter
 
 
-def declare_from_specs(node, specs):
+def declare_from_specs(node, specs, refused=None, checks=None):
     """
     Declare every parameter of specs on node and return {name: value}.
 
@@ -83,6 +84,10 @@ def declare_from_specs(node, specs):
     converted by the pre-set callback this installs. Raises rclpy's ParameterException
     subclasses, with the reason, for a start-up value (YAML or command line) of the wrong
     type or out of range.
+
+    With a dict refused, nothing raises: a start-up value that rclpy refuses, or that a
+    function of checks ({name: check}) raises ValueError for, is recorded there as
+    {name: reason} and the parameter is declared with its default.
     """
     by_name = {spec.name: spec for spec in specs}
     # rclpy keeps the start-up values (parameter_overrides, -p, --params-file) in this dict
@@ -94,9 +99,29 @@ def declare_from_specs(node, specs):
     node.add_pre_set_parameters_callback(
         lambda parameters: [double_from_integer(by_name[p.name], p) if p.name in by_name
                             else p for p in parameters])
-    declared = node.declare_parameters(
-        '', [(spec.name, spec.default, descriptor_from_spec(spec)) for spec in specs])
-    return {parameter.name: parameter.value for parameter in declared}
+    if refused is None:
+        declared = node.declare_parameters(
+            '', [(spec.name, spec.default, descriptor_from_spec(spec)) for spec in specs])
+        return {parameter.name: parameter.value for parameter in declared}
+    for name, check in (checks or {}).items():
+        if name in overrides:
+            try:
+                check(overrides[name].value)
+            except ValueError as error:
+                refused[name] = str(error)
+                del overrides[name]
+    values = {}
+    for spec in specs:
+        try:
+            parameter = node.declare_parameter(
+                spec.name, spec.default, descriptor_from_spec(spec))
+        except ParameterException as error:
+            refused[spec.name] = str(error)
+            overrides.pop(spec.name, None)
+            parameter = node.declare_parameter(
+                spec.name, spec.default, descriptor_from_spec(spec))
+        values[spec.name] = parameter.value
+    return values
 
 
 def reason_naming(parameters, result):

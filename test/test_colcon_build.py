@@ -218,7 +218,9 @@ def parameters_for(params_file, node_fqn):
 def test_executable_starts_and_stops_on_sigint(workspace, ros_env, executable, tmp_path):
     program = workspace.lib / executable
     assert program.is_file() and os.access(program, os.X_OK), program
-    params_file = workspace.share / 'config' / (executable + '.yaml')
+    # The managed controller is the controller's node and reads the same file.
+    params_file = workspace.share / 'config' / (
+        executable.replace('managed_', '', 1) + '.yaml')
     assert params_file.is_file(), params_file
 
     log_path = tmp_path / (executable + '.log')
