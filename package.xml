@@ -11,7 +11,12 @@
   <maintainer email="maintainers@users.noreply.orientationcontroller.example">Orientationcontroller maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every module's imports, by rosdep key, also those that rclpy brings anyway. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
@@ -19,12 +24,19 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- The demo's plot (python -m orientation_controller.demo). -->
+  <exec_depend>python3-matplotlib</exec_depend>
 
+  <!-- What colcon test needs; rosdep install brings test_depend keys by default. -->
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-scipy</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-psutil</test_depend>
+  <test_depend>python3-yaml</test_depend>
+  <!-- test_colcon_build.py builds the package in a nested workspace. -->
+  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -21,6 +21,7 @@ import time
 
 from geometry_msgs.msg import PoseStamped
 import numpy as np
+from orientation_controller.installation import config_path, executable_path
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
@@ -31,9 +32,8 @@ from rclpy.signals import SignalHandlerOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / 'benchmarks'
-CONFIG = ROOT / 'config' / 'orientation_controller.yaml'
-BIN = Path(sys.executable).parent
-CONTROLLER = BIN / 'orientation_controller'
+CONFIG = config_path('orientation_controller.yaml')
+CONTROLLER = executable_path('orientation_controller')
 BARE_NODES = BENCHMARKS / 'bare_nodes.py'
 
 ROS_DOMAIN_ID_RANGE = (1, 101)

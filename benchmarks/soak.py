@@ -45,6 +45,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from orientation_controller.installation import config_path, executable_path
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -52,8 +53,6 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
-BIN = Path(sys.executable).parent
 ROS_DOMAIN_ID_RANGE = (1, 101)
 MIB = 1024.0 * 1024.0
 
@@ -103,9 +102,9 @@ def cpu_seconds(pid):
 
 def start_node(executable, namespace, overrides, env, log):
     """Start an installed executable with its shipped YAML file and -p overrides."""
-    config = CONFIG / ('mock_plant.yaml' if executable == 'mock_plant'
-                       else 'orientation_controller.yaml')
-    args = [str(BIN / executable), '--ros-args', '--params-file', str(config),
+    config = config_path('mock_plant.yaml' if executable == 'mock_plant'
+                         else 'orientation_controller.yaml')
+    args = [str(executable_path(executable)), '--ros-args', '--params-file', str(config),
             '-r', f'__ns:={namespace}']
     for override in overrides:
         args += ['-p', override]

@@ -10,7 +10,6 @@ and plots it to demo.png. It exits 0 only when every phase converged.
 import argparse
 import math
 import os
-from pathlib import Path
 import random
 import signal
 import subprocess
@@ -19,6 +18,7 @@ import time
 
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from orientation_controller import so3
+from orientation_controller.installation import config_path, executable_path
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -74,21 +74,12 @@ PHASES = (
 )
 
 
-def config_dir():
-    """Return the folder of the shipped YAML files: the source tree's, or the installed one."""
-    source = Path(__file__).resolve().parents[1] / 'config'
-    if source.is_dir():
-        return source
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory('orientation_controller')) / 'config'
-
-
 def start(executable, config, *overrides):
     """Start an installed executable with its YAML and -p overrides, as ros2 run would."""
-    path = Path(sys.executable).parent / executable
+    path = executable_path(executable)
     if not path.is_file():
-        sys.exit(f'{path} is not installed: run make venv')
-    args = [str(path), '--ros-args', '--params-file', str(config_dir() / config)]
+        sys.exit(f'{path} is not installed: run make venv, or colcon build')
+    args = [str(path), '--ros-args', '--params-file', str(config_path(config))]
     for override in overrides:
         args += ['-p', override]
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

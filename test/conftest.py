@@ -1,12 +1,26 @@
 """Shared pytest configuration and fixtures for the orientation_controller tests."""
 
 import os
+from pathlib import Path
 import random
+import sys
 
+from ament_index_python.packages import get_package_prefix, PackageNotFoundError
 import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
+
+# Under colcon test, pytest runs in the source tree with it on sys.path, where the package's
+# source would shadow the installed package under test: when the package is in the ament
+# index, the tests import it from there (test_installation.py checks that they do).
+try:
+    get_package_prefix('orientation_controller')
+except (PackageNotFoundError, OSError):
+    pass
+else:
+    _SOURCE = Path(__file__).resolve().parents[1]
+    sys.path[:] = [p for p in sys.path if Path(p or os.curdir).resolve() != _SOURCE]
 
 # Isolate the ROS 2 traffic of this test run, before any test initialises rclpy:
 # discovery stays on this machine, and a random domain keeps parallel runs (and any

@@ -14,7 +14,6 @@ import math
 import os
 from pathlib import Path
 import subprocess
-import sys
 import time
 
 from builtin_interfaces.msg import Time
@@ -23,6 +22,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 import numpy as np
 from orientation_controller import control_law, conversions, so3
 from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
+from orientation_controller.installation import config_path, executable_path
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
@@ -32,8 +32,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config' / 'orientation_controller.yaml'
-EXECUTABLE = Path(sys.executable).parent / 'orientation_controller'
+CONFIG = config_path('orientation_controller.yaml')
+EXECUTABLE = executable_path('orientation_controller')
 NODE_NAME = 'orientation_controller'
 NAMESPACE = '/bad_input'
 TOLERANCE = 1e-12
@@ -1001,7 +1001,7 @@ def run_executables(tmp_dir, cases):
 @pytest.fixture(scope='module')
 def start_up_results(tmp_path_factory):
     """Return {case: (exit status, output)} of the executable on each bad parameter file."""
-    assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
+    assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
     return run_executables(tmp_path_factory.mktemp('bad_parameter_files'),
                            {case: BAD_PARAMETERS[case] for case in START_UP_CASES})
 

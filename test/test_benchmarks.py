@@ -9,6 +9,11 @@ from pathlib import Path
 import subprocess
 import sys
 
+import pytest
+
+# The benchmark smoke run: marked slow, so that a build farm can leave it out (README).
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / 'benchmarks' / 'run.py'
 

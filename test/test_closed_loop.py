@@ -4,7 +4,6 @@ import contextlib
 import io
 import math
 import os
-from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -13,6 +12,7 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.harness import Harness, sampled_error_model
+from orientation_controller.installation import config_path, executable_path
 from orientation_controller.runtime import EXECUTORS
 import pytest
 import rclpy
@@ -20,7 +20,6 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 CONTROL_RATE = 100.0
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 CONVERGED = 1e-3
@@ -338,11 +337,11 @@ with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
 """
 
 
-def test_lockstep_records_are_identical_across_processes():
+def test_lockstep_records_are_identical_across_processes(tmp_path):
     """The same scenario in this process and in two others hashes the same, bit for bit."""
     digests = [subprocess.run(
         [sys.executable, '-c', LOCKSTEP_SCENARIO], capture_output=True, text=True,
-        check=True, timeout=120).stdout.split()[-1] for _ in range(2)]
+        check=True, timeout=120, cwd=tmp_path).stdout.split()[-1] for _ in range(2)]
     here = io.StringIO()
     with contextlib.redirect_stdout(here):
         exec(LOCKSTEP_SCENARIO, {})
@@ -351,6 +350,7 @@ def test_lockstep_records_are_identical_across_processes():
     assert len(digests[0]) == 64
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('executor', EXECUTORS)
 def test_two_robots_in_namespaces_converge_to_their_own_targets(executor):
     """
@@ -415,10 +415,10 @@ class _Probe:
 
 
 def _start(executable, config, *arguments):
-    exe = Path(sys.executable).parent / executable
+    exe = executable_path(executable)
     assert exe.is_file(), f'{exe} is not installed: run make venv'
     return subprocess.Popen(
-        [str(exe), '--ros-args', '--params-file', str(CONFIG / config), *arguments],
+        [str(exe), '--ros-args', '--params-file', str(config_path(config)), *arguments],
         env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -437,6 +437,7 @@ def _stop(processes):
                 process.communicate()
 
 
+@pytest.mark.slow
 def test_installed_executables_close_the_loop_and_exit_cleanly():
     """As ros2 run would: both executables with the shipped YAML converge, then exit 0."""
     processes = [_start('mock_plant', 'mock_plant.yaml'),
@@ -455,6 +456,7 @@ def test_installed_executables_close_the_loop_and_exit_cleanly():
         probe.close()
 
 
+@pytest.mark.slow
 def test_a_target_published_once_is_reached_and_held_by_the_installed_executables():
     """As ros2 topic pub --once: one desired_pose; the loop converges and stays converged."""
     k = 3

@@ -14,6 +14,9 @@ import time
 import pytest
 import yaml
 
+# A nested colcon build: marked slow, so that a build farm can leave it out (README).
+pytestmark = pytest.mark.slow
+
 PACKAGE = 'orientation_controller'
 SOURCE = Path(__file__).resolve().parents[1]
 # Left out of the copy of the source that colcon builds: at the top level only ...

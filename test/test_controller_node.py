@@ -11,7 +11,6 @@ import math
 from pathlib import Path
 import signal
 import subprocess
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -20,6 +19,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, controller_node
 from orientation_controller.controller_node import OrientationController
+from orientation_controller.installation import config_path, executable_path
 from orientation_controller.runtime import executor_name_for, EXECUTORS, make_executor
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
@@ -33,8 +33,8 @@ from sensor_msgs.msg import Imu
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config' / 'orientation_controller.yaml'
-EXECUTABLE = Path(sys.executable).parent / 'orientation_controller'
+CONFIG = config_path('orientation_controller.yaml')
+EXECUTABLE = executable_path('orientation_controller')
 NODE_NAME = 'orientation_controller'
 FRAMES = control_law.FRAMES
 TOLERANCE = 1e-12
@@ -856,7 +856,7 @@ def test_parameter_file_with_a_bad_value_makes_construction_raise(
 
 def test_installed_executable_exists():
     """The orientation_controller console script is installed next to the interpreter."""
-    assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
+    assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
 
 
 # 6. The installed executable ---------------------------------------------------------------
@@ -869,7 +869,7 @@ def test_installed_executable_exists():
 def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
         make_context, ros_env, tmp_path, signum, executor):
     """The executable answers a pose pair, and on a signal sends a zero command, exits 0."""
-    assert EXECUTABLE.is_file(), f'{EXECUTABLE} missing: run make venv'
+    assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
     probe = Probe(make_context())
     log_path = tmp_path / 'orientation_controller.log'
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity

@@ -6,6 +6,10 @@ import subprocess
 import sys
 
 from orientation_controller import demo
+import pytest
+
+# The demo converges in real time: marked slow (README).
+pytestmark = pytest.mark.slow
 
 
 def test_demo_converges_every_phase_and_writes_the_plot(tmp_path):
@@ -13,7 +17,7 @@ def test_demo_converges_every_phase_and_writes_the_plot(tmp_path):
     plot = tmp_path / 'demo.png'
     result = subprocess.run(
         [sys.executable, '-m', 'orientation_controller.demo', '--plot', str(plot)],
-        env=dict(os.environ), capture_output=True, text=True, timeout=120.0)
+        env=dict(os.environ), capture_output=True, text=True, timeout=120.0, cwd=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr
     for phase in demo.PHASES:
         assert f'{phase.name}: converged' in result.stdout

@@ -12,15 +12,14 @@ publisher's clock, not on when the probe got round to a callback.
 from collections import namedtuple
 import math
 import os
-from pathlib import Path
 import signal
 import subprocess
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 import numpy as np
+from orientation_controller.installation import config_path, executable_path
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -28,9 +27,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
-BIN = Path(sys.executable).parent
+# Real-time closed loops of the executables: marked slow (README).
+pytestmark = pytest.mark.slow
+
 CONFIG_FILES = {'mock_plant': 'mock_plant.yaml',
                 'orientation_controller': 'orientation_controller.yaml'}
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
@@ -188,10 +187,10 @@ def launch(ros_env, tmp_path):
     started = []
 
     def start(executable, namespace, *overrides):
-        exe = BIN / executable
+        exe = executable_path(executable)
         assert exe.is_file(), f'{exe} is not installed: run make venv'
-        args = [str(exe), '--ros-args', '--params-file', str(CONFIG / CONFIG_FILES[executable]),
-                '-r', f'__ns:={namespace}']
+        args = [str(exe), '--ros-args', '--params-file',
+                str(config_path(CONFIG_FILES[executable])), '-r', f'__ns:={namespace}']
         for override in overrides:
             args += ['-p', override]
         path = tmp_path / f'{len(started)}-{executable}.log'

@@ -18,15 +18,17 @@ import time
 
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 import numpy as np
+from orientation_controller.installation import config_path, executable_path
 import psutil
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+# Long and in real time: marked slow, so that a build farm can leave it out (README).
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
-BIN = Path(sys.executable).parent
 SOAK = ROOT / 'benchmarks' / 'soak.py'
 # The process id keeps another test run that drew the same ROS_DOMAIN_ID off the topics.
 NAMESPACE = f'/load_{os.getpid()}'
@@ -125,8 +127,8 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_on_fresh_poses_with_flat_memo
     probe = Probe(NAMESPACE, make_context())
     try:
         controller = start(processes, [
-            str(BIN / 'orientation_controller'), '--ros-args',
-            '--params-file', str(CONFIG / 'orientation_controller.yaml'),
+            str(executable_path('orientation_controller')), '--ros-args',
+            '--params-file', str(config_path('orientation_controller.yaml')),
             '-r', f'__ns:={NAMESPACE}', '-p', f'control_rate:={CONTROL_RATE}'], ros_env)
         t0_ns = time.time_ns()
         publisher = start(processes, [

@@ -323,7 +323,11 @@ def test_every_transition_tuning_in_every_state_and_shutdown_from_active(manager
 ], ids=['gains_not_positive', 'control_rate_out_of_range'])
 def test_an_invalid_parameter_set_fails_configure_until_fixed_then_sigint_exits_0(
         manager, start, parameter, fix, reason):
-    """A bad start-up value fails configure with the reason; fixed live, configure succeeds."""
+    """
+    A bad start-up value fails configure with the reason; fixed live, configure succeeds.
+
+    Then cleanup and shutdown from unconfigured, and SIGINT in finalized: no command ever.
+    """
     proc = start(parameter)
     assert manager.state() == 'unconfigured'
     assert not manager.transition('configure')
@@ -336,6 +340,9 @@ def test_an_invalid_parameter_set_fails_configure_until_fixed_then_sigint_exits_
     assert result.successful, result.reason
     assert manager.transition('configure')
     assert manager.state() == 'inactive'
+    assert manager.transition('cleanup')
+    assert manager.transition('shutdown')
+    assert manager.state() == 'finalized'
     stop(manager, proc)
     assert manager.commands == []
 

@@ -13,7 +13,6 @@ scipy.spatial.transform.Rotation is the oracle.
 """
 
 import math
-from pathlib import Path
 import time
 import uuid
 
@@ -21,6 +20,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions, mock_plant_node
+from orientation_controller.installation import config_path
 from orientation_controller.mock_plant_node import integrate, MockPlant
 import pytest
 from rcl_interfaces.msg import ParameterType
@@ -39,7 +39,7 @@ from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 import yaml
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'mock_plant.yaml'
+CONFIG = config_path('mock_plant.yaml')
 NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
 READ_ONLY = {'rate', 'seed', 'stamped_command', 'actual_pose_type', 'executor'}
 

@@ -58,7 +58,7 @@ def test_a_hang_after_the_signal_ends_the_process_with_a_stack_dump(
     with open(log_path, 'w') as log:
         proc = subprocess.Popen(
             [sys.executable, '-c', HANGING_NODE, where], env=ros_env, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=log, text=True)
+            stdout=subprocess.PIPE, stderr=log, text=True, cwd=tmp_path)
     try:
         assert proc.stdout.readline() == 'spinning\n', log_path.read_text()
         proc.send_signal(signal.SIGINT)

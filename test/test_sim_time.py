@@ -7,9 +7,7 @@ the command that step must give, so no check depends on how fast the machine is.
 """
 
 import math
-from pathlib import Path
 import subprocess
-import sys
 import time
 
 from builtin_interfaces.msg import Time
@@ -17,14 +15,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 import numpy as np
 from orientation_controller import so3
+from orientation_controller.installation import config_path, executable_path
 import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config'
 ZERO = (0.0, 0.0, 0.0)
 PERIOD_NS = 10_000_000  # the control period at control_rate 100
 POSE_TIMEOUT = 0.5
@@ -45,10 +42,10 @@ def quaternion_about(axis, angle):
 
 def start(executable, config, *arguments):
     """Start an installed executable with its shipped YAML file and more arguments."""
-    exe = Path(sys.executable).parent / executable
+    exe = executable_path(executable)
     assert exe.is_file(), f'{exe} is not installed: run make venv'
     return subprocess.Popen(
-        [str(exe), '--ros-args', '--params-file', str(CONFIG / config),
+        [str(exe), '--ros-args', '--params-file', str(config_path(config)),
          '-p', 'use_sim_time:=true', *arguments],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
