@@ -641,7 +641,7 @@ def test_live_max_angular_velocity_change_limits_later_commands(make_rig):
 
 def test_orientation_noise_scatters_published_poses_but_not_the_state(make_rig):
     """
-    With noise 0.01 rad the poses scatter with an RMS angle of about 0.01 sqrt(3).
+    With noise 0.01 rad per component the poses scatter with an RMS angle of 0.01 sqrt(3).
 
     The true orientation, orientation_at(now), stays exactly the initial one at rest.
     """
@@ -651,7 +651,13 @@ def test_orientation_noise_scatters_published_poses_but_not_the_state(make_rig):
     truth = Rotation.from_quat(initial)
     errors = np.array([(Rotation.from_quat(q) * truth.inv()).as_rotvec() for _, q, _ in poses])
     rms = math.sqrt(np.mean(np.sum(errors ** 2, axis=1)))
-    assert 0.5 * 0.01 * math.sqrt(3.0) < rms < 1.5 * 0.01 * math.sqrt(3.0)
+    # Each pose's |e|^2 / sigma^2 is chi-square with 3 degrees of freedom, so with N >= 200
+    # poses N rms^2 / sigma^2 is chi-square with 3 N: its relative spread is sqrt(2 / (3 N)),
+    # 2.9 % in the rms, and +-15 % is 5 of those (a false failure about once in 5e6 runs).
+    # A plant that applied sigma / sqrt(3) per component (rms sigma, -42 %) or sigma sqrt(2)
+    # (+41 %) falls far outside.
+    expected = 0.01 * math.sqrt(3.0)
+    assert 0.85 * expected < rms < 1.15 * expected, (rms, expected, len(poses))
     assert np.linalg.norm(np.mean(errors, axis=0)) < 0.005
     assert len({q for _, q, _ in poses}) == len(poses)
     state = rig.plant.orientation_at(rig.plant_now())
