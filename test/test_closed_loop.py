@@ -16,7 +16,6 @@ from orientation_controller.installation import config_path, executable_path
 from orientation_controller.runtime import EXECUTORS
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -381,11 +380,10 @@ def test_two_robots_in_namespaces_converge_to_their_own_targets(executor):
 
 
 class _Probe:
-    """Publishes a target and records ~/error, in a context of its own."""
+    """Publishes a target and records ~/error, in a context of its own (from make_context)."""
 
-    def __init__(self):
-        self.context = Context()
-        rclpy.init(context=self.context)
+    def __init__(self, context):
+        self.context = context
         self.node = rclpy.create_node('probe', context=self.context)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
@@ -411,7 +409,6 @@ class _Probe:
     def close(self):
         self.executor.shutdown()
         self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
 def _start(executable, config, *arguments):
@@ -438,11 +435,11 @@ def _stop(processes):
 
 
 @pytest.mark.slow
-def test_installed_executables_close_the_loop_and_exit_cleanly():
+def test_installed_executables_close_the_loop_and_exit_cleanly(make_context):
     """As ros2 run would: both executables with the shipped YAML converge, then exit 0."""
     processes = [_start('mock_plant', 'mock_plant.yaml'),
                  _start('orientation_controller', 'orientation_controller.yaml')]
-    probe = _Probe()
+    probe = _Probe(make_context())
     try:
         alpha0 = 0.3
         target = quaternion_about(TILTED, alpha0)
@@ -457,13 +454,14 @@ def test_installed_executables_close_the_loop_and_exit_cleanly():
 
 
 @pytest.mark.slow
-def test_a_target_published_once_is_reached_and_held_by_the_installed_executables():
+def test_a_target_published_once_is_reached_and_held_by_the_installed_executables(
+        make_context):
     """As ros2 topic pub --once: one desired_pose; the loop converges and stays converged."""
     k = 3
     processes = [_start('mock_plant', 'mock_plant.yaml'),
                  _start('orientation_controller', 'orientation_controller.yaml',
                         '-p', f'gains:=[{k}, {k}, {k}]')]
-    probe = _Probe()
+    probe = _Probe(make_context())
     try:
         assert probe.spin_until(
             lambda: probe.target_pub.get_subscription_count() >= 1, 30.0), 'no controller'
