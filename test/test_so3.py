@@ -519,15 +519,15 @@ def test_matrix_validators_reject_non_orthonormal_matrix(name, key):
 
 @pytest.mark.parametrize('name', _MATRIX_VALIDATORS)
 @pytest.mark.parametrize('key', list(_REFLECTIONS))
-def test_check_rotation_matrix_rejects_reflection(name, key):
-    """Test that orthonormal matrices with det < 0 raise ValueError mentioning 'determinant'."""
+def test_matrix_validators_reject_reflection(name, key):
+    """Test that check_rotation_matrix, log and quaternion_from_matrix reject det < 0."""
     assert _frobenius_orthonormality_error(_REFLECTIONS[key]) <= 1e-6
     with pytest.raises(ValueError, match='determinant'):
         getattr(so3, name)(_REFLECTIONS[key])
 
 
-def test_check_rotation_matrix_does_not_modify_its_input():
-    """Test that check_rotation_matrix leaves a perturbed input array unchanged."""
+def test_matrix_validators_do_not_modify_their_input():
+    """Test that check_rotation_matrix, log and quaternion_from_matrix leave the input as is."""
     matrix = _perturbed_rotations(1e-8, count=1)[0]
     original = matrix.copy()
     so3.check_rotation_matrix(matrix)
@@ -611,7 +611,7 @@ def test_check_quaternion_keeps_the_sign_of_w():
         so3.check_quaternion([0.2, -0.4, 0.4, -0.8]), [0.2, -0.4, 0.4, -0.8], rtol=0, atol=1e-15)
 
 
-def test_check_quaternion_does_not_modify_its_input():
+def test_quaternion_validators_do_not_modify_their_input():
     """Test that check_quaternion and matrix_from_quaternion leave the input array unchanged."""
     quaternion = np.array([0.5, -1.0, 2.0, 3.0])
     so3.check_quaternion(quaternion)
