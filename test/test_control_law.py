@@ -294,7 +294,7 @@ def test_control_settings_is_immutable(name, value):
 
 # --- Hand-derived reference cases -----------------------------------------------------------
 
-def test_reference_desired_quarter_turn_about_z():
+def test_desired_quarter_turn_about_z_gives_eps_half_pi_about_z_and_w_k_eps():
     """R = I, R_d = Rz(90 deg) give eps = (0, 0, pi/2), w = K eps, and no side to keep."""
     config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0))
     command = control_law.control_step(config, IDENTITY_QUATERNION, QUARTER_TURN_Z)
@@ -305,7 +305,7 @@ def test_reference_desired_quarter_turn_about_z():
     assert not command.saturated
 
 
-def test_reference_actual_quarter_turn_about_x():
+def test_actual_quarter_turn_about_x_gives_eps_minus_half_pi_about_x():
     """R = Rx(90 deg), R_d = I give eps = (-pi/2, 0, 0)."""
     config = control_law.ControlSettings(gains=(2.0, 1.0, 1.0))
     command = control_law.control_step(config, QUARTER_TURN_X, IDENTITY_QUATERNION)
@@ -314,14 +314,14 @@ def test_reference_actual_quarter_turn_about_x():
     assert command.axis is None
 
 
-def test_reference_non_diagonal_gain():
+def test_coupled_gain_turns_an_error_about_z_into_a_command_with_an_x_part():
     """A coupled K turns an error about z into a command with an x component: w = K eps."""
     config = control_law.ControlSettings(gains=(2.0, 0.0, 0.5, 0.0, 1.0, 0.0, 0.5, 0.0, 3.0))
     command = control_law.control_step(config, IDENTITY_QUATERNION, QUARTER_TURN_Z)
     _assert_close(command.angular_velocity, (0.25 * math.pi, 0.0, 1.5 * math.pi), 1e-15)
 
 
-def test_reference_with_feed_forward():
+def test_feed_forward_adds_to_the_feedback():
     """The feed-forward adds to the feedback: w = w_d + K eps."""
     config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0))
     command = control_law.control_step(
@@ -614,7 +614,7 @@ def test_deadband_keeps_feedback_at_and_above_threshold():
 
 # --- Frames ---------------------------------------------------------------------------------
 
-def test_command_frame_body_reference():
+def test_body_frame_command_under_a_quarter_turn_about_z_turns_x_into_minus_y():
     """With R = Rz(90 deg) a world command (w_x, 0, 0) is (0, -w_x, 0) in the body frame."""
     config = control_law.ControlSettings(command_frame='body')
     command = control_law.control_step(
@@ -622,7 +622,7 @@ def test_command_frame_body_reference():
     _assert_close(command.angular_velocity, (0.0, -1.0, 0.0), 1e-15)
 
 
-def test_desired_twist_frame_body_reference():
+def test_desired_frame_w_d_under_a_quarter_turn_about_z_turns_x_into_y():
     """With R_d = Rz(90 deg) a desired-frame w_d = (1, 0, 0) is (0, 1, 0) in the world."""
     config = control_law.ControlSettings(desired_twist_frame='body')
     command = control_law.control_step(
@@ -630,7 +630,7 @@ def test_desired_twist_frame_body_reference():
     _assert_close(command.angular_velocity, (0.0, 1.0, 0.0), 1e-15)
 
 
-def test_command_frame_option():
+def test_command_frame_world_gives_w_and_body_gives_r_transpose_w():
     """command_frame 'world' publishes w and 'body' publishes R^T w."""
     rng = np.random.default_rng(2)
     for q, q_d in _random_pose_pairs(seed=60, count=50):
@@ -644,7 +644,7 @@ def test_command_frame_option():
                       _matrix(q).T @ expected, 1e-12)
 
 
-def test_desired_twist_frame_option():
+def test_desired_twist_frame_world_takes_w_d_and_body_takes_r_d_w_d():
     """desired_twist_frame 'world' uses w_d as given and 'body' uses R_d w_d."""
     rng = np.random.default_rng(3)
     for q, q_d in _random_pose_pairs(seed=70, count=50):
@@ -825,16 +825,59 @@ def test_hysteresis_applies_only_within_band():
     assert free.axis is None
 
 
-def test_hysteresis_forgets_the_side_once_the_error_leaves_the_band():
-    """A new target near pi after a small error is not sent the long way round."""
+def test_hysteresis_keeps_the_side_across_pi_and_drops_it_past_the_band():
+    """
+    An error pushed through pi about a stays on a's side until it leaves the band beyond.
+
+    The rotation about a grows from pi - 0.04 to pi + 0.06 with pi_hysteresis 0.05: up to
+    pi + 0.04 the command is K theta a, the long way round past pi; at pi + 0.06 the log
+    map's pi - 0.06 about -a is outside the band, so the command reverses to the short way.
+    """
+    config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0), pi_hysteresis=0.05)
+    k = _gain_matrix(config)
+    q_d = _quaternion(Rotation.random(random_state=15))
+    a = _unit([0.4, 0.7, -0.6])
+    axis = None
+    for theta in (math.pi - 0.04, math.pi - 0.01, math.pi + 0.01, math.pi + 0.03,
+                  math.pi + 0.04):
+        command = control_law.control_step(
+            config, _pose_with_error(q_d, theta * a), q_d, axis=axis)
+        _assert_close(command.error, theta * a, 1e-9)
+        _assert_close(command.angular_velocity, k @ (theta * a), 1e-8)
+        _assert_close(command.axis, a, 1e-9)
+        axis = command.axis
+    past = control_law.control_step(
+        config, _pose_with_error(q_d, (math.pi + 0.06) * a), q_d, axis=axis)
+    _assert_close(past.error, -(math.pi - 0.06) * a, 1e-9)
+    _assert_close(past.angular_velocity, k @ (-(math.pi - 0.06) * a), 1e-8)
+    assert past.axis is None
+
+
+def test_new_target_after_a_held_side_and_convergence_is_taken_the_short_way():
+    """
+    A side held near pi is forgotten once the loop has converged: a new target is short.
+
+    The error is held on a's side across pi, then converges through 1 rad to 1e-3 rad; a new
+    target then puts it at pi - 0.02 about -a, against the side last held, and the step
+    takes it about -a, the short way.
+    """
+    config = control_law.ControlSettings(gains=(1.0, 2.0, 3.0), pi_hysteresis=0.05)
+    k = _gain_matrix(config)
     q_d = _quaternion(Rotation.random(random_state=10))
-    axis = _unit([0.3, -1.0, 0.2])
-    config = control_law.ControlSettings(pi_hysteresis=0.05)
-    small = control_law.control_step(config, _pose_with_error(q_d, 1e-3 * axis), q_d)
-    assert small.axis is None
-    step = control_law.control_step(
-        config, _pose_with_error(q_d, -(math.pi - 0.02) * axis), q_d, axis=small.axis)
-    assert step.error_angle == pytest.approx(math.pi - 0.02, abs=1e-9)
+    a = _unit([0.3, -1.0, 0.2])
+    axis = None
+    for theta, held in [(math.pi - 0.03, True), (math.pi + 0.02, True), (1.0, False),
+                        (1e-3, False)]:
+        q = _pose_with_error(q_d, theta * a)
+        command = control_law.control_step(config, q, q_d, axis=axis)
+        _assert_close(command.error, theta * a, 1e-9)
+        assert (command.axis is not None) == held, (theta, command.axis)
+        axis = command.axis
+    new_target = _quaternion(Rotation.from_rotvec(-(math.pi - 0.02) * a) * Rotation.from_quat(q))
+    step = control_law.control_step(config, q, new_target, axis=axis)
+    _assert_close(step.error, -(math.pi - 0.02) * a, 1e-9)
+    _assert_close(step.angular_velocity, k @ (-(math.pi - 0.02) * a), 1e-8)
+    _assert_close(step.axis, -a, 1e-9)
 
 
 def _noisy_flipping_errors(seed, count, hysteresis):
@@ -1239,18 +1282,83 @@ def test_control_step_rejects_non_finite_command(w_d, kwargs):
         control_law.control_step(config, IDENTITY_QUATERNION, q_d, w_d)
 
 
+def _exact_command(config, q, q_d, w_d):
+    """
+    Return (R^T or I) (R_d or I) w_d for a huge w_d, by numpy on w_d / 1e307.
+
+    The feedback, at most pi lambda_max(K), is below the rounding of such a command.
+    """
+    w = np.asarray(w_d, dtype=float) / 1e307
+    if config.desired_twist_frame == 'body':
+        w = _matrix(q_d) @ w
+    if config.command_frame == 'body':
+        w = _matrix(q).T @ w
+    return w * 1e307
+
+
+# The rotations to and from the body frame form v + w t + u x t with t = 2 u x v for a unit
+# (u, w): |w t_i| <= |v| and |u_j t_k| <= 2 |v|, so no partial sum exceeds 4 |v|, and a
+# command up to a quarter of the largest float, 4.5e307, cannot overflow on the way.
+SAFE_HUGE_NORM = 2.5e307
+
+
 @pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
-def test_control_step_outputs_are_finite_or_raise(command_frame, desired_twist_frame):
-    """A w_d of finite norm near the float limit gives finite outputs or ValueError."""
+def test_command_of_norm_2_5e307_is_given_exactly_in_every_frame(
+        command_frame, desired_twist_frame):
+    """A finite w_d of norm 2.5e307 gives its rotated command to 1e-14, in every frame."""
     config = control_law.ControlSettings(
         command_frame=command_frame, desired_twist_frame=desired_twist_frame)
-    q = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
-    for w_d in [(1e308, 0.0, 1e308), (1e308, 1e308, 0.0), (0.0, 1.2e308, -1.2e308)]:
-        try:
-            command = control_law.control_step(config, q, q, w_d)
-        except ValueError:
-            continue
-        assert all(map(math.isfinite, command.angular_velocity)), (w_d, command)
+    rng = np.random.default_rng(5)
+    for q, q_d in _random_pose_pairs(seed=90, count=20):
+        w_d = tuple(SAFE_HUGE_NORM * _unit(rng.standard_normal(3)))
+        command = control_law.control_step(config, q, q_d, w_d)
+        _assert_close(command.angular_velocity, _exact_command(config, q, q_d, w_d),
+                      1e-14 * SAFE_HUGE_NORM)
+        assert not command.saturated
+
+
+# Norms of 1.41e308 and 1.70e308: finite, but above a quarter of the largest float.
+NEAR_LIMIT_FEED_FORWARDS = [(1e308, 0.0, 1e308), (1e308, 1e308, 0.0), (0.0, 1.2e308, -1.2e308)]
+QUARTER_TURN_Y = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+ROTATED_FRAME_COMBINATIONS = [f for f in FRAME_COMBINATIONS if f != ('world', 'world')]
+
+
+@pytest.mark.parametrize('w_d', NEAR_LIMIT_FEED_FORWARDS)
+def test_world_frame_command_of_norm_up_to_1_7e308_is_w_d_itself(w_d):
+    """In the world frame with no error, a w_d of finite norm up to 1.7e308 is the command."""
+    config = control_law.ControlSettings()
+    command = control_law.control_step(config, QUARTER_TURN_Y, QUARTER_TURN_Y, w_d)
+    assert command.angular_velocity == w_d
+
+
+@pytest.mark.xfail(
+    strict=True, raises=ValueError,
+    reason='product bug: rotate() can overflow in its partial sums for |v| above 4.5e307, '
+           'and the body-frame check sums the components, which overflows for finite ones')
+@pytest.mark.parametrize('command_frame, desired_twist_frame', ROTATED_FRAME_COMBINATIONS)
+def test_rotated_command_of_finite_norm_up_to_1_7e308_is_given(
+        command_frame, desired_twist_frame):
+    """A w_d of finite norm up to 1.7e308 gives its rotated command, though near overflow."""
+    config = control_law.ControlSettings(
+        command_frame=command_frame, desired_twist_frame=desired_twist_frame)
+    q_d = _quaternion(Rotation.from_rotvec([0.0, 0.0, 0.6]) * Rotation.from_quat(QUARTER_TURN_Y))
+    for w_d in NEAR_LIMIT_FEED_FORWARDS:
+        command = control_law.control_step(config, QUARTER_TURN_Y, q_d, w_d)
+        _assert_close(command.angular_velocity, _exact_command(config, QUARTER_TURN_Y, q_d, w_d),
+                      1e-14 * math.hypot(*w_d))
+
+
+@pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
+@pytest.mark.parametrize('w_d', [
+    (1.3e308, 1.3e308, 0.0), (1.1e308, -1.1e308, 1.1e308), (0.0, 1.5e308, 1e308)])
+def test_command_whose_norm_overflows_is_refused_in_every_frame(
+        command_frame, desired_twist_frame, w_d):
+    """Finite components of norm above the largest float (1.8e308) raise 'not finite'."""
+    assert math.hypot(*w_d) == math.inf
+    config = control_law.ControlSettings(
+        command_frame=command_frame, desired_twist_frame=desired_twist_frame)
+    with pytest.raises(ValueError, match='command is not finite'):
+        control_law.control_step(config, QUARTER_TURN_Y, QUARTER_TURN_Y, w_d)
 
 
 # --- Properties -----------------------------------------------------------------------------
