@@ -433,32 +433,66 @@ def test_sigkill_sends_no_zero_command_and_the_plant_command_timeout_stops_the_b
     # The margin covers the pose and command in flight at the kill (milliseconds apart).
     assert moved <= speed * (COMMAND_TIMEOUT + 0.5), (
         f'turned {moved:.3g} rad after the kill at {speed:.3g} rad/s')
-    assert moved > 0.0
+    # Held for command_timeout: the plant applies the last command it got from its arrival,
+    # no earlier than it was sent, for COMMAND_TIMEOUT. That is the last command the probe
+    # got or, if the kill cut its delivery to the plant, the one before, so the bound takes
+    # the earlier send time and the smaller speed of the two. Every command is about TILTED
+    # (the body starts at the identity, the target is about TILTED, and the error stays
+    # below pi), so the angles between consecutive poses add up to the turn, whichever
+    # poses the probe lost; before.sent is no earlier than the state it carries.
+    last_two = probe.commands[-2:]
+    held_speed = min(np.linalg.norm(c.value) for c in last_two)
+    held_for = min(COMMAND_TIMEOUT, COMMAND_TIMEOUT + (last_two[0].sent - before.sent) * 1e-9)
+    # 1 %: a command in flight that reached the plant and not the probe is one control step
+    # later, by when the speed (k = 1 at 100 Hz) has fallen by 1 %.
+    assert moved >= 0.99 * held_speed * held_for, (
+        f'turned {moved:.3g} rad after the kill: not {held_speed:.3g} rad/s held for '
+        f'{held_for:.3g} s')
 
 
 def test_a_second_controller_on_the_same_topics_is_reported_in_diagnostics(launch, probe_in):
     """
-    Two controllers in one namespace: WARN with '2 publishers on <ns>/cmd_vel' in diagnostics.
+    Two controllers in one namespace: each one's diagnostics WARN of 2 publishers on cmd_vel.
 
     Both run as <ns>/orientation_controller (ROS 2 allows duplicate node names; neither
-    node warns) and both publish commands, which the probe sees interleaved.
+    node warns), so their statuses carry the same name and hardware_id, and both publish
+    commands, which the probe sees interleaved.
     """
     probe = probe_in('f6')
     ns = probe.namespace
+    hardware_id = f'{ns}/orientation_controller'
     start_loop(launch, probe, quaternion_about(TILTED, 2.0))
-    second = launch('orientation_controller', ns)
+
+    def first_reports():
+        return [d.seq for d in probe.diagnostics if d.value.hardware_id == hardware_id]
+    # A head start of three reports (one a second) keeps the first controller's numbers
+    # ahead of the second's, so that reports of the second soon follow reports of the
+    # first with higher numbers: that is how the two are told apart below.
+    assert probe.spin_until(lambda: max(first_reports(), default=0) >= 3, START), (
+        f'diagnostics numbered {first_reports()}')
     second_ns = time.time_ns()
+    second = launch('orientation_controller', ns)
     text = f'2 publishers on {ns}/cmd_vel'
 
     def reported():
         return [d for d in probe.diagnostics if d.sent > second_ns
-                and d.value.hardware_id == f'{ns}/orientation_controller'
+                and d.value.hardware_id == hardware_id
                 and {kv.key: kv.value for kv in d.value.values}.get('cmd_vel_publishers') == '2']
-    assert probe.spin_until(lambda: bool(reported()), START), (
-        f'no diagnostics with cmd_vel_publishers 2: {output(second)}')
+
+    # Nothing in a status, nor rclpy's message info (no publisher GID), says which of the two
+    # sent it; the sequence numbers do. Each publisher numbers its messages 1, 2, 3, ... and
+    # its reliable messages arrive in that order, so a report numbered no higher than one
+    # that arrived before it comes from the other publisher.
+    def one_of_each():
+        reports = reported()
+        return next(((earlier, later) for i, later in enumerate(reports)
+                     for earlier in reports[:i] if later.seq <= earlier.seq), None)
+    assert probe.spin_until(lambda: one_of_each() is not None, START), (
+        'no cmd_vel_publishers 2 from both controllers: numbers '
+        f'{[d.seq for d in reported()]}: {output(second)}')
     for sample in reported():
         status = sample.value
-        assert status.level >= DiagnosticStatus.WARN
+        assert status.level == DiagnosticStatus.WARN, (status.level, status.message)
         assert text in status.message, status.message
 
     def publishers():
