@@ -154,16 +154,26 @@ class Command(NamedTuple):
     axis: Optional[Vector3]
 
 
+# The partial sums of rotate() reach at most 13 times the largest component of v, so
+# below 2^1019 (5.6e307) none overflows; a larger v is rotated scaled by 2^-8, which is exact.
+_ROTATE_UNSCALED = 2.0 ** 1019
+_ROTATE_SCALE = 2.0 ** 8
+
+
 def rotate(q, v):
     """Return R(q) v for a unit quaternion q = (x, y, z, w): v + 2 w (u x v) + 2 u x (u x v)."""
-    x, y, z, w = q
     vx, vy, vz = v
+    scale = 1.0
+    if max(abs(vx), abs(vy), abs(vz)) >= _ROTATE_UNSCALED:
+        scale = _ROTATE_SCALE
+        vx, vy, vz = vx / scale, vy / scale, vz / scale
+    x, y, z, w = q
     tx = 2.0 * (y * vz - z * vy)
     ty = 2.0 * (z * vx - x * vz)
     tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty,
-            vy + w * ty + z * tx - x * tz,
-            vz + w * tz + x * ty - y * tx)
+    return ((vx + w * tx + y * tz - z * ty) * scale,
+            (vy + w * ty + z * tx - x * tz) * scale,
+            (vz + w * tz + x * ty - y * tx) * scale)
 
 
 def error_vector_from_quaternions(q_desired, q_actual):
@@ -270,8 +280,9 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     if settings.command_frame == 'body':
         x, y, z, qw = q_actual
         w = rotate((-x, -y, -z, qw), w)
-        # The rotation keeps the norm, but its intermediate products can overflow near 1e308.
-        if not math.isfinite(w[0] + w[1] + w[2]):
+        # The rotation keeps the norm, which is finite, but rounding can carry a component
+        # of a command at the very limit of the doubles past it.
+        if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
             raise ValueError('command is not finite')
     return Command(w, (ex, ey, ez), alpha, saturated, axis)
 

@@ -1331,10 +1331,6 @@ def test_world_frame_command_of_norm_up_to_1_7e308_is_w_d_itself(w_d):
     assert command.angular_velocity == w_d
 
 
-@pytest.mark.xfail(
-    strict=True, raises=ValueError,
-    reason='product bug: rotate() can overflow in its partial sums for |v| above 4.5e307, '
-           'and the body-frame check sums the components, which overflows for finite ones')
 @pytest.mark.parametrize('command_frame, desired_twist_frame', ROTATED_FRAME_COMBINATIONS)
 def test_rotated_command_of_finite_norm_up_to_1_7e308_is_given(
         command_frame, desired_twist_frame):
