@@ -11,7 +11,6 @@ stamped while the node was not active would be a leak, and none is waited for.
 from pathlib import Path
 import signal
 import subprocess
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -20,6 +19,7 @@ from lifecycle_msgs.msg import Transition, TransitionEvent
 from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
 import numpy as np
 from orientation_controller import control_law
+from orientation_controller.installation import config_path, executable_path
 import psutil
 import pytest
 from rcl_interfaces.srv import SetParameters
@@ -30,8 +30,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / 'config' / 'orientation_controller.yaml'
-EXECUTABLE = Path(sys.executable).parent / 'managed_orientation_controller'
+CONFIG = config_path('orientation_controller.yaml')
+EXECUTABLE = executable_path('managed_orientation_controller')
 NODE = '/orientation_controller'
 
 PROCESS_WAIT = 30.0  # s, for the executable to start and be discovered
@@ -187,7 +187,7 @@ def start(ros_env, tmp_path):
     processes = []
 
     def start(*parameters):
-        assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed: run make venv'
+        assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
         log_path = tmp_path / f'managed_{len(processes)}.log'
         arguments = ['-p', 'stamped_command:=true', '-p', 'pose_timeout:=0.0']
         for parameter in parameters:
