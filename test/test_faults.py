@@ -40,7 +40,8 @@ FAST = 'gains:=[3.0,3.0,3.0]'
 POSE_TIMEOUT = 0.5
 COMMAND_TIMEOUT = 0.5
 TARGET_PERIOD = 0.05
-# How long the probe listens after the zero command to call the silence that follows it.
+# How long after the zero command the controller's own diagnostics must still report the
+# silence that follows it: on the controller's clock, so a stalled probe shortens nothing.
 QUIET = 1.5
 # A decision to inject a fault is taken on a message at most this old: a probe that lags
 # behind its queues (a busy machine) would otherwise act on a state long gone.
@@ -231,12 +232,19 @@ def output(process):
     return process.log_path.read_text()
 
 
+def reports_after(probe, since_ns):
+    """Return the controller's diagnostics sent after since_ns, each as {key: value}."""
+    hardware_id = f'{probe.namespace}/orientation_controller'
+    return [{kv.key: kv.value for kv in d.value.values} for d in probe.diagnostics
+            if d.sent > since_ns and d.value.hardware_id == hardware_id]
+
+
 def wait_for_halt(probe, since_ns):
     """
-    Wait for a zero command sent after since_ns, then listen QUIET s more; return it.
+    Wait for a zero command sent after since_ns, then for two reports after it, one QUIET s on.
 
     The zero command is due pose_timeout after the last fresh input, so the wait is bounded
-    by that plus START for a busy machine.
+    by that plus START for a busy machine; the controller reports once a second.
     """
     def zero():
         return next((c for c in probe.commands if c.sent > since_ns and is_zero(c.value)),
@@ -244,12 +252,20 @@ def wait_for_halt(probe, since_ns):
     assert probe.spin_until(lambda: zero() is not None, POSE_TIMEOUT + START), (
         'no zero command after the fault')
     first_zero = zero()
-    probe.spin_until(lambda: time.monotonic() > first_zero.received + QUIET, QUIET + 1.0)
+    assert probe.spin_until(
+        lambda: len(reports_after(probe, first_zero.sent)) >= 2
+        and bool(reports_after(probe, first_zero.sent + int(QUIET * 1e9))), START), (
+        f'no diagnostics {QUIET} s after the zero command')
     return first_zero
 
 
 def assert_one_zero_command_then_silence(probe, since_ns):
-    """Assert: after the last non-zero command, exactly one zero one, then no cmd_vel/error."""
+    """
+    Assert: after the last non-zero command, exactly one zero one, then no cmd_vel/error.
+
+    Both as the probe saw it and as the controller reports it: from the zero command to a
+    report QUIET s later, its state is stale and its count of commands does not change.
+    """
     commands = probe.commands
     last_nonzero = max(i for i, c in enumerate(commands) if not is_zero(c.value))
     tail = commands[last_nonzero + 1:]
@@ -259,6 +275,10 @@ def assert_one_zero_command_then_silence(probe, since_ns):
     assert zero.sent > since_ns, 'the zero command came before the fault'
     later = [e for e in probe.errors if e.sent > zero.sent]
     assert not later, f'{len(later)} ~/error messages after the zero command'
+    reports = reports_after(probe, zero.sent)
+    assert {r['state'] for r in reports} == {'stale'}, reports
+    counts = [r['commands_published'] for r in reports]
+    assert len(set(counts)) == 1, f'commands published: {counts}'
     return zero
 
 
