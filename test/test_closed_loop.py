@@ -463,8 +463,12 @@ def test_a_target_published_once_is_reached_and_held_by_the_installed_executable
                         '-p', f'gains:=[{k}, {k}, {k}]')]
     probe = _Probe(make_context())
     try:
-        assert probe.spin_until(
-            lambda: probe.target_pub.get_subscription_count() >= 1, 30.0), 'no controller'
+        # First the identity, where the body is: its zero errors reaching the probe show that
+        # the controller publishes ~/error to it (it may learn of the probe's subscription
+        # later than of its publisher), so that the first error of the step is recorded.
+        assert probe.spin_until(lambda: bool(probe.errors), 30.0, (0.0, 0.0, 0.0, 1.0)), (
+            'no ~/error')
+        assert max(probe.errors) == 0.0
         msg = PoseStamped()
         msg.header.frame_id = 'world'
         o = msg.pose.orientation
@@ -473,10 +477,12 @@ def test_a_target_published_once_is_reached_and_held_by_the_installed_executable
         # The shipped pose_timeout is 0.5 s: a target that went stale would stop the loop
         # within a second, long before exp(-3 t) takes 90 degrees below 1e-3 rad.
         assert probe.spin_until(
-            lambda: bool(probe.errors) and probe.errors[-1] < CONVERGED,
+            lambda: max(probe.errors) > 0.0 and probe.errors[-1] < CONVERGED,
             math.log(math.pi / 2 / CONVERGED) / k + 10.0), \
             f'not converged: last error {probe.errors[-1:]}'
-        assert probe.errors[0] == pytest.approx(math.pi / 2, abs=1e-6)
+        # The first error after the zeros of the identity is the whole 90 degrees.
+        step = next(i for i, e in enumerate(probe.errors) if e > 0.0)
+        assert probe.errors[step] == pytest.approx(math.pi / 2, abs=1e-6)
         converged = len(probe.errors)
         # Held: the controller keeps commanding, with no further target, and stays there.
         assert probe.spin_until(lambda: len(probe.errors) >= converged + 200, 30.0)
