@@ -67,10 +67,9 @@ $(COLCON_STAMP): requirements.txt requirements-dev.txt
 
 # The workspace's source is a copy of the tracked files as they are in the work tree
 # (tar skips, with a warning, a tracked file deleted from it). Any ROS environment of the
-# calling shell is dropped, so that only the workspace's install/setup.sh sets
-# AMENT_PREFIX_PATH and PYTHONPATH. That is setup.sh, not setup.bash: colcon writes
-# setup.bash only with colcon-bash, which the requirement files do not have; both set the
-# same variables. colcon test exits 0 when tests fail, unless --return-code-on-test-failure;
+# calling shell is dropped, so that only the workspace's install/setup.bash sets
+# AMENT_PREFIX_PATH and PYTHONPATH. colcon test exits 0 when tests fail, unless
+# --return-code-on-test-failure;
 # colcon test-result exits 1 on any error or failure, and the check for pytest.xml catches
 # a test run that never happened (0 tests would pass).
 colcon-test: SHELL := /bin/bash
@@ -82,11 +81,11 @@ colcon-test: $(COLCON_STAMP)
 	unset AMENT_PREFIX_PATH COLCON_PREFIX_PATH CMAKE_PREFIX_PATH PYTHONPATH; \
 	source $(COLCON_VENV)/bin/activate && cd $(COLCON_WS) && \
 	export COLCON_HOME="$$PWD/colcon_home" && \
-	colcon build && \
-	source install/setup.sh && \
+	colcon build --packages-select orientation_controller && \
+	source install/setup.bash && \
 	echo "AMENT_PREFIX_PATH=$$AMENT_PREFIX_PATH" && echo "PYTHONPATH=$$PYTHONPATH" && \
 	{ rc=0; \
-	  colcon test --event-handlers console_direct+ \
+	  colcon test --packages-select orientation_controller --event-handlers console_direct+ \
 	      --return-code-on-test-failure \
 	      $(if $(strip $(COLCON_PYTEST_ARGS)),--pytest-args $(COLCON_PYTEST_ARGS)) || rc=$$?; \
 	  test -f build/orientation_controller/pytest.xml || \
