@@ -1,0 +1,519 @@
+"""
+Helpers shared by the node tests: messages, the expected command, and an in-process rig.
+
+A Rig is an OrientationController and a Probe (the other side of the node's interface:
+publishers of the inputs, subscribers of the outputs, clients of the parameter services,
+and a /clock publisher on simulated time), each on an rclpy Context of its own (two DDS
+participants), spun alternately by spin_until in bounded loops. With sim_time=True the
+node runs on the probe's /clock, which stands still until set_clock moves it: timeouts
+then expire exactly when a test says so, and never because the machine stalled.
+
+Every wait here waits for the event itself; its timeout only bounds a failure.
+"""
+
+from pathlib import Path
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+import numpy as np
+from orientation_controller import control_law, controller_node
+from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
+from orientation_controller.runtime import executor_name_for, make_executor
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+import yaml
+
+NODE_NAME = 'orientation_controller'
+ZERO = (0.0, 0.0, 0.0)
+
+# s: the bound on waiting for what takes milliseconds (discovery, a message, a service
+# call), with room for a loaded 2-core machine; the wait ends at the event.
+WAIT = 30.0
+FEED_PERIOD = 0.02  # s, between two calls of a feed while spinning
+SPIN_TIMEOUT = 0.002  # s, of one turn of an executor
+# s between two copies of the same /clock message: /clock is best effort, so one can be lost.
+CLOCK_REPEAT = 0.05
+
+LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
+                  'command_frame', 'desired_twist_frame')
+NODE_DEFAULTS = {spec.name: spec.default for spec in controller_node.PARAMETERS}
+
+
+# Numbers ------------------------------------------------------------------------------
+
+
+def unit(q):
+    """Return q / |q| as a tuple of floats, without overflow for huge components."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.abs(q).max()
+    return tuple((q / np.linalg.norm(q)).tolist())
+
+
+def settings_of(values=None, **more):
+    """Return the ControlSettings of node parameter values (dict, keywords); the rest default."""
+    values = {**NODE_DEFAULTS, **(values or {}), **more}
+    return control_law.ControlSettings(**{name: values[name] for name in LAW_PARAMETERS})
+
+
+def expected_command(q_actual, q_desired, w_desired=ZERO, axis=None, **values):
+    """Return control_step of the node's parameter values on the normalised inputs."""
+    return control_law.control_step(
+        settings_of(values), unit(q_actual), unit(q_desired), tuple(w_desired), axis)
+
+
+def stamp_of(ns):
+    """Return the builtin_interfaces/Time of ns nanoseconds."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns(stamp):
+    """Return a builtin_interfaces/Time in ns."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+# Messages ---------------------------------------------------------------------------
+
+
+def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
+    """Return a PoseStamped with orientation q = (x, y, z, w)."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = (float(c) for c in position)
+    o.x, o.y, o.z, o.w = (float(c) for c in q)
+    return msg
+
+
+def odometry_msg(q, frame_id='world', child_frame_id='chassis', stamp=None):
+    """Return a nav_msgs/Odometry with pose.pose.orientation q = (x, y, z, w)."""
+    msg = Odometry(child_frame_id=child_frame_id)
+    msg.header = pose_msg(q, frame_id, stamp=stamp).header
+    msg.pose.pose = pose_msg(q).pose
+    return msg
+
+
+def imu_msg(q, frame_id='imu_link', orientation_known=True, stamp=None):
+    """Return a sensor_msgs/Imu with orientation q; REP-145's -1 flag when not known."""
+    msg = Imu()
+    msg.header = pose_msg(q, frame_id, stamp=stamp).header
+    msg.orientation = pose_msg(q).pose.orientation
+    if not orientation_known:
+        msg.orientation_covariance[0] = -1.0
+    return msg
+
+
+# actual_pose_type: (message type, function of (q, **fields) that makes one).
+ACTUAL_MESSAGES = {'pose_stamped': (PoseStamped, pose_msg), 'odometry': (Odometry, odometry_msg),
+                   'imu': (Imu, imu_msg)}
+
+
+def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
+    """Return a TwistStamped with the given angular and linear parts."""
+    msg = TwistStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    a, v = msg.twist.angular, msg.twist.linear
+    a.x, a.y, a.z = (float(c) for c in angular)
+    v.x, v.y, v.z = (float(c) for c in linear)
+    return msg
+
+
+def angular(msg):
+    """Return the angular part of a Twist or TwistStamped as a tuple."""
+    a = (msg.twist if isinstance(msg, TwistStamped) else msg).angular
+    return (a.x, a.y, a.z)
+
+
+def linear(msg):
+    """Return the linear part of a Twist or TwistStamped as a tuple."""
+    v = (msg.twist if isinstance(msg, TwistStamped) else msg).linear
+    return (v.x, v.y, v.z)
+
+
+def key_values(status):
+    """Return the key/values of a DiagnosticStatus as a dict."""
+    return {kv.key: kv.value for kv in status.values}
+
+
+# Parameters -------------------------------------------------------------------------
+
+
+def parameter_msg(name, value):
+    """
+    Return the rcl_interfaces/Parameter of a value; an empty list is a double array.
+
+    (In a parameter file an empty list has no type: the node gets a parameter not set.)
+    """
+    if isinstance(value, list) and not value:
+        return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
+    return Parameter(name, value=value).to_parameter_msg()
+
+
+def yaml_parameters(path):
+    """Return the ros__parameters under /** of a parameter file."""
+    return yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
+
+
+def write_parameters(path, values):
+    """Write a parameter file for /** with the given values; return its path."""
+    path = Path(path)
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))
+    return path
+
+
+def python_value(value):
+    """Return a parameter value as Python has it, arrays as lists."""
+    return list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
+
+
+# Spinning ---------------------------------------------------------------------------
+
+
+def spin_until(executors, condition, timeout=WAIT, feed=None, feed_period=FEED_PERIOD,
+               check=None):
+    """
+    Give each executor a turn until condition() holds or timeout s pass; return condition().
+
+    feed, if given, is called at once and then every feed_period s, to publish meanwhile;
+    check, if given, is called before each turn and may raise (a process that exited).
+    """
+    deadline = time.monotonic() + timeout
+    next_feed = time.monotonic()
+    while not condition():
+        if check is not None:
+            check()
+        now = time.monotonic()
+        if now >= deadline:
+            return bool(condition())
+        if feed is not None and now >= next_feed:
+            feed()
+            next_feed = now + feed_period
+        for executor in executors:
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    return True
+
+
+class Probe:
+    """
+    The other side of a controller's interface, on a Context of its own.
+
+    namespace: the controller's; stamped: cmd_vel as TwistStamped; actual_reliability and
+    actual_pose_type: of the actual_pose publisher; sim_time: a /clock publisher too.
+    Records cmd_vel, ~/error and the controller's /diagnostics statuses as
+    (header stamp in ns, status).
+    """
+
+    def __init__(self, context, namespace='', stamped=False,
+                 actual_reliability=ReliabilityPolicy.BEST_EFFORT,
+                 actual_pose_type='pose_stamped', sim_time=False, controller=NODE_NAME,
+                 name='controller_test_probe'):
+        """Create the publishers, subscribers and parameter clients, and an executor."""
+        node = self.node = Node(name, namespace=namespace or '/', context=context,
+                                start_parameter_services=False)
+        self.controller = f"{namespace.rstrip('/')}/{controller}"
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
+        self.actual_pub = node.create_publisher(
+            actual_type, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability))
+        self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
+        self.twist_pub = node.create_publisher(TwistStamped, 'desired_twist', reliable)
+        self.publishers = dict(zip(INPUT_TOPICS,
+                                   (self.actual_pub, self.desired_pub, self.twist_pub)))
+        self.clock_pub = node.create_publisher(Clock, '/clock', 10) if sim_time else None
+        self.commands = []
+        self.errors = []
+        self.diagnostics = []
+        # Deep queues: nothing is lost while the test is busy elsewhere.
+        self._outputs = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.command_sub = None
+        self.subscribe_commands(stamped)
+        self.error_sub = node.create_subscription(
+            Vector3Stamped, f'{self.controller}/error', self.errors.append, self._outputs)
+        self.diagnostics_sub = node.create_subscription(
+            DiagnosticArray, '/diagnostics', self._on_diagnostics, self._outputs)
+        self.set_client = node.create_client(
+            SetParameters, f'{self.controller}/set_parameters')
+        self.get_client = node.create_client(
+            GetParameters, f'{self.controller}/get_parameters')
+        self.describe_client = node.create_client(
+            DescribeParameters, f'{self.controller}/describe_parameters')
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(node)
+
+    def subscribe_commands(self, stamped):
+        """Subscribe to cmd_vel as TwistStamped or Twist, replacing the subscription."""
+        if self.command_sub is not None:
+            self.node.destroy_subscription(self.command_sub)
+        self.command_sub = self.node.create_subscription(
+            TwistStamped if stamped else Twist, 'cmd_vel', self.commands.append, self._outputs)
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.hardware_id == self.controller:
+                self.diagnostics.append((stamp_ns(msg.header.stamp), status))
+
+    def connected(self):
+        """Return whether every topic and service of the controller is matched from here."""
+        publishers = [self.actual_pub, self.desired_pub, self.twist_pub]
+        if self.clock_pub is not None:
+            publishers.append(self.clock_pub)
+        return (all(pub.get_subscription_count() >= 1 for pub in publishers)
+                and all(sub.get_publisher_count() >= 1
+                        for sub in (self.command_sub, self.error_sub, self.diagnostics_sub))
+                and all(client.service_is_ready() for client in (
+                    self.set_client, self.get_client, self.describe_client)))
+
+    def publish_clock(self, t_ns):
+        """Publish /clock = t_ns."""
+        self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
+
+    def spin_until(self, condition, timeout=WAIT, feed=None, check=None):
+        """Spin the probe alone until condition() holds (see spin_until); return condition()."""
+        return spin_until([self.executor], condition, timeout, feed, check=check)
+
+    def destroy(self):
+        """Stop the executor and destroy the node."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+class Rig:
+    """
+    An OrientationController and a Probe on two Contexts, spun alternately.
+
+    values: the node's parameter overrides; stamped: the probe reads cmd_vel as
+    TwistStamped (by default when stamped_command is set); sim_time: the node runs on the
+    probe's /clock, which reads 0 until set_clock; executor: the node's executor, by default
+    the one its executor parameter chooses, as the executable does.
+    """
+
+    def __init__(self, node_context, probe_context, values=None, namespace='', stamped=None,
+                 actual_reliability=ReliabilityPolicy.BEST_EFFORT, sim_time=False,
+                 executor=None):
+        """Create the node and the probe, and wait until they have discovered each other."""
+        self.values = dict(values or {})
+        self.sim_time = sim_time
+        overrides = [Parameter(k, value=v) for k, v in self.values.items()]
+        if sim_time:
+            overrides.append(Parameter('use_sim_time', value=True))
+        self.node = OrientationController(
+            context=node_context, namespace=namespace or '/', parameter_overrides=overrides)
+        self.executor = make_executor(executor or executor_name_for(self.node), node_context)
+        self.executor.add_node(self.node)
+        if stamped is None:
+            stamped = self.values.get('stamped_command', False)
+        self.probe = Probe(probe_context, namespace, stamped, actual_reliability,
+                           self.values.get('actual_pose_type', 'pose_stamped'), sim_time)
+        self.wait_connected()
+
+    @property
+    def commands(self):
+        """Return the cmd_vel messages received so far."""
+        return self.probe.commands
+
+    @property
+    def errors(self):
+        """Return the ~/error messages received so far."""
+        return self.probe.errors
+
+    def destroy(self):
+        """Destroy the probe and the node."""
+        self.probe.destroy()
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+    # Spinning ---------------------------------------------------------------------------
+
+    def spin_once(self, timeout=SPIN_TIMEOUT):
+        """Give each executor one turn."""
+        self.executor.spin_once(timeout_sec=timeout)
+        self.probe.executor.spin_once(timeout_sec=timeout)
+
+    def spin_until(self, condition, timeout=WAIT, feed=None, feed_period=FEED_PERIOD):
+        """Spin node and probe until condition() holds (see spin_until); return condition()."""
+        return spin_until([self.executor, self.probe.executor], condition, timeout, feed,
+                          feed_period)
+
+    def wait_connected(self):
+        """Wait until every topic between node and probe is matched on both sides."""
+        node = self.node
+
+        def node_side():
+            subs = [s for s in node.subscriptions if s.topic_name in (
+                f'{node.get_namespace().rstrip("/")}/{topic}' for topic in INPUT_TOPICS)]
+            return (len(subs) == 3 and all(s.get_publisher_count() >= 1 for s in subs)
+                    and all(p.get_subscription_count() >= 1 for p in node.publishers
+                            if p.topic_name != '/parameter_events'))
+
+        assert self.spin_until(lambda: self.probe.connected() and node_side()), \
+            'node and probe did not discover each other'
+
+    # Clock ------------------------------------------------------------------------------
+
+    def now_ns(self):
+        """Return the node's clock in ns."""
+        return self.node.get_clock().now().nanoseconds
+
+    def set_clock(self, t_ns):
+        """
+        Publish /clock = t_ns (sim_time) until the node's clock reads it and its timers ran.
+
+        It returns once no timer of the node is due any more: every timer callback that the
+        new time made due has run (once, however many periods it skipped), so what is sent
+        afterwards reaches the node after them.
+        """
+        assert self.sim_time, 'set_clock needs a Rig with sim_time=True'
+        t_ns = int(t_ns)
+
+        def reached():
+            return self.now_ns() == t_ns and all(
+                timer.time_until_next_call() > 0 for timer in self.node.timers)
+
+        assert self.spin_until(reached, feed=lambda: self.probe.publish_clock(t_ns),
+                               feed_period=CLOCK_REPEAT), \
+            f'the node clock reads {self.now_ns()} ns, not {t_ns}, or a timer is still due'
+
+    # Diagnostics ------------------------------------------------------------------------
+
+    def status_values(self):
+        """Return the key/values of node.diagnostic_status()."""
+        return key_values(self.node.diagnostic_status())
+
+    def counters(self):
+        """Return the rejected/... counters and commands_published of the node, as ints."""
+        return {k: int(v) for k, v in self.status_values().items()
+                if k.startswith('rejected/') or k == 'commands_published'}
+
+    def rejections(self):
+        """Return only the rejected/... counters of the node."""
+        return {k: v for k, v in self.counters().items() if k.startswith('rejected/')}
+
+    def rejected(self, topic, reason):
+        """Return the node's rejected/<topic>/<reason> count."""
+        return self.counters()[f'rejected/{topic}/{reason}']
+
+    def state(self):
+        """Return the node's state key of diagnostics."""
+        return self.status_values()['state']
+
+    def diagnostics_after(self, stamp_ns, feed=None, condition=lambda status: True,
+                          timeout=WAIT):
+        """Return the first /diagnostics status stamped after stamp_ns that meets condition."""
+        def found():
+            return next((s for t, s in self.probe.diagnostics
+                         if t > stamp_ns and condition(s)), None)
+
+        assert self.spin_until(lambda: found() is not None, timeout, feed), \
+            f'no /diagnostics status stamped after {stamp_ns} ns'
+        return found()
+
+    # Inputs -----------------------------------------------------------------------------
+
+    def _accepted(self, topic):
+        """Return the receive time and the value of the latest message the node took on topic."""
+        value = {'actual_pose': '_actual', 'desired_pose': '_desired', 'desired_twist': '_twist'}
+        return self.node._received[topic], getattr(self.node, value[topic])
+
+    def send(self, topic, msg):
+        """Publish msg on an input topic and spin until the node has accepted it."""
+        received, value = self._accepted(topic)
+
+        def accepted():
+            # Each accepted message gives a new object, even of an equal value: on a clock
+            # that stands still the receive time alone cannot tell.
+            now_received, now_value = self._accepted(topic)
+            return now_received != received or now_value is not value
+
+        self.probe.publishers[topic].publish(msg)
+        assert self.spin_until(accepted), f'{topic} not received'
+
+    def send_desired(self, q, **fields):
+        """Publish desired_pose and spin until the node has accepted it."""
+        self.send('desired_pose', pose_msg(q, **fields))
+
+    def send_twist(self, w, **fields):
+        """Publish desired_twist and spin until the node has accepted it."""
+        self.send('desired_twist', twist_msg(w, **fields))
+
+    def send_actual(self, q, expect_error=True, **fields):
+        """
+        Publish actual_pose to an event-driven node; return the cmd_vel and ~/error it caused.
+
+        The node must publish exactly one command for it; with expect_error False (a halt)
+        the error is None and not waited for.
+        """
+        commands, errors = len(self.commands), len(self.errors)
+        published = self.counters()['commands_published']
+        self.probe.actual_pub.publish(self.probe.actual_msg(q, **fields))
+        assert self.spin_until(
+            lambda: len(self.commands) > commands
+            and (len(self.errors) > errors or not expect_error)), 'no command for actual_pose'
+        assert self.counters()['commands_published'] == published + 1
+        assert len(self.commands) == commands + 1
+        return self.commands[-1], self.errors[-1] if expect_error else None
+
+    def send_rejected(self, topic, msg, reason):
+        """
+        Publish a message that an event-driven node must reject; assert it counts it once.
+
+        Exactly the counter rejected/<topic>/<reason> rises, by one, and no command is
+        published.
+        """
+        before = self.counters()
+        key = f'rejected/{topic}/{reason}'
+        self.probe.publishers[topic].publish(msg)
+        assert self.spin_until(lambda: self.counters()[key] > before[key]), \
+            f'{topic} message not counted as {reason}'
+        assert self.counters() == {**before, key: before[key] + 1}
+
+    # Parameters -------------------------------------------------------------------------
+
+    def call(self, client, request):
+        """Call a service of the node and return the response."""
+        assert self.spin_until(client.service_is_ready), f'no service {client.srv_name}'
+        future = client.call_async(request)
+        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
+        return future.result()
+
+    def set_parameters_raw(self, parameters):
+        """Send rcl_interfaces/Parameter messages to set_parameters; return the results."""
+        return self.call(self.probe.set_client,
+                         SetParameters.Request(parameters=parameters)).results
+
+    def set_parameters(self, **values):
+        """Set parameters through the node's set_parameters service; return the results."""
+        return self.set_parameters_raw([parameter_msg(k, v) for k, v in values.items()])
+
+    def assert_set(self, **values):
+        """Set parameters through the service, assert that each was taken, remember them."""
+        results = self.set_parameters(**values)
+        assert [r.successful for r in results] == [True] * len(values), results
+        self.values.update(values)
+
+    def get_parameters(self, names):
+        """Return {name: value} read through the get_parameters service, arrays as lists."""
+        names = list(names)
+        response = self.call(self.probe.get_client, GetParameters.Request(names=names))
+        return {name: python_value(parameter_value_to_python(value))
+                for name, value in zip(names, response.values)}
+
+    def get_parameter(self, name):
+        """Return one parameter's value read through the get_parameters service."""
+        return self.get_parameters([name])[name]
+
+    def describe_parameters(self, names):
+        """Return the ParameterDescriptors of names from the describe_parameters service."""
+        return self.call(self.probe.describe_client,
+                         DescribeParameters.Request(names=list(names))).descriptors
