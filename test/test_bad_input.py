@@ -4,52 +4,49 @@ Bad-input tests of the orientation_controller node: malformed messages and param
 One node under test, in the namespace /bad_input, serves the whole module; a probe node
 (publishers of the inputs, subscribers of cmd_vel, ~/error and /diagnostics, clients of the
 parameter services) lives in a second rclpy Context of this process, and the two are spun
-alternately in bounded loops. Each test starts from the same parameters and inputs. The
-node runs event-driven (control_rate 0.0: one command per actual_pose), so every command
-can be compared with control_law.control_step on the same normalised inputs. Start-up
-refusals run the installed executable on a bad parameter file, several processes at once.
+alternately in bounded loops (helpers.Rig). Before each test the node is put back in the
+state of a new one: every writable parameter at its baseline value, every input and the
+pi-hysteresis side forgotten, then the baseline inputs fed again. The node runs
+event-driven (control_rate 0.0: one command per actual_pose), so every command can be
+compared with control_law.control_step on the same normalised inputs. Start-up refusals
+construct the node in this process and run the installed executable on a bad parameter
+file, several processes at once.
 """
 
 import math
 import os
 from pathlib import Path
+import re
 import subprocess
 import time
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from helpers import (
+    angular, key_values, parameter_msg, pose_msg, Rig, settings_of, stamp_of, twist_msg,
+    unit, WAIT, write_parameters, yaml_parameters, ZERO)
 import numpy as np
 from orientation_controller import control_law, conversions, so3
-from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
+from orientation_controller.controller_node import (
+    INPUT_TOPICS, OrientationController, PARAMETERS)
 from orientation_controller.installation import config_path, executable_path
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-import yaml
+from rclpy.exceptions import ParameterException
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = config_path('orientation_controller.yaml')
 EXECUTABLE = executable_path('orientation_controller')
-NODE_NAME = 'orientation_controller'
 NAMESPACE = '/bad_input'
 TOLERANCE = 1e-12
-ZERO = (0.0, 0.0, 0.0)
 NAN = float('nan')
 INF = float('inf')
 SUBNORMAL = 5e-324
 LONG_FRAME = 'f' * 10_000
 REASONS = conversions.REASONS
 
-WAIT = 5.0  # s, for what takes milliseconds: discovery, a message, a service call
-DIAGNOSTICS_WAIT = 2.5  # s, for a /diagnostics message (published at 1 Hz)
-STALE_WAIT = 3.0  # s, for the zero command of a pose that stopped (timeout 0.3 s)
 PROCESS_WAIT = 60.0  # s, for a batch of executables to start and exit
 PARALLEL_PROCESSES = 6
-FEED_PERIOD = 0.02  # s, between the messages of a topic that is fed continuously
 ROUND_WAIT = 0.5  # s, for the command of one actual_pose before another is sent
 BURST = 10_000
 BURST_SPIN_EVERY = 10  # messages published between two turns of each executor
@@ -70,8 +67,9 @@ Q_DESIRED_2 = rotation((0.0, 0.6, 0.8), Q_ACTUAL)
 W_D = (0.1, 0.2, -0.3)
 W_D_2 = (-0.4, 0.05, 0.25)
 
-# The settings every test starts from. The commands of the inputs above have norms of
-# 2.8 to 5.4 rad/s, so LIMIT saturates all of them.
+# The settings every test starts from: a value for every parameter that can change while
+# the node runs. The commands of the inputs above have norms of 2.8 to 5.4 rad/s, so LIMIT
+# saturates all of them.
 BASELINE = {
     'gains': [2.0, 3.0, 4.0],
     'control_rate': 0.0,
@@ -79,15 +77,15 @@ BASELINE = {
     'error_deadband': 0.01,
     'pi_hysteresis': 0.1,
     'pose_timeout': 0.0,
+    'desired_pose_timeout': 0.0,
     'twist_timeout': 0.0,
     'frame_id': 'world',
     'command_frame': 'world',
+    'body_frame_id': 'base_link',
     'desired_twist_frame': 'world',
     'stamped_command': False,
 }
 PARAMETER_NAMES = tuple(BASELINE)
-LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
-                  'command_frame', 'desired_twist_frame')
 
 POSE_FIELDS = ('position.x', 'position.y', 'position.z',
                'orientation.x', 'orientation.y', 'orientation.z', 'orientation.w')
@@ -105,48 +103,6 @@ def limits(*values):
         'limit', values, ids=['limited' if v else 'unlimited' for v in values])
 
 
-def settings_of(values):
-    """Return the ControlSettings of node parameter values."""
-    return control_law.ControlSettings(**{k: values[k] for k in LAW_PARAMETERS})
-
-
-def unit(q):
-    """Return q / |q| as a tuple of floats, without overflow for huge components."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.abs(q).max()
-    return tuple((q / np.linalg.norm(q)).tolist())
-
-
-def stamp_of(ns):
-    """Return the builtin_interfaces/Time of ns nanoseconds."""
-    sec, nanosec = divmod(int(ns), 1_000_000_000)
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
-    """Return a PoseStamped with orientation q = (x, y, z, w)."""
-    msg = PoseStamped()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
-    p, o = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = (float(c) for c in position)
-    o.x, o.y, o.z, o.w = (float(c) for c in q)
-    return msg
-
-
-def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
-    """Return a TwistStamped with the given angular and linear parts."""
-    msg = TwistStamped()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
-    a, v = msg.twist.angular, msg.twist.linear
-    a.x, a.y, a.z = (float(c) for c in angular)
-    v.x, v.y, v.z = (float(c) for c in linear)
-    return msg
-
-
 def valid_msg(topic, **kwargs):
     """Return the baseline message of an input topic: Q_ACTUAL, Q_DESIRED or W_D."""
     if topic == 'desired_twist':
@@ -162,168 +118,38 @@ def with_field(msg, field, value):
     return msg
 
 
-def angular(msg):
-    """Return the angular part of a Twist as a tuple."""
-    return (msg.angular.x, msg.angular.y, msg.angular.z)
-
-
-def key_values(status):
-    """Return the key/values of a DiagnosticStatus as a dict."""
-    return {kv.key: kv.value for kv in status.values}
-
-
 def is_close(actual, expected):
     """Return whether two vectors agree componentwise to TOLERANCE."""
     return all(abs(a - e) <= TOLERANCE for a, e in zip(actual, expected))
 
 
-def parameter_msg(name, value):
-    """
-    Return the rcl_interfaces/Parameter of a value; an empty list is a double array.
+class BadInputRig(Rig):
+    """A helpers.Rig in a namespace of its own, with the checks of this module."""
 
-    (In a parameter file an empty list has no type: the node gets a parameter not set.)
-    """
-    if isinstance(value, list) and not value:
-        return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
-    return Parameter(name, value=value).to_parameter_msg()
-
-
-class Rig:
-    """An OrientationController and its probe on two Contexts of their own, spun alternately."""
-
-    def __init__(self, namespace, values, make_context):
+    def __init__(self, node_context, probe_context, namespace, values):
         """Start the node with parameter overrides `values` and wait for discovery."""
-        self.values = dict(values)
+        # On the SingleThreadedExecutor a turn takes whatever the latest sample is; the
+        # EventsExecutor would queue one event per message of a burst, each a turn of its own.
+        super().__init__(node_context, probe_context, values, namespace=namespace,
+                         executor='single_threaded')
         self.fed = []
-        self.contexts = [make_context(), make_context()]
-        self.node = OrientationController(
-            context=self.contexts[0], namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-        self.executor = SingleThreadedExecutor(context=self.contexts[0])
-        self.executor.add_node(self.node)
-
-        probe = self.probe = Node('bad_input_probe', namespace=namespace,
-                                  context=self.contexts[1], start_parameter_services=False)
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.publishers = {
-            'actual_pose': probe.create_publisher(PoseStamped, 'actual_pose', best_effort),
-            'desired_pose': probe.create_publisher(PoseStamped, 'desired_pose', reliable),
-            'desired_twist': probe.create_publisher(TwistStamped, 'desired_twist', reliable),
-        }
-        self.commands = []
-        self.errors = []
-        self.diagnostics = []
-        outputs = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.subscriptions = [
-            probe.create_subscription(Twist, 'cmd_vel', self.commands.append, outputs),
-            probe.create_subscription(
-                Vector3Stamped, f'{NODE_NAME}/error', self.errors.append, outputs),
-            probe.create_subscription(
-                DiagnosticArray, '/diagnostics', self._on_diagnostics, outputs)]
-        prefix = f'{namespace}/{NODE_NAME}'
-        self.set_client = probe.create_client(SetParameters, f'{prefix}/set_parameters')
-        self.get_client = probe.create_client(GetParameters, f'{prefix}/get_parameters')
-        self.probe_executor = SingleThreadedExecutor(context=self.contexts[1])
-        self.probe_executor.add_node(probe)
-        assert self.spin_until(self._connected), 'node and probe did not discover each other'
-
-    def destroy(self):
-        """Destroy both nodes and shut their contexts down."""
-        self.probe_executor.shutdown()
-        self.probe.destroy_node()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        for context in self.contexts:
-            context.try_shutdown()
-
-    def _on_diagnostics(self, msg):
-        for status in msg.status:
-            if status.hardware_id == self.node.get_fully_qualified_name():
-                self.diagnostics.append(status)
-
-    def _connected(self):
-        return (all(p.get_subscription_count() >= 1 for p in self.publishers.values())
-                and all(s.get_publisher_count() >= 1 for s in self.subscriptions)
-                and self.set_client.service_is_ready() and self.get_client.service_is_ready())
-
-    def spin_once(self, timeout=0.002):
-        """Give each executor one turn."""
-        self.executor.spin_once(timeout_sec=timeout)
-        self.probe_executor.spin_once(timeout_sec=timeout)
-
-    def spin_until(self, condition, timeout=WAIT, feed=None):
-        """
-        Spin both executors until condition() holds or timeout s pass; return condition().
-
-        feed, if given, is called every FEED_PERIOD s, to publish inputs meanwhile.
-        """
-        deadline = time.monotonic() + timeout
-        next_feed = time.monotonic()
-        while not condition():
-            now = time.monotonic()
-            if now >= deadline:
-                return bool(condition())
-            if feed is not None and now >= next_feed:
-                feed()
-                next_feed = now + FEED_PERIOD
-            self.spin_once()
-        return True
 
     def publish(self, topic, msg):
         """Publish msg on an input topic."""
-        self.publishers[topic].publish(msg)
-
-    # Parameters --------------------------------------------------------------------------
-
-    def call(self, client, request):
-        """Call a service of the node and return the response."""
-        future = client.call_async(request)
-        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
-        return future.result()
-
-    def set_parameters_raw(self, parameters):
-        """Send rcl_interfaces/Parameter messages to set_parameters; return the results."""
-        return self.call(self.set_client, SetParameters.Request(parameters=parameters)).results
-
-    def set_parameters(self, **values):
-        """Set parameters through the service, assert that they were taken, remember them."""
-        results = self.set_parameters_raw([parameter_msg(k, v) for k, v in values.items()])
-        assert [r.successful for r in results] == [True] * len(values), results
-        self.values.update(values)
+        self.probe.publishers[topic].publish(msg)
 
     def get_parameters(self, names=PARAMETER_NAMES):
-        """Return {name: value} read through the get_parameters service, arrays as lists."""
-        response = self.call(self.get_client, GetParameters.Request(names=list(names)))
-        values = {}
-        for name, value in zip(names, response.values):
-            value = parameter_value_to_python(value)
-            values[name] = list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
-        return values
+        """Return {name: value} of names (every baseline parameter) from get_parameters."""
+        return super().get_parameters(names)
 
     def set_limit(self, limit):
         """Set max_angular_velocity; assert that it saturates the baseline command or not."""
-        self.set_parameters(max_angular_velocity=limit)
+        self.assert_set(max_angular_velocity=limit)
         assert self.expected().saturated == (limit > 0.0)
 
     def assert_answers_parameter_services(self):
         """Assert that a get_parameters call returns the values the test set."""
         assert self.get_parameters() == self.values
-
-    # Diagnostics ------------------------------------------------------------------------
-
-    def counters(self):
-        """Return the rejected/... counters and commands_published of diagnostic_status()."""
-        return {k: int(v) for k, v in key_values(self.node.diagnostic_status()).items()
-                if k.startswith('rejected/') or k == 'commands_published'}
-
-    def rejections(self):
-        """Return only the rejected/... counters of diagnostic_status()."""
-        return {k: v for k, v in self.counters().items() if k.startswith('rejected/')}
-
-    def state(self):
-        """Return the state key of diagnostic_status()."""
-        return key_values(self.node.diagnostic_status())['state']
 
     # Commands ---------------------------------------------------------------------------
 
@@ -364,9 +190,10 @@ class Rig:
 
         desired and twist (messages of q_desired and w_desired) are published each round with
         a fresh actual_pose, until one is answered by the command of the new inputs: the node
-        shows their arrival only through the commands. A round ends when a command comes.
-        After a burst a reliable topic can hold new samples back for a heartbeat period
-        (3 s in Fast DDS) while it repairs a gap, hence a deadline rather than a count.
+        shows their arrival only through the commands. A round ends when a command comes, or
+        after ROUND_WAIT s without one (the best-effort actual_pose was lost). After a burst a
+        reliable topic can hold new samples back for a heartbeat period (3 s in Fast DDS)
+        while it repairs a gap, hence a deadline rather than a count.
         """
         deadline = time.monotonic() + WAIT
         rounds = 0
@@ -387,21 +214,25 @@ class Rig:
         pytest.fail(f'inputs {q_desired}, {w_desired} never reached the command')
 
     def reset(self):
-        """Restore BASELINE and the baseline inputs; forget the outputs received so far."""
-        self.set_parameters(**BASELINE)
-        self.settle(desired=pose_msg(Q_DESIRED), twist=twist_msg(W_D))
+        """
+        Make the node as a new one: BASELINE, no input, no pi side; feed the baseline inputs.
+
+        What stays from earlier tests is only what no test compares across tests: the
+        counters (every test compares them with their values at its start), the throttle of
+        the warnings (the tests that read the log run a node of their own) and messages still
+        on their way (settle and check_command tell them apart by the orientation).
+        """
+        self.values = {}
+        self.assert_set(**BASELINE)
+        self.node._reset_inputs()
+        desired, twist = pose_msg(Q_DESIRED), twist_msg(W_D)
+        # Both taken before the first actual_pose, so that the first round can succeed.
+        self.send('desired_pose', desired)
+        self.send('desired_twist', twist)
+        self.settle(desired=desired, twist=twist)
         self.commands.clear()
         self.errors.clear()
-        self.diagnostics.clear()
-
-    def send_rejected(self, topic, msg, reason):
-        """Publish a message that the node must reject; assert it counts it, once, as reason."""
-        before = self.counters()
-        key = f'rejected/{topic}/{reason}'
-        self.publish(topic, msg)
-        assert self.spin_until(lambda: self.counters()[key] > before[key]), \
-            f'{topic} message not counted as {reason}'
-        assert self.counters() == {**before, key: before[key] + 1}
+        self.probe.diagnostics.clear()
 
     def assert_back_to_the_baseline_command(self):
         """Assert that a valid actual_pose gives the command of the baseline inputs again."""
@@ -427,7 +258,7 @@ class Rig:
         Every BURST_SPIN_EVERY messages each executor gets one turn without waiting, and
         between(), if given, publishes another input.
         """
-        publisher = self.publishers[topic]
+        publisher = self.probe.publishers[topic]
         for i, msg in enumerate(messages, 1):
             publisher.publish(msg)
             if i % BURST_SPIN_EVERY == 0:
@@ -439,14 +270,16 @@ class Rig:
 @pytest.fixture(scope='module')
 def module_rig(make_module_context):
     """Return the node and probe that all tests of this module share."""
-    rig = Rig(NAMESPACE, BASELINE, make_module_context)
+    writable = {spec.name for spec in PARAMETERS if not spec.read_only}
+    assert set(BASELINE) == writable, 'BASELINE must set every writable parameter'
+    rig = BadInputRig(make_module_context(), make_module_context(), NAMESPACE, BASELINE)
     yield rig
     rig.destroy()
 
 
 @pytest.fixture
 def rig(module_rig):
-    """Return the shared rig with the BASELINE parameters and inputs, outputs forgotten."""
+    """Return the shared rig reset as a new node (BadInputRig.reset), outputs forgotten."""
     module_rig.reset()
     return module_rig
 
@@ -549,7 +382,7 @@ def test_quaternion_of_subnormals_only_is_rejected_as_zero_norm(rig, topic):
 @pytest.mark.parametrize('topic', INPUT_TOPICS)
 def test_empty_frame_id_is_not_checked_and_the_input_is_used(rig, topic, frame_id_parameter):
     """An input with an empty header.frame_id is accepted, with or without frame_id set."""
-    rig.set_parameters(frame_id=frame_id_parameter)
+    rig.assert_set(frame_id=frame_id_parameter)
     before = rig.rejections()
     if topic == 'actual_pose':
         rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=''),
@@ -576,7 +409,7 @@ def test_wrong_or_huge_frame_id_is_rejected_as_frame_mismatch(rig, topic, frame)
 @pytest.mark.parametrize('topic', INPUT_TOPICS)
 def test_warning_about_a_10kb_frame_id_shortens_it(capfd, make_context, topic):
     """The rejection warning quotes at most 64 characters of a 10 kB frame_id."""
-    rig = Rig(f'{NAMESPACE}_log_{topic}', BASELINE, make_context)
+    rig = BadInputRig(make_context(), make_context(), f'{NAMESPACE}_log_{topic}', BASELINE)
     try:
         rig.settle(desired=pose_msg(Q_DESIRED), twist=twist_msg(W_D))
         capfd.readouterr()
@@ -598,7 +431,8 @@ def test_warning_about_a_frame_mismatch_shortens_a_10kb_frame_of_the_other_pose(
 
     The frame that the other pose must match came from a message too.
     """
-    rig = Rig(f'{NAMESPACE}_log_other', {**BASELINE, 'frame_id': ''}, make_context)
+    rig = BadInputRig(make_context(), make_context(), f'{NAMESPACE}_log_other',
+                      {**BASELINE, 'frame_id': ''})
     try:
         rig.settle(desired=pose_msg(Q_DESIRED, frame_id=''), twist=twist_msg(W_D))
         rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=LONG_FRAME),
@@ -612,6 +446,34 @@ def test_warning_about_a_frame_mismatch_shortens_a_10kb_frame_of_the_other_pose(
     lines = [line for line in log.splitlines() if 'rejected desired_pose' in line]
     assert lines, f'no warning about desired_pose in:\n{log[:2000]}'
     assert 'f' * 65 not in log, f'warning of {max(map(len, lines))} characters'
+
+
+@pytest.mark.parametrize('first', POSE_TOPICS)
+def test_without_frame_id_the_later_pose_in_another_frame_is_rejected(rig, first):
+    """
+    With frame_id '', a pose whose frame differs from the other pose's is rejected.
+
+    The first pose names the frame (a pose with an empty frame lets the other pose name
+    another); the later one in another frame is a frame_mismatch and gives no command,
+    and the later one in the first one's frame is used.
+    """
+    rig.assert_set(frame_id='')
+    before = rig.rejections()
+    later = 'desired_pose' if first == 'actual_pose' else 'actual_pose'
+    if first == 'actual_pose':
+        frame = 'world'
+        rig.send_rejected(later, pose_msg(Q_DESIRED_2, frame_id='map'), 'frame_mismatch')
+        rig.settle(Q_DESIRED_2, desired=pose_msg(Q_DESIRED_2, frame_id=frame), frame_id=frame)
+    else:
+        frame = 'map'
+        rig.command_for(pose_msg(Q_ACTUAL_2, frame_id=''),
+                        rig.expected(q_actual=Q_ACTUAL_2).angular_velocity)
+        rig.settle(Q_DESIRED_2, desired=pose_msg(Q_DESIRED_2, frame_id=frame), frame_id='')
+        rig.send_rejected(later, pose_msg(Q_ACTUAL_2, frame_id='world'), 'frame_mismatch')
+        rig.check_command(Q_DESIRED_2, frame_id=frame)
+    key = f'rejected/{later}/frame_mismatch'
+    assert rig.rejections() == {**before, key: before[key] + 1}
+    rig.assert_outputs_finite_and_bounded()
 
 
 # 4. Stamps ---------------------------------------------------------------------------------
@@ -637,7 +499,7 @@ def test_header_stamps_do_not_make_fresh_inputs_stale_or_change_the_command(rig,
     backward stamps hours to decades old and halt, or drop w_d; this one keeps commanding
     with w_d applied.
     """
-    rig.set_parameters(pose_timeout=3600.0, twist_timeout=3600.0)
+    rig.assert_set(pose_timeout=3600.0, twist_timeout=3600.0)
     before = rig.rejections()
     now = rig.node.get_clock().now().nanoseconds
     for i, stamp in enumerate(stamps(kind, now, 6)):
@@ -656,29 +518,39 @@ def test_future_stamps_do_not_keep_inputs_fresh_once_they_stop(rig):
     An actual_pose stamped 1 h ahead still goes stale pose_timeout after it was received.
 
     The desired pose keeps coming, also stamped 1 h ahead: the node publishes one zero
-    command and then nothing, and the twist, as old by receive time, no longer applies.
+    command and then nothing while its watchdog finds the pose older and older, and the
+    twist, as old by receive time, no longer applies.
     """
-    rig.set_parameters(pose_timeout=0.3, twist_timeout=0.3)
+    rig.assert_set(pose_timeout=0.3, twist_timeout=0.3)
     future = stamp_of(rig.node.get_clock().now().nanoseconds + HOUR_NS)
     desired = pose_msg(Q_DESIRED_2, stamp=future)
     rig.settle(Q_DESIRED_2, W_D_2, desired=desired, twist=twist_msg(W_D_2, stamp=future),
                stamp=future)
-    active = len(rig.commands)
+    active, published = len(rig.commands), rig.counters()['commands_published']
 
     def feed_desired():
         rig.publish('desired_pose', desired)
 
     assert rig.spin_until(lambda: any(angular(c) == ZERO for c in rig.commands[active:]),
-                          STALE_WAIT, feed_desired), 'no zero command after actual_pose stopped'
-    stale = len(rig.commands)
-    rig.spin_until(lambda: False, 0.2, feed_desired)
-    assert [angular(c) for c in rig.commands[stale - 1:]] == [ZERO]
+                          WAIT, feed_desired), 'no zero command after actual_pose stopped'
+
+    def stale_for():
+        # The watchdog's latest step says how old it found the pose: 'stale: ... (0.45 s old)'.
+        found = re.search(r'\(([0-9.e+-]+) s old\)', rig.node.diagnostic_status().message)
+        return float(found.group(1)) if found else 0.0
+
+    # Two more watchdog periods (50 ms each) after the one that halted.
+    halted_at = stale_for()
+    assert rig.spin_until(lambda: stale_for() > halted_at + 0.1, WAIT, feed_desired)
+    assert rig.counters()['commands_published'] - published == len(rig.commands) - active
+    assert [angular(c) for c in rig.commands[active:]].count(ZERO) == 1
+    assert angular(rig.commands[-1]) == ZERO
     status = rig.node.diagnostic_status()
     assert key_values(status)['state'] == 'stale'
     assert 'actual_pose' in status.message
     assert 'desired_pose' not in status.message
 
-    rig.set_parameters(pose_timeout=3600.0)
+    rig.assert_set(pose_timeout=3600.0)
     rig.check_command(Q_DESIRED_2, ZERO, stamp=future)
     assert rig.state() == 'active'
     rig.assert_outputs_finite_and_bounded()
@@ -832,9 +704,7 @@ def test_slow_mixed_sequence_is_counted_exactly_and_published_on_diagnostics(rig
     def carries_all(status):
         return all(key_values(status)[k] == str(v) for k, v in rejected.items())
 
-    assert rig.spin_until(lambda: any(map(carries_all, rig.diagnostics)), DIAGNOSTICS_WAIT), \
-        'no /diagnostics status with the counters after the last rejection'
-    status = next(s for s in rig.diagnostics if carries_all(s))
+    status = rig.diagnostics_after(0, condition=carries_all)
     assert status.level == DiagnosticStatus.WARN
     assert 'inputs rejected' in status.message
     rig.assert_outputs_finite_and_bounded()
@@ -891,6 +761,10 @@ BAD_PARAMETERS = {
     'empty_command_frame': ('command_frame', ''),
     'unknown_desired_twist_frame': ('desired_twist_frame', 'map'),
     'control_rate_of_1e9': ('control_rate', 1e9),
+    'error_deadband_reaching_the_pi_band': ('error_deadband', math.pi - 0.05),
+    'pi_hysteresis_too_wide': ('pi_hysteresis', 1.0),
+    'string_desired_pose_timeout': ('desired_pose_timeout', '1.0'),
+    'read_only_executor': ('executor', 'events'),
 }
 
 # The cases of the issue, each of which costs a process at start-up; BAD_PARAMETERS adds
@@ -933,24 +807,21 @@ def test_bad_parameter_through_the_service_is_refused_and_the_old_settings_stay(
     Every parameter reads back as before through get_parameters, and the next actual_pose
     gives one command, that of the old settings.
     """
-    rig.set_parameters(**OLD_SETTINGS)
+    rig.assert_set(**OLD_SETTINGS)
     assert rig.expected().saturated
     rig.check_command()
     old = rig.get_parameters()
     assert old == rig.values
 
+    published = rig.counters()['commands_published']
     results = rig.set_parameters_raw([parameter_msg(name, value)])
     assert len(results) == 1
     assert not results[0].successful, f'{name} = {value!r} was accepted'
     assert name in results[0].reason, f'the reason does not name {name}: {results[0].reason}'
     assert rig.get_parameters() == old
     rig.check_command()
+    assert rig.counters()['commands_published'] == published + 1
     rig.assert_outputs_finite_and_bounded()
-
-
-def yaml_parameters(path):
-    """Return the ros__parameters under /** of a parameter file."""
-    return yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
 
 
 def run_executables(tmp_dir, cases):
@@ -968,9 +839,7 @@ def run_executables(tmp_dir, cases):
         while pending or running:
             while pending and len(running) < PARALLEL_PROCESSES:
                 case, (name, value) = pending.pop(0)
-                path = tmp_dir / f'{case}.yaml'
-                path.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
-                    **base, name: value}}}))
+                path = write_parameters(tmp_dir / f'{case}.yaml', {**base, name: value})
                 log = open(tmp_dir / f'{case}.log', 'w+')
                 running[case] = (subprocess.Popen(
                     [str(EXECUTABLE), '--ros-args', '--params-file', str(path)],
@@ -1006,11 +875,27 @@ def start_up_results(tmp_path_factory):
                            {case: BAD_PARAMETERS[case] for case in START_UP_CASES})
 
 
+def named_in_the_reason(name):
+    """Return what a refusal of parameter name must say: the name (gains: the gain matrix)."""
+    return 'gain' if name == 'gains' else name
+
+
 @pytest.mark.parametrize('case', START_UP_CASES)
-def test_bad_parameter_in_the_params_file_makes_the_executable_exit_non_zero_with_the_reason(
+def test_bad_parameter_in_the_params_file_makes_construction_raise_naming_it(
+        make_context, tmp_path, case):
+    """OrientationController() on a parameter file with a bad value raises, naming it."""
+    name, value = BAD_PARAMETERS[case]
+    path = write_parameters(tmp_path / 'bad.yaml', {**yaml_parameters(CONFIG), name: value})
+    with pytest.raises((ValueError, ParameterException), match=named_in_the_reason(name)):
+        OrientationController(
+            context=make_context(), cli_args=['--ros-args', '--params-file', str(path)])
+
+
+@pytest.mark.parametrize('case', START_UP_CASES)
+def test_bad_parameter_in_the_params_file_makes_the_executable_exit_1_with_the_reason(
         start_up_results, case):
     """
-    The executable on a parameter file with a bad value exits non-zero and says why.
+    The executable on a parameter file with a bad value exits with status 1 and says why.
 
     Its output names the parameter (gains: the gain matrix), without a Python traceback.
     """
@@ -1018,5 +903,5 @@ def test_bad_parameter_in_the_params_file_makes_the_executable_exit_non_zero_wit
     status, output = start_up_results[case]
     assert status is not None, f'still running after {PROCESS_WAIT} s:\n{output}'
     assert status == 1, output
-    assert ('gain' if name == 'gains' else name) in output, output
+    assert named_in_the_reason(name) in output, output
     assert 'Traceback' not in output, output
