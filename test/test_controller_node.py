@@ -3,8 +3,12 @@ Node tests of orientation_controller.controller_node, without launch.
 
 The node under test and a probe node (publishers of the inputs, subscribers of the outputs,
 clients of the parameter services) live in two rclpy Contexts of this process, that is two
-DDS participants, spun alternately in bounded loops. The tests of the executable start the
-installed console script as a subprocess and talk to it with the same probe.
+DDS participants, spun alternately in bounded loops (helpers.Rig). What depends on time
+runs on simulated time: the probe publishes /clock, which stands still between the steps a
+test makes, so a timeout expires exactly where the test says and never because the machine
+stalled. The test of the executable starts the installed console script as a subprocess
+and talks to it with the same probe. Malformed messages and parameters are the subject of
+test_bad_input.py.
 """
 
 import math
@@ -13,40 +17,31 @@ import signal
 import subprocess
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped, Vector3Stamped
-from nav_msgs.msg import Odometry
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
+from helpers import (
+    angular, expected_command, imu_msg, key_values, linear, odometry_msg, pose_msg, Probe,
+    Rig, settings_of, stamp_ns, WAIT, write_parameters, yaml_parameters, ZERO)
 import numpy as np
-from orientation_controller import control_law, controller_node
+from orientation_controller import control_law, controller_node, so3
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.installation import config_path, executable_path
-from orientation_controller.runtime import executor_name_for, EXECUTORS, make_executor
+from orientation_controller.runtime import executor_name_for, EXECUTORS
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.exceptions import ParameterException
-from rclpy.executors import SingleThreadedExecutor
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
-from sensor_msgs.msg import Imu
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = config_path('orientation_controller.yaml')
 EXECUTABLE = executable_path('orientation_controller')
-NODE_NAME = 'orientation_controller'
 FRAMES = control_law.FRAMES
 TOLERANCE = 1e-12
-ZERO = (0.0, 0.0, 0.0)
-NAN = float('nan')
-INF = float('inf')
 
-WAIT = 5.0  # s, for what takes milliseconds: discovery, a message, a service call
-DIAGNOSTICS_WAIT = 1.5  # s, for the next /diagnostics message (published at 1 Hz)
 PROCESS_WAIT = 30.0  # s, for the executable to start and be discovered
-EXIT_WAIT = 10.0  # s, for the executable to exit after a signal
-FEED_PERIOD = 0.02  # s, between the messages of a topic that is fed continuously
+EXIT_WAIT = 10.0  # s, for the executable to exit after a signal (it ends within 5 s)
 
 # Two orientations 1 rad apart, R_d R^T = exp(S(eps)), far from the ambiguity at pi.
 EPS = (2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0)
@@ -71,35 +66,10 @@ GOOD_VALUES = {
     'executor': 'events',
 }
 
-BAD_FILE_VALUES = {
-    'negative_gain': ('gains', [1.0, -1.0, 1.0]),
-    'control_rate_too_high': ('control_rate', 1.0e9),
-    'unknown_command_frame': ('command_frame', 'sideways'),
-    'bool_control_rate': ('control_rate', True),
-    'string_gains': ('gains', 'fast'),
-    'unknown_actual_pose_type': ('actual_pose_type', 'laser'),
-    'unknown_executor': ('executor', 'multi_threaded'),
-}
 
-
-def settings_of(**values):
-    """Return the ControlSettings of node parameter values, the rest at the node's defaults."""
-    names = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
-             'command_frame', 'desired_twist_frame')
-    values = {**{spec.name: spec.default for spec in controller_node.PARAMETERS}, **values}
-    return control_law.ControlSettings(**{k: v for k, v in values.items() if k in names})
-
-
-def unit(q):
-    """Return q / |q| as a tuple of floats."""
-    q = np.asarray(q, dtype=float)
-    return tuple((q / np.linalg.norm(q)).tolist())
-
-
-def expected_command(q_actual, q_desired, w_desired=ZERO, axis=None, **values):
-    """Return control_step of the node's parameter values on the normalised inputs."""
-    return control_law.control_step(
-        settings_of(**values), unit(q_actual), unit(q_desired), tuple(w_desired), axis)
+def ms(milliseconds):
+    """Return a simulated time given in whole milliseconds in ns, without rounding."""
+    return milliseconds * 1_000_000
 
 
 def numpy_command(gains, q_actual, q_desired, w_desired, command_frame, desired_twist_frame):
@@ -120,65 +90,6 @@ def random_spd_gains(rng):
     return (A @ A.T + np.eye(3)).ravel().tolist()
 
 
-def pose_msg(q, frame_id='world', position=ZERO):
-    """Return a PoseStamped with orientation q = (x, y, z, w)."""
-    msg = PoseStamped()
-    msg.header.frame_id = frame_id
-    p, o = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = (float(c) for c in position)
-    o.x, o.y, o.z, o.w = (float(c) for c in q)
-    return msg
-
-
-def odometry_msg(q, frame_id='world', child_frame_id='chassis'):
-    """Return a nav_msgs/Odometry with pose.pose.orientation q = (x, y, z, w)."""
-    msg = Odometry(child_frame_id=child_frame_id)
-    msg.header.frame_id = frame_id
-    msg.pose.pose = pose_msg(q).pose
-    return msg
-
-
-def imu_msg(q, frame_id='imu_link', orientation_known=True):
-    """Return a sensor_msgs/Imu with orientation q; REP-145's -1 flag when not known."""
-    msg = Imu()
-    msg.header.frame_id = frame_id
-    msg.orientation = pose_msg(q).pose.orientation
-    if not orientation_known:
-        msg.orientation_covariance[0] = -1.0
-    return msg
-
-
-ACTUAL_MESSAGES = {'pose_stamped': (PoseStamped, pose_msg), 'odometry': (Odometry, odometry_msg),
-                   'imu': (Imu, imu_msg)}
-
-
-def twist_msg(angular, frame_id='world', linear=ZERO):
-    """Return a TwistStamped with the given angular and linear parts."""
-    msg = TwistStamped()
-    msg.header.frame_id = frame_id
-    a, v = msg.twist.angular, msg.twist.linear
-    a.x, a.y, a.z = (float(c) for c in angular)
-    v.x, v.y, v.z = (float(c) for c in linear)
-    return msg
-
-
-def angular(msg):
-    """Return the angular part of a Twist or TwistStamped as a tuple."""
-    a = (msg.twist if isinstance(msg, TwistStamped) else msg).angular
-    return (a.x, a.y, a.z)
-
-
-def linear(msg):
-    """Return the linear part of a Twist or TwistStamped as a tuple."""
-    v = (msg.twist if isinstance(msg, TwistStamped) else msg).linear
-    return (v.x, v.y, v.z)
-
-
-def key_values(status):
-    """Return the key/values of a DiagnosticStatus as a dict."""
-    return {kv.key: kv.value for kv in status.values}
-
-
 def assert_close(actual, expected, tolerance=TOLERANCE):
     """Assert that two vectors agree componentwise to tolerance."""
     np.testing.assert_allclose(
@@ -192,212 +103,20 @@ def node_value(node, name):
     return value if isinstance(value, (bool, int, float, str)) else list(value)
 
 
-def parameter_messages(values):
-    """Return rcl_interfaces/Parameter messages of a {name: value} dict."""
-    return [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
-
-
-def yaml_parameters(path):
-    """Return the ros__parameters under /** of a parameter file."""
-    return yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
-
-
-def write_parameters(path, values):
-    """Write a parameter file for /** with the given values; return its path."""
-    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))
-    return path
-
-
-class Probe:
-    """The other side of the node's interface, on a Context of its own."""
-
-    def __init__(self, context, stamped=False, actual_reliability=ReliabilityPolicy.BEST_EFFORT,
-                 actual_pose_type='pose_stamped'):
-        """Create the publishers, subscribers and parameter clients, and an executor."""
-        node = self.node = Node(
-            'controller_test_probe', context=context, start_parameter_services=False)
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
-        self.actual_pub = node.create_publisher(
-            actual_type, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability))
-        self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.twist_pub = node.create_publisher(TwistStamped, 'desired_twist', reliable)
-        self.commands = []
-        self.errors = []
-        self.diagnostics = []
-        self.command_sub = None
-        self.subscribe_commands(stamped)
-        self.error_sub = node.create_subscription(
-            Vector3Stamped, f'{NODE_NAME}/error', self.errors.append, 1000)
-        self.diagnostics_sub = node.create_subscription(
-            DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
-        self.set_client = node.create_client(SetParameters, f'/{NODE_NAME}/set_parameters')
-        self.get_client = node.create_client(GetParameters, f'/{NODE_NAME}/get_parameters')
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(node)
-
-    def subscribe_commands(self, stamped):
-        """Subscribe to cmd_vel as TwistStamped or Twist, replacing the subscription."""
-        if self.command_sub is not None:
-            self.node.destroy_subscription(self.command_sub)
-        self.command_sub = self.node.create_subscription(
-            TwistStamped if stamped else Twist, 'cmd_vel', self.commands.append,
-            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-
-    def _on_diagnostics(self, msg):
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        for status in msg.status:
-            if status.name.startswith(NODE_NAME):
-                self.diagnostics.append((stamp, status))
-
-    def connected(self):
-        """Return whether the node's topics are matched from the probe's side."""
-        return (all(pub.get_subscription_count() >= 1
-                    for pub in (self.actual_pub, self.desired_pub, self.twist_pub))
-                and all(sub.get_publisher_count() >= 1
-                        for sub in (self.command_sub, self.error_sub, self.diagnostics_sub)))
-
-    def destroy(self):
-        """Stop the executor and destroy the node."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-
-
-class Rig:
-    """An OrientationController and a Probe on two Contexts, spun alternately."""
-
-    def __init__(self, node_context, probe_context, stamped, actual_reliability, values):
-        """Create the node with parameter overrides `values` and the probe."""
-        self.values = dict(values)
-        self.node = OrientationController(
-            context=node_context,
-            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-        # As the executable does: the executor its executor parameter names.
-        self.executor = make_executor(executor_name_for(self.node), node_context)
-        self.executor.add_node(self.node)
-        self.probe = Probe(probe_context, stamped, actual_reliability,
-                           values.get('actual_pose_type', 'pose_stamped'))
-        self.wait_connected()
-
-    def destroy(self):
-        """Destroy the probe and the node."""
-        self.probe.destroy()
-        self.executor.shutdown()
-        self.node.destroy_node()
-
-    def spin_until(self, condition, timeout=WAIT, feed=None):
-        """
-        Spin both executors until condition() holds or timeout s pass; return condition().
-
-        feed, if given, is called every FEED_PERIOD s, to publish inputs meanwhile.
-        """
-        deadline = time.monotonic() + timeout
-        next_feed = time.monotonic()
-        while True:
-            if condition():
-                return True
-            now = time.monotonic()
-            if now >= deadline:
-                return bool(condition())
-            if feed is not None and now >= next_feed:
-                feed()
-                next_feed = now + FEED_PERIOD
-            self.executor.spin_once(timeout_sec=0.002)
-            self.probe.executor.spin_once(timeout_sec=0.002)
-
-    def spin_for(self, duration, feed=None):
-        """Spin both executors for duration s, calling feed as spin_until does."""
-        self.spin_until(lambda: False, duration, feed)
-
-    def wait_connected(self):
-        """Wait until every topic between node and probe is matched on both sides."""
-        def node_side():
-            subs = [s for s in self.node.subscriptions if s.topic_name in (
-                '/actual_pose', '/desired_pose', '/desired_twist')]
-            pubs = [p for p in self.node.publishers if p.topic_name in (
-                '/cmd_vel', f'/{NODE_NAME}/error', '/diagnostics')]
-            return (len(subs) == 3 and len(pubs) == 3
-                    and all(s.get_publisher_count() >= 1 for s in subs)
-                    and all(p.get_subscription_count() >= 1 for p in pubs))
-
-        assert self.spin_until(lambda: self.probe.connected() and node_side()), \
-            'node and probe did not discover each other'
-
-    def now_ns(self):
-        """Return the node's clock in ns."""
-        return self.node.get_clock().now().nanoseconds
-
-    def rejected(self, topic, reason):
-        """Return the rejected/<topic>/<reason> count of node.diagnostic_status()."""
-        return int(key_values(self.node.diagnostic_status())[f'rejected/{topic}/{reason}'])
-
-    def send_desired(self, q, **kwargs):
-        """Publish desired_pose and spin until the node has accepted it."""
-        before = self.node._received['desired_pose']
-        self.probe.desired_pub.publish(pose_msg(q, **kwargs))
-        assert self.spin_until(lambda: self.node._received['desired_pose'] != before), \
-            'desired_pose not received'
-
-    def send_twist(self, w, **kwargs):
-        """Publish desired_twist and spin until the node has accepted it."""
-        before = self.node._received['desired_twist']
-        self.probe.twist_pub.publish(twist_msg(w, **kwargs))
-        assert self.spin_until(lambda: self.node._received['desired_twist'] != before), \
-            'desired_twist not received'
-
-    def send_actual(self, q, **kwargs):
-        """Publish actual_pose (event-driven node); return the cmd_vel and ~/error it caused."""
-        commands, errors = len(self.probe.commands), len(self.probe.errors)
-        self.probe.actual_pub.publish(self.probe.actual_msg(q, **kwargs))
-        assert self.spin_until(
-            lambda: len(self.probe.commands) > commands and len(self.probe.errors) > errors), \
-            'no command for actual_pose'
-        assert len(self.probe.commands) == commands + 1
-        return self.probe.commands[-1], self.probe.errors[-1]
-
-    def send_rejected(self, publisher, msg, topic, reason):
-        """Publish a message that the node must reject; spin until its counter rises by one."""
-        before = self.rejected(topic, reason)
-        publisher.publish(msg)
-        assert self.spin_until(lambda: self.rejected(topic, reason) > before), \
-            f'{topic} message not counted as {reason}'
-        assert self.rejected(topic, reason) == before + 1
-
-    def set_parameters(self, **values):
-        """Set parameters through the node's set_parameters service; return the results."""
-        client = self.probe.set_client
-        assert self.spin_until(client.service_is_ready), 'no set_parameters service'
-        future = client.call_async(SetParameters.Request(parameters=parameter_messages(values)))
-        assert self.spin_until(future.done), 'no answer from set_parameters'
-        return future.result().results
-
-    def get_parameter(self, name):
-        """Return a parameter's value read through the node's get_parameters service."""
-        client = self.probe.get_client
-        assert self.spin_until(client.service_is_ready), 'no get_parameters service'
-        future = client.call_async(GetParameters.Request(names=[name]))
-        assert self.spin_until(future.done), 'no answer from get_parameters'
-        value = parameter_value_to_python(future.result().values[0])
-        return list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
-
-    def diagnostics_after(self, stamp_ns, feed=None, condition=lambda status: True):
-        """Return the first /diagnostics status stamped after stamp_ns that meets condition."""
-        def found():
-            return next((s for t, s in self.probe.diagnostics
-                         if t > stamp_ns and condition(s)), None)
-
-        assert self.spin_until(lambda: found() is not None, DIAGNOSTICS_WAIT, feed), \
-            'no /diagnostics status in time'
-        return found()
+def stamps(commands):
+    """Return the header stamps of TwistStamped commands in ns."""
+    return [stamp_ns(c.header.stamp) for c in commands]
 
 
 @pytest.fixture
 def make_rig(make_context):
-    """Return a factory of Rigs, called with stamped=... and parameters; destroyed after."""
+    """Return a factory of Rigs (helpers.Rig), called with options and parameters."""
     rigs = []
 
-    def make(stamped=False, actual_reliability=ReliabilityPolicy.BEST_EFFORT, **values):
-        rig = Rig(make_context(), make_context(), stamped, actual_reliability, values)
+    def make(stamped=None, actual_reliability=ReliabilityPolicy.BEST_EFFORT, sim_time=False,
+             **values):
+        rig = Rig(make_context(), make_context(), values, stamped=stamped,
+                  actual_reliability=actual_reliability, sim_time=sim_time)
         rigs.append(rig)
         return rig
 
@@ -411,21 +130,27 @@ def event_driven(**values):
     return {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0, **values}
 
 
+def wait_for_command_at(rig, t_ns):
+    """Wait for the TwistStamped command stamped t_ns; return it."""
+    assert rig.spin_until(lambda: t_ns in stamps(rig.commands)), \
+        f'no command stamped {t_ns} ns; stamps {stamps(rig.commands)}'
+    return rig.commands[stamps(rig.commands).index(t_ns)]
+
+
 # 1. The command is the control law ---------------------------------------------------------
 
 
 @pytest.mark.parametrize('stamped', [False, True], ids=['twist', 'twist_stamped'])
 @pytest.mark.parametrize('desired_twist_frame', FRAMES)
 @pytest.mark.parametrize('command_frame', FRAMES)
-def test_command_equals_control_law_for_random_poses_and_twists(
+def test_command_equals_the_control_law_and_a_numpy_reference_for_random_inputs(
         make_rig, command_frame, desired_twist_frame, stamped):
-    """Each cmd_vel and ~/error equal control_step on the same inputs to 1e-12."""
+    """Each cmd_vel and ~/error equal control_step to 1e-12, and each command numpy's too."""
     rng = np.random.default_rng(0)
     values = {'gains': random_spd_gains(rng), 'command_frame': command_frame,
               'desired_twist_frame': desired_twist_frame, 'stamped_command': stamped}
-    rig = make_rig(stamped=stamped, **event_driven(**values))
+    rig = make_rig(**event_driven(**values))
     axis = None
-    checked_with_numpy = 0
     for _ in range(12):
         q_actual = Rotation.random(rng=rng).as_quat().tolist()
         q_desired = Rotation.random(rng=rng).as_quat().tolist()
@@ -445,12 +170,12 @@ def test_command_equals_control_law_for_random_poses_and_twists(
             frame = 'base_link' if command_frame == 'body' else 'world'
             assert command.header.frame_id == frame
             assert command.header.stamp.sec > 0
-        if expected.error_angle < math.pi - 0.1:
-            assert_close(angular(command), numpy_command(
-                values['gains'], q_actual, q_desired, w_desired, command_frame,
-                desired_twist_frame))
-            checked_with_numpy += 1
-    assert checked_with_numpy >= 1
+        # The seeded poses are all outside the pi band, where scipy's log map, which has
+        # no hysteresis, is the same function.
+        assert expected.error_angle < math.pi - settings_of().pi_hysteresis
+        assert_close(angular(command), numpy_command(
+            values['gains'], q_actual, q_desired, w_desired, command_frame,
+            desired_twist_frame))
 
 
 @pytest.mark.parametrize('reliability', [
@@ -466,19 +191,20 @@ def test_reliable_and_best_effort_actual_pose_publishers_both_give_commands(
 
 
 def test_feed_forward_is_zero_until_desired_twist_arrives_and_once_it_is_too_old(make_rig):
-    """W_d is zero before any desired_twist and after twist_timeout; a fresh one applies."""
-    twist_timeout = 0.3
-    rig = make_rig(**event_driven(twist_timeout=twist_timeout))
+    """W_d is zero before any desired_twist and once older than twist_timeout (0.3 s)."""
+    rig = make_rig(sim_time=True, **event_driven(twist_timeout=0.3))
     w_desired = (0.5, -1.5, 0.25)
     without = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
     with_twist = expected_command(Q_ACTUAL, Q_DESIRED, w_desired).angular_velocity
 
+    rig.set_clock(ms(1000))
     rig.send_desired(Q_DESIRED)
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), without)
     rig.send_twist(w_desired)
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), with_twist)
-    received = rig.node._received['desired_twist']
-    rig.spin_until(lambda: rig.now_ns() - received > 1.5 * twist_timeout * 1e9, timeout=2.0)
+    rig.set_clock(ms(1250))
+    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), with_twist)
+    rig.set_clock(ms(1350))
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), without)
     rig.send_twist(w_desired)
     assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), with_twist)
@@ -487,9 +213,10 @@ def test_feed_forward_is_zero_until_desired_twist_arrives_and_once_it_is_too_old
 def test_saturation_error_angle_and_gains_are_reported_in_diagnostics(make_rig):
     """A saturated command keeps its direction; /diagnostics reports it with the gains."""
     values = {'gains': [2.0, 2.0, 2.0], 'max_angular_velocity': 0.5}
-    rig = make_rig(**event_driven(**values))
+    rig = make_rig(sim_time=True, **event_driven(**values))
     expected = expected_command(Q_ACTUAL, Q_DESIRED, **values)
     assert expected.saturated
+    rig.set_clock(ms(1500))
     rig.send_desired(Q_DESIRED)
     command, _ = rig.send_actual(Q_ACTUAL)
     assert_close(angular(command), expected.angular_velocity)
@@ -497,7 +224,9 @@ def test_saturation_error_angle_and_gains_are_reported_in_diagnostics(make_rig):
     unsaturated = expected_command(Q_ACTUAL, Q_DESIRED, gains=values['gains'])
     assert_close(np.cross(angular(command), unsaturated.angular_velocity), ZERO)
 
-    status = rig.diagnostics_after(rig.now_ns())
+    # The diagnostics timer is due at each whole simulated second.
+    rig.set_clock(ms(2000))
+    status = rig.diagnostics_after(ms(1500))
     kv = key_values(status)
     assert status.level == DiagnosticStatus.OK, status.message
     assert kv['state'] == 'active'
@@ -513,7 +242,101 @@ def test_saturation_error_angle_and_gains_are_reported_in_diagnostics(make_rig):
             assert kv[f'rejected/{topic}/{reason}'] == '0'
 
 
-# 2. Parameters at run time -----------------------------------------------------------------
+# 2. Near pi: the side of the error axis --------------------------------------------------
+
+AXIS = np.array([2.0, -1.0, 2.0]) / 3.0
+Q_TARGET = tuple(Rotation.from_rotvec([0.4, 0.3, -0.2]).as_quat().tolist())
+HYSTERESIS = 0.1  # rad, pi_hysteresis of these tests: the band is (pi - 0.1, pi + 0.1)
+K_PI = 2.0  # 1/s, K = K_PI I, so that the command (K eps) and the error (eps) differ
+
+
+def actual_at(angle):
+    """Return the actual orientation whose error to Q_TARGET is a rotation by angle about AXIS."""
+    # R_d R^T = exp(S(angle AXIS)) for R = exp(S(-angle AXIS)) R_d.
+    return so3.quaternion_multiply(
+        so3.quaternion_from_rotation_vector(*(-angle * AXIS)), Q_TARGET)
+
+
+def assert_error_along_axis(rig, angle, signed_error):
+    """Send the pose at error angle; assert eps = signed_error AXIS and the command K eps."""
+    command, error = rig.send_actual(actual_at(angle))
+    eps = (error.vector.x, error.vector.y, error.vector.z)
+    assert_close(eps, signed_error * AXIS, 1e-9)
+    assert_close(angular(command), K_PI * signed_error * AXIS, 1e-9)
+    return command
+
+
+def near_pi_values(**values):
+    """Return the parameters of the pi tests: world-frame commands, K = K_PI I, no w_d."""
+    return event_driven(gains=[K_PI] * 3, pi_hysteresis=HYSTERESIS, command_frame='world',
+                        **values)
+
+
+def test_near_pi_the_node_keeps_the_side_of_the_error_axis_until_the_error_leaves_the_band(
+        make_rig):
+    """
+    Within pi_hysteresis of pi the error keeps the side of the step before, across pi.
+
+    The body is turned back and forth across pi about one axis: the log map alone would
+    flip eps to the other side at each crossing, the node keeps the first side and drives
+    the same rotation the long way round (|eps| > pi). Once the error leaves the band the
+    side is forgotten, and the next error near pi is taken the short way.
+    """
+    values = near_pi_values()
+    rig = make_rig(**values)
+    rig.send_desired(Q_TARGET)
+    pi = math.pi
+    # (error angle about AXIS, the eps expected along AXIS): the first step in the band
+    # chooses +AXIS; past pi that side is kept, eps = angle AXIS with angle > pi.
+    kept = [(pi - 0.06, pi - 0.06), (pi + 0.03, pi + 0.03), (pi + 0.08, pi + 0.08),
+            (pi - 0.03, pi - 0.03), (pi + 0.06, pi + 0.06)]
+    # Out of the band (pi - 0.3), then back in past pi: the short way, about -AXIS.
+    forgotten = [(pi - 0.3, pi - 0.3), (pi + 0.03, -(pi - 0.03))]
+    axis = None
+    for angle, signed_error in kept + forgotten:
+        command = assert_error_along_axis(rig, angle, signed_error)
+        expected = expected_command(actual_at(angle), Q_TARGET, axis=axis, **values)
+        axis = expected.axis
+        assert_close(angular(command), expected.angular_velocity, 1e-9)
+
+
+@pytest.mark.parametrize('halt', ['stale', 'fault'])
+def test_a_halt_forgets_the_side_of_the_error_axis_kept_near_pi(make_rig, halt):
+    """
+    After a halt (a stale desired_pose, or a command that is not finite) the side is gone.
+
+    Before it the node holds the error the long way round; the first step after it takes
+    the same pose the short way.
+    """
+    values = near_pi_values(desired_pose_timeout=1.0)
+    rig = make_rig(sim_time=True, **values)
+    pi = math.pi
+    rig.set_clock(ms(1000))
+    rig.send_desired(Q_TARGET)
+    assert_error_along_axis(rig, pi - 0.06, pi - 0.06)
+    assert_error_along_axis(rig, pi + 0.03, pi + 0.03)
+
+    if halt == 'stale':
+        # The watchdog finds desired_pose 1.5 s old.
+        rig.set_clock(ms(2500))
+        assert rig.spin_until(lambda: len(rig.commands) == 3), 'no zero command'
+    else:
+        rig.send_twist((1.5e308, -1.5e308, 0.0))  # w_d + K eps overflows
+        rig.send_actual(actual_at(pi + 0.03), expect_error=False)
+    assert angular(rig.commands[-1]) == ZERO
+    assert rig.state() == halt
+    if halt == 'stale':
+        rig.send_desired(Q_TARGET)
+    else:
+        rig.send_twist(ZERO)
+
+    command = assert_error_along_axis(rig, pi + 0.03, -(pi - 0.03))
+    expected = expected_command(actual_at(pi + 0.03), Q_TARGET, **values)
+    assert_close(angular(command), expected.angular_velocity, 1e-9)
+    assert rig.state() == 'active'
+
+
+# 3. Parameters at run time -----------------------------------------------------------------
 
 
 def test_live_gain_change_applies_to_the_next_command(make_rig):
@@ -531,64 +354,6 @@ def test_live_gain_change_applies_to_the_next_command(make_rig):
         command, _ = rig.send_actual(Q_ACTUAL)
         assert_close(angular(command),
                      expected_command(Q_ACTUAL, Q_DESIRED, gains=gains).angular_velocity)
-
-
-INVALID_VALUES = {
-    'gains_of_length_2': ('gains', [1.0, 2.0]),
-    'gains_of_length_4': ('gains', [1.0, 2.0, 3.0, 4.0]),
-    'nan_gain': ('gains', [1.0, NAN, 1.0]),
-    'negative_diagonal_gain': ('gains', [1.0, -1.0, 1.0]),
-    'zero_diagonal_gain': ('gains', [1.0, 0.0, 1.0]),
-    'non_symmetric_matrix_gain': ('gains', [1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
-    'indefinite_matrix_gain': ('gains', [1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
-    'string_gains': ('gains', 'fast'),
-    'bool_gains': ('gains', [True, True, True]),
-    'unknown_command_frame': ('command_frame', 'sideways'),
-    'unknown_desired_twist_frame': ('desired_twist_frame', 'sideways'),
-    'negative_max_angular_velocity': ('max_angular_velocity', -1.0),
-    'nan_max_angular_velocity': ('max_angular_velocity', NAN),
-    'bool_max_angular_velocity': ('max_angular_velocity', True),
-    'negative_error_deadband': ('error_deadband', -0.1),
-    'error_deadband_reaching_the_pi_band': ('error_deadband', math.pi - 0.05),
-    'pi_hysteresis_too_wide': ('pi_hysteresis', 1.0),
-    'negative_pose_timeout': ('pose_timeout', -1.0),
-    'negative_desired_pose_timeout': ('desired_pose_timeout', -1.0),
-    'string_desired_pose_timeout': ('desired_pose_timeout', '1.0'),
-    'read_only_actual_pose_type': ('actual_pose_type', 'imu'),
-    'read_only_executor': ('executor', 'events'),
-    'nan_twist_timeout': ('twist_timeout', NAN),
-    'control_rate_too_high': ('control_rate', 1e9),
-    'string_control_rate': ('control_rate', '50'),
-    'string_stamped_command': ('stamped_command', 'yes'),
-}
-
-
-@pytest.mark.parametrize('name, value', list(INVALID_VALUES.values()), ids=list(INVALID_VALUES))
-def test_invalid_parameter_value_is_refused_with_a_reason_and_the_old_value_stays(
-        make_rig, name, value):
-    """An invalid value is refused with a reason; the old value stays and still applies."""
-    values = event_driven(gains=[2.0, 3.0, 4.0], max_angular_velocity=0.0,
-                          command_frame='world', desired_twist_frame='world')
-    rig = make_rig(**values)
-    old = rig.get_parameter(name)
-    w_desired = (0.1, 0.2, -0.3)
-    expected = expected_command(Q_ACTUAL, Q_DESIRED, w_desired, **values).angular_velocity
-    rig.send_desired(Q_DESIRED)
-    rig.send_twist(w_desired)
-    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), expected)
-
-    results = rig.set_parameters(**{name: value})
-    assert len(results) == 1
-    assert not results[0].successful
-    assert name in results[0].reason, results[0].reason
-    assert rig.get_parameter(name) == old
-    assert node_value(rig.node, name) == old
-    command, _ = rig.send_actual(Q_ACTUAL)
-    assert isinstance(command, Twist)
-    assert_close(angular(command), expected)
-    commands = len(rig.probe.commands)
-    rig.spin_for(0.1)
-    assert len(rig.probe.commands) == commands
 
 
 @pytest.mark.parametrize('executor', EXECUTORS)
@@ -615,32 +380,179 @@ def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(
     assert [p.topic_name for p in rig.node.publishers].count('/cmd_vel') == 1
 
 
+def test_live_stamped_command_change_is_refused_while_the_process_holds_cmd_vel_as_twist(
+        make_rig):
+    """
+    Another node of the same Context on cmd_vel as Twist: stamped_command true is refused.
+
+    Fast DDS refuses two message types on one topic in one participant; the reason says
+    so, the parameter stays false, and Twist commands go on. Without the other node the
+    same change is taken.
+    """
+    rig = make_rig(**event_driven(command_frame='world'))
+    expected = expected_command(Q_ACTUAL, Q_DESIRED, command_frame='world').angular_velocity
+    rig.send_desired(Q_DESIRED)
+    other = Node('same_process_listener', context=rig.node.context)
+    other.create_subscription(Twist, 'cmd_vel', lambda msg: None, 10)
+    try:
+        results = rig.set_parameters(stamped_command=True)
+        assert len(results) == 1 and not results[0].successful
+        reason = results[0].reason
+        assert reason.startswith('stamped_command: cannot change the type of cmd_vel'), reason
+        assert 'incompatible type' in reason, reason
+        assert rig.get_parameter('stamped_command') is False
+        assert not rig.node._config.stamped_command
+        rig.wait_connected()
+        command, _ = rig.send_actual(Q_ACTUAL)
+        assert isinstance(command, Twist)
+        assert_close(angular(command), expected)
+        assert [p.topic_name for p in rig.node.publishers].count('/cmd_vel') == 1
+    finally:
+        other.destroy_node()
+    results = rig.set_parameters(stamped_command=True)
+    assert [r.successful for r in results] == [True], results
+
+
 @pytest.mark.parametrize('executor', EXECUTORS)
 def test_live_control_rate_change_replaces_the_timer(make_rig, executor):
-    """From control_rate 0.0 to 50.0 commands come without new actual_pose, and back."""
-    rig = make_rig(**event_driven(executor=executor))
+    """
+    From control_rate 0.0 to 50.0 commands come without new actual_pose, and back.
+
+    On simulated time: event-driven, 0.3 s pass with a command only for each actual_pose;
+    at 50 Hz one command every 20 ms; back at 0, again only one per actual_pose.
+    """
+    rig = make_rig(sim_time=True, stamped_command=True, **event_driven(executor=executor))
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    rig.set_clock(ms(1005))
     rig.send_desired(Q_DESIRED)
     rig.send_actual(Q_ACTUAL)
-    rig.spin_for(0.3)
-    assert len(rig.probe.commands) == 1
+    for t in range(1015, 1305, 10):
+        rig.set_clock(ms(t))
+    rig.send_actual(Q_ACTUAL)
+    assert stamps(rig.commands) == [ms(1005), ms(1295)]
 
     results = rig.set_parameters(control_rate=50.0)
     assert [r.successful for r in results] == [True], results
-    assert rig.spin_until(lambda: len(rig.probe.commands) >= 11), 'no commands from the timer'
-    for command in rig.probe.commands:
+    ticks = [ms(1295 + 20 * i) for i in range(1, 12)]
+    for t in ticks:
+        rig.set_clock(t)
+        wait_for_command_at(rig, t)
+    assert stamps(rig.commands) == [ms(1005), ms(1295)] + ticks
+    for command in rig.commands:
         assert_close(angular(command), expected)
 
     results = rig.set_parameters(control_rate=0.0)
     assert [r.successful for r in results] == [True], results
-    rig.spin_for(0.1)
-    commands = len(rig.probe.commands)
-    rig.spin_for(0.3)
-    assert len(rig.probe.commands) == commands
+    last = ticks[-1]
+    for i in range(1, 16):
+        rig.set_clock(last + ms(20 * i))
     rig.send_actual(Q_ACTUAL)
+    assert stamps(rig.commands) == [ms(1005), ms(1295)] + ticks + [last + ms(300)]
+    assert rig.counters()['commands_published'] == len(rig.commands)
 
 
-# 3. Not ready, stale, recovery -------------------------------------------------------------
+# The README's ranges, and the parameters that cannot change while the node runs.
+RANGES = {
+    'control_rate': (0.0, 5000.0), 'max_angular_velocity': (0.0, 1000.0),
+    'error_deadband': (0.0, math.pi), 'pi_hysteresis': (0.0, 0.5),
+    'pose_timeout': (0.0, 3600.0), 'desired_pose_timeout': (0.0, 3600.0),
+    'twist_timeout': (0.0, 3600.0),
+}
+READ_ONLY = {'actual_pose_type', 'executor'}
+# What additional_constraints must name: the allowed values, where a range cannot say them.
+CONSTRAINTS = {
+    'gains': ('3', '9', 'positive definite'), 'command_frame': ('world', 'body'),
+    'desired_twist_frame': ('world', 'body'),
+    'actual_pose_type': ('pose_stamped', 'odometry', 'imu'),
+    'executor': ('auto', 'events', 'single_threaded'),
+}
+TYPES = {float: ParameterType.PARAMETER_DOUBLE, list: ParameterType.PARAMETER_DOUBLE_ARRAY,
+         str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
+
+
+def test_every_parameter_is_described_with_its_range_through_describe_parameters(make_rig):
+    """
+    describe_parameters (ros2 param describe) gives each parameter its description and range.
+
+    The ranges are the README's, read-only are actual_pose_type and executor, and the
+    parameters whose values a range cannot state name them in additional_constraints.
+    """
+    rig = make_rig(**event_driven())
+    specs = controller_node.PARAMETERS
+    descriptors = rig.describe_parameters([spec.name for spec in specs])
+    assert len(descriptors) == len(specs)
+    for spec, descriptor in zip(specs, descriptors):
+        name = spec.name
+        assert descriptor.name == name
+        assert descriptor.type == TYPES[type(spec.default)], name
+        assert descriptor.description == spec.description != '', name
+        assert descriptor.read_only == (name in READ_ONLY), name
+        assert not descriptor.integer_range, name
+        ranges = [(r.from_value, r.to_value) for r in descriptor.floating_point_range]
+        assert ranges == ([RANGES[name]] if name in RANGES else []), name
+        for word in CONSTRAINTS.get(name, ()):
+            assert word in descriptor.additional_constraints, (name, word)
+
+
+def test_stability_hint_is_logged_at_start_up_and_on_each_change_and_warned_in_diagnostics(
+        make_rig, capfd):
+    """
+    Gains too high for the sampled loop: a warning at start-up and after each change.
+
+    Diagnostics go to WARN with the hint in stability_hint while the loop is not monotone,
+    and back to OK when it is. On simulated time no pose interval is measured (one pose),
+    so the hint is that of one control period of delay: lambda_max(K) T above 0.25.
+    """
+    rate = 100.0
+
+    def hint(k):
+        return control_law.stability_hint(settings_of(gains=[k] * 3), rate)
+
+    def logged(k):
+        text = capfd.readouterr().err
+        return [line for line in text.splitlines() if hint(k) in line]
+
+    # k T = 0.3 and 0.4: oscillatory; 0.02: monotone.
+    assert hint(30.0) and hint(40.0) and hint(2.0) is None
+    rig = make_rig(sim_time=True, control_rate=rate, pose_timeout=0.0, gains=[30.0] * 3)
+    assert len(logged(30.0)) == 1
+    rig.set_clock(ms(1505))
+    rig.send_desired(Q_DESIRED)
+    rig.send('actual_pose', pose_msg(Q_ACTUAL))
+
+    def diagnostics_at(second):
+        # The control step at 10 ms before the second makes the node active; the
+        # diagnostics timer fires at the second.
+        rig.set_clock(ms(1000 * second - 10))
+        assert rig.spin_until(lambda: rig.state() == 'active')
+        rig.set_clock(ms(1000 * second))
+        return rig.diagnostics_after(ms(1000 * second - 1))
+
+    status = diagnostics_at(2)
+    assert status.level == DiagnosticStatus.WARN, status.message
+    assert 'gains too high for the sampled loop (see stability_hint)' in status.message
+    assert key_values(status)['stability_hint'] == hint(30.0)
+    assert key_values(status)['state'] == 'active'
+
+    for k, second in ((40.0, 3), (2.0, 4), (30.0, 5)):
+        results = rig.set_parameters(gains=[k] * 3)
+        assert [r.successful for r in results] == [True], results
+        status = diagnostics_at(second)
+        if hint(k):
+            assert len(logged(k)) == 1, k
+            assert status.level == DiagnosticStatus.WARN, status.message
+            assert key_values(status)['stability_hint'] == hint(k)
+        else:
+            assert 'the sampled loop is' not in capfd.readouterr().err
+            assert status.level == DiagnosticStatus.OK, status.message
+            assert key_values(status)['stability_hint'] == 'ok'
+    # Another change while the hint holds logs it again.
+    results = rig.set_parameters(max_angular_velocity=10.0)
+    assert [r.successful for r in results] == [True], results
+    assert len(logged(30.0)) == 1
+
+
+# 4. Not ready, stale, faults, recovery -----------------------------------------------------
 
 
 @pytest.mark.parametrize('control_rate', [100.0, 0.0])
@@ -649,167 +561,209 @@ def test_live_control_rate_change_replaces_the_timer(make_rig, executor):
 def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
         make_rig, received, missing, control_rate):
     """With only one pose received nothing is published; diagnostics wait for the other."""
-    rig = make_rig(control_rate=control_rate)
-    publisher = rig.probe.actual_pub if received == 'actual_pose' else rig.probe.desired_pub
-
-    def feed():
-        publisher.publish(pose_msg(Q_ACTUAL))
-
-    assert rig.spin_until(lambda: rig.node._received[received] is not None, feed=feed)
-    status = rig.diagnostics_after(rig.now_ns() + 50_000_000, feed=feed)
-    assert rig.probe.commands == []
-    assert rig.probe.errors == []
+    rig = make_rig(sim_time=True, control_rate=control_rate)
+    rig.set_clock(ms(1505))
+    rig.send(received, pose_msg(Q_ACTUAL))
+    # A control step (or the watchdog, every 50 ms) sees the pose, then the diagnostics
+    # timer fires at the whole second.
+    rig.set_clock(ms(1600))
+    assert rig.spin_until(lambda: rig.node.diagnostic_status().message == (
+        f'waiting for {missing}')), rig.node.diagnostic_status().message
+    rig.set_clock(ms(2000))
+    status = rig.diagnostics_after(ms(1505))
     assert status.level == DiagnosticStatus.WARN
     assert key_values(status)['state'] == 'waiting'
+    assert key_values(status)['commands_published'] == '0'
     assert f'waiting for {missing}' in status.message
     assert received not in status.message
+    assert rig.commands == []
+    assert rig.errors == []
 
 
 # The executors differ where the watchdog runs (event-driven); the timer case runs on the
-# default one.
+# default one, which is the SingleThreadedExecutor on simulated time.
 @pytest.mark.parametrize('control_rate, executor', [
     (100.0, 'auto'), (0.0, 'events'), (0.0, 'single_threaded')])
 @pytest.mark.parametrize('stale', ['actual_pose', 'desired_pose'])
 def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
         make_rig, stale, control_rate, executor):
-    """A pose older than its timeout gives one zero command, then none until it resumes."""
-    rig = make_rig(control_rate=control_rate, pose_timeout=0.3, desired_pose_timeout=0.3,
-                   executor=executor)
+    """
+    A pose older than its timeout gives one zero command, then none until it resumes.
+
+    On simulated time, the timeouts 0.3 s: both poses until 1.6 s, then only the other one,
+    every 0.1 to 0.2 s; the stale one is 0.35 s old at 1.95 s, the step that halts; it
+    comes back at 2.305 s. The times lie on the grids of the control timer (10 ms), the
+    watchdog (50 ms) and diagnostics (1 s), or off them where no step must be due.
+    """
+    rig = make_rig(sim_time=True, control_rate=control_rate, pose_timeout=0.3,
+                   desired_pose_timeout=0.3, stamped_command=True, executor=executor)
+    fresh = 'desired_pose' if stale == 'actual_pose' else 'actual_pose'
+    both = ('desired_pose', 'actual_pose')
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
-    commands = rig.probe.commands
+    messages = {'actual_pose': pose_msg(Q_ACTUAL), 'desired_pose': pose_msg(Q_DESIRED)}
+    commands = rig.commands
 
-    def feed_both():
-        rig.probe.desired_pub.publish(pose_msg(Q_DESIRED))
-        rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL))
+    def feed(t, topics):
+        # Event-driven, an accepted actual_pose has given its command when send returns.
+        rig.set_clock(ms(t))
+        for topic in topics:
+            rig.send(topic, messages[topic])
 
-    def feed_fresh():
-        if stale == 'actual_pose':
-            rig.probe.desired_pub.publish(pose_msg(Q_DESIRED))
-        else:
-            rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL))
+    feed(1505, both)
+    for t in (1550, 1600):
+        feed(t, both)
+        wait_for_command_at(rig, ms(t))
+    feed(1750, [fresh])
+    if control_rate > 0.0 or fresh == 'actual_pose':
+        wait_for_command_at(rig, ms(1750))
+    feed(1950, [fresh])
+    assert angular(wait_for_command_at(rig, ms(1950))) == ZERO
+    published = rig.counters()['commands_published']
+    for t in (2050, 2150, 2250):
+        feed(t, [fresh])
+        detail = f'stale: {stale} ({(t - 1600) / 1000:.3g} s old)'
+        assert rig.spin_until(lambda: rig.node.diagnostic_status().message.startswith(
+            detail)), rig.node.diagnostic_status().message
+    assert rig.counters()['commands_published'] == published
+    status = rig.diagnostics_after(ms(2000))
 
-    assert rig.spin_until(lambda: len(commands) >= 10, feed=feed_both), 'no commands'
-    fed = len(commands)
-    rig.spin_until(lambda: any(angular(c) == ZERO for c in commands[fed:]), 2.0, feed_fresh)
-    zero_received = rig.now_ns()
-    rig.spin_for(0.7, feed_fresh)
-    status = rig.diagnostics_after(zero_received, feed_fresh)
+    feed(2305, both)
+    for t in (2350, 2400):
+        feed(t, both)
+        wait_for_command_at(rig, ms(t))
 
-    nonzero = [i for i, c in enumerate(commands) if angular(c) != ZERO]
-    assert all(angular(c) != ZERO for c in commands[:fed])
-    tail = commands[nonzero[-1] + 1:]
-    assert [angular(c) for c in tail] == [ZERO]
-    for command in commands[:nonzero[-1] + 1]:
+    zeros = [i for i, c in enumerate(commands) if angular(c) == ZERO]
+    assert [stamps(commands)[i] for i in zeros] == [ms(1950)]
+    assert all(t <= ms(1750) for t in stamps(commands[:zeros[0]]))
+    assert all(t >= ms(2305) for t in stamps(commands[zeros[0] + 1:]))
+    for command in commands[:zeros[0]] + commands[zeros[0] + 1:]:
         assert_close(angular(command), expected)
+    assert rig.counters()['commands_published'] == len(commands)
     assert status.level == DiagnosticStatus.ERROR
     assert key_values(status)['state'] == 'stale'
-    assert 'stale' in status.message
     assert stale in status.message
-    other = 'desired_pose' if stale == 'actual_pose' else 'actual_pose'
-    assert other not in status.message
-
-    resumed = len(commands)
-    assert rig.spin_until(lambda: len(commands) >= resumed + 5, feed=feed_both), \
-        'commands did not resume'
-    for command in commands[resumed:]:
-        assert_close(angular(command), expected)
-    assert key_values(rig.node.diagnostic_status())['state'] == 'active'
+    assert fresh not in status.message
+    assert rig.state() == 'active'
 
 
-# 4. Bad messages ---------------------------------------------------------------------------
-
-
-def test_bad_messages_are_counted_in_diagnostics_and_the_node_keeps_working(make_rig):
-    """Non-finite and zero-norm inputs are counted per topic and reason; commands stay right."""
-    rig = make_rig(**event_driven())
-    probe = rig.probe
+def test_a_target_sent_once_is_held_while_actual_pose_keeps_coming(make_rig):
+    """With desired_pose_timeout 0, one desired_pose keeps commanding long after pose_timeout."""
+    pose_timeout = 0.2
+    rig = make_rig(sim_time=True, control_rate=0.0, pose_timeout=pose_timeout)
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    rig.set_clock(ms(1000))
     rig.send_desired(Q_DESIRED)
-    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), expected)
+    # An actual_pose every 0.1 s, for 5 pose timeouts after the only desired_pose.
+    for t in range(1000, 2100, 100):
+        rig.set_clock(ms(t))
+        command, _ = rig.send_actual(Q_ACTUAL)
+        assert_close(angular(command), expected)
+    assert len(rig.commands) == 11
+    assert rig.state() == 'active'
 
-    bad_poses = {
-        'non_finite': [
-            pose_msg((NAN, 0.0, 0.0, 1.0)), pose_msg((0.0, 0.0, 0.0, INF)),
-            pose_msg((0.0, -INF, 0.0, 1.0)), pose_msg(Q_ACTUAL, position=(NAN, 0.0, 0.0)),
-            pose_msg(Q_ACTUAL, position=(0.0, 0.0, INF)),
-            pose_msg(Q_ACTUAL, position=(0.0, -INF, 0.0))],
-        'zero_norm_quaternion': [
-            pose_msg((0.0, 0.0, 0.0, 0.0)),
-            pose_msg(np.array(Q_ACTUAL) * 1e-300)],
-    }
-    for topic, publisher in (('actual_pose', probe.actual_pub),
-                             ('desired_pose', probe.desired_pub)):
-        for reason, messages in bad_poses.items():
-            for msg in messages:
-                rig.send_rejected(publisher, msg, topic, reason)
-    for msg in (twist_msg((NAN, 0.0, 0.0)), twist_msg((0.0, 0.0, 1.0), linear=(INF, 0.0, 0.0))):
-        rig.send_rejected(probe.twist_pub, msg, 'desired_twist', 'non_finite')
 
-    status = rig.diagnostics_after(rig.now_ns())
-    kv = key_values(status)
-    for topic in ('actual_pose', 'desired_pose'):
-        assert kv[f'rejected/{topic}/non_finite'] == '6'
-        assert kv[f'rejected/{topic}/zero_norm_quaternion'] == '2'
-        assert kv[f'rejected/{topic}/frame_mismatch'] == '0'
-    assert kv['rejected/desired_twist/non_finite'] == '2'
+def test_held_target_losing_actual_pose_stops_once_then_resumes_on_the_same_target(make_rig):
+    """
+    Stale actual_pose: one zero command; when it returns, the held target applies again.
 
-    assert rig.get_parameter('gains') == [1.0, 1.0, 1.0]
-    for scale in (0.5, 2.0, 1e300):
-        q_desired = (np.array(Q_DESIRED) * scale).tolist()
-        q_actual = (np.array(Q_ACTUAL) * scale).tolist()
-        rig.send_desired(q_desired)
-        assert_close(angular(rig.send_actual(q_actual)[0]), expected)
+    On simulated time, at 50 Hz: actual_pose at 1.005 s, 0.235 s old at the tick of 1.24 s
+    (pose_timeout 0.2 s), and again at 1.305 s.
+    """
+    rig = make_rig(sim_time=True, control_rate=50.0, pose_timeout=0.2, stamped_command=True)
+    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
+    rig.set_clock(ms(1005))
     rig.send_desired(Q_DESIRED)
-    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), expected)
-    assert all(math.isfinite(c) for command in probe.commands for c in angular(command))
+    rig.send('actual_pose', pose_msg(Q_ACTUAL))
+    for t in (1020, 1040, 1060, 1200, 1240, 1280):
+        rig.set_clock(ms(t))
+        if t <= 1200:
+            wait_for_command_at(rig, ms(t))
+    assert angular(wait_for_command_at(rig, ms(1240))) == ZERO
+    stopped = len(rig.commands)
+    assert rig.spin_until(lambda: rig.node.diagnostic_status().message.startswith(
+        'stale: actual_pose (0.275 s old)'))
+    assert rig.state() == 'stale'
+    assert rig.counters()['commands_published'] == stopped
+    rig.set_clock(ms(1305))
+    rig.send('actual_pose', pose_msg(Q_ACTUAL))
+    for t in (1320, 1340, 1360):
+        rig.set_clock(ms(t))
+        wait_for_command_at(rig, ms(t))
+    assert stamps(rig.commands) == [ms(t) for t in (
+        1020, 1040, 1060, 1200, 1240, 1320, 1340, 1360)]
+    assert [angular(c) for c in rig.commands].count(ZERO) == 1
+    for command in rig.commands[:stopped - 1] + rig.commands[stopped:]:
+        assert_close(angular(command), expected)
 
 
-def test_frame_mismatch_with_the_frame_id_parameter_is_counted_and_rejected(make_rig):
-    """With frame_id 'world', inputs in 'map' are rejected and counted; 'world' ones are used."""
-    rig = make_rig(**event_driven(frame_id='world'))
-    probe = rig.probe
-    probe.desired_pub.publish(pose_msg(Q_DESIRED, frame_id='map'))
-    probe.twist_pub.publish(twist_msg((1.0, 0.0, 0.0), frame_id='map'))
-    probe.actual_pub.publish(pose_msg(Q_ACTUAL, frame_id='map'))
-    keys = [f'rejected/{topic}/frame_mismatch' for topic in controller_node.INPUT_TOPICS]
-    status = rig.diagnostics_after(
-        0, condition=lambda s: all(int(key_values(s)[k]) >= 1 for k in keys))
-    assert [key_values(status)[k] for k in keys] == ['1', '1', '1']
-    assert status.level == DiagnosticStatus.WARN
-    assert 'rejected' in status.message
-    assert probe.commands == []
-    assert rig.node._twist is None
+@pytest.mark.parametrize('command_frame', FRAMES)
+def test_command_that_is_not_finite_gives_one_zero_command_a_count_and_a_fault(
+        make_rig, capfd, command_frame):
+    """
+    A finite w_d of 1.5e308 per component makes w_d + K eps overflow: no such command.
 
-    rig.send_desired(Q_DESIRED, frame_id='world')
-    rig.send_twist((1.0, 0.0, 0.0), frame_id='')
-    command, _ = rig.send_actual(Q_ACTUAL, frame_id='world')
-    assert_close(angular(command),
-                 expected_command(Q_ACTUAL, Q_DESIRED, (1.0, 0.0, 0.0)).angular_velocity)
+    The node publishes one zero command and no more while the fault lasts, counts each
+    step as rejected/command/non_finite_command, logs an error, and /diagnostics reports
+    state fault at level ERROR; a sane desired_twist brings the commands back.
+    """
+    values = event_driven(command_frame=command_frame)
+    huge = (1.5e308, -1.5e308, 0.0)
+    with pytest.raises(ValueError, match='not finite'):
+        expected_command(Q_ACTUAL, Q_DESIRED, huge, **values)
+    rig = make_rig(sim_time=True, **values)
+    key = 'rejected/command/non_finite_command'
+    rig.set_clock(ms(1500))
+    rig.send_desired(Q_DESIRED)
+    command, _ = rig.send_actual(Q_ACTUAL)
+    assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED, **values)
+                 .angular_velocity)
+    rig.send_twist(huge)
+    capfd.readouterr()
+
+    command, _ = rig.send_actual(Q_ACTUAL, expect_error=False)
+    assert angular(command) == ZERO and linear(command) == ZERO
+    assert rig.counters()[key] == 1
+    assert rig.state() == 'fault'
+    published = rig.counters()['commands_published']
+    rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL))
+    assert rig.spin_until(lambda: rig.counters()[key] == 2), 'second step not counted'
+    assert rig.counters()['commands_published'] == published
+    errors = [line for line in capfd.readouterr().err.splitlines()
+              if 'no command: command is not finite' in line]
+    assert errors and all('ERROR' in line for line in errors), errors
+
+    rig.set_clock(ms(2000))
+    status = rig.diagnostics_after(ms(1500))
+    assert status.level == DiagnosticStatus.ERROR
+    assert key_values(status)['state'] == 'fault'
+    assert key_values(status)[key] == '2'
+    assert 'command is not finite' in status.message
+
+    rig.send_twist((0.1, 0.2, -0.3))
+    command, _ = rig.send_actual(Q_ACTUAL)
+    assert_close(angular(command), expected_command(
+        Q_ACTUAL, Q_DESIRED, (0.1, 0.2, -0.3), **values).angular_velocity)
+    assert rig.state() == 'active'
+    assert rig.counters()[key] == 2
 
 
-@pytest.mark.parametrize('first', ['actual_pose', 'desired_pose'])
-def test_without_frame_id_the_later_pose_in_another_frame_is_rejected(make_rig, first):
-    """With frame_id '', a pose whose frame differs from the other pose's is rejected."""
-    rig = make_rig(**event_driven(frame_id=''))
-    probe = rig.probe
-    later = 'desired_pose' if first == 'actual_pose' else 'actual_pose'
-    if first == 'actual_pose':
-        probe.actual_pub.publish(pose_msg(Q_ACTUAL, frame_id='world'))
-        assert rig.spin_until(lambda: rig.node._received['actual_pose'] is not None)
-        rig.send_rejected(probe.desired_pub, pose_msg(Q_DESIRED, frame_id='map'),
-                          later, 'frame_mismatch')
-    else:
-        rig.send_desired(Q_DESIRED, frame_id='map')
-        rig.send_rejected(probe.actual_pub, pose_msg(Q_ACTUAL, frame_id='world'),
-                          later, 'frame_mismatch')
-    assert rig.rejected(first, 'frame_mismatch') == 0
-    rig.spin_for(0.1)
-    assert probe.commands == []
+def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
+    """
+    Two hundred rejected messages in a row: at most one warning per second of their sending.
 
-    frame = 'world' if first == 'actual_pose' else 'map'
-    rig.send_desired(Q_DESIRED, frame_id=frame)
-    command, _ = rig.send_actual(Q_ACTUAL, frame_id=frame)
-    assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity)
+    The warning's throttle runs on the wall clock, so the bound is the time the test
+    measured around the messages: at most elapsed + 1 lines, and at least one.
+    """
+    rig = make_rig(**event_driven())
+    capfd.readouterr()
+    start = time.monotonic()
+    for _ in range(200):
+        rig.send_rejected('actual_pose', pose_msg((float('nan'), 0.0, 0.0, 1.0)), 'non_finite')
+    elapsed = time.monotonic() - start
+    lines = [line for line in capfd.readouterr().err.splitlines()
+             if 'rejected actual_pose' in line]
+    assert 1 <= len(lines) <= elapsed + 1, (elapsed, lines)
+    assert rig.rejected('actual_pose', 'non_finite') == 200
 
 
 # 5. The parameter file ---------------------------------------------------------------------
@@ -842,49 +796,27 @@ def test_parameter_file_loads_through_params_file_argument(make_context, tmp_pat
         node.destroy_node()
 
 
-@pytest.mark.parametrize(
-    'name, value', list(BAD_FILE_VALUES.values()), ids=list(BAD_FILE_VALUES))
-def test_parameter_file_with_a_bad_value_makes_construction_raise(
-        make_context, tmp_path, name, value):
-    """A parameter file with an invalid value makes OrientationController() raise."""
-    path = write_parameters(tmp_path / 'bad.yaml', {**yaml_parameters(CONFIG), name: value})
-    context = make_context()
-    with pytest.raises((ValueError, ParameterException), match=r'.'):
-        OrientationController(
-            context=context, cli_args=['--ros-args', '--params-file', str(path)])
-
-
-def test_installed_executable_exists():
-    """The orientation_controller console script is installed next to the interpreter."""
-    assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
-
-
 # 6. The installed executable ---------------------------------------------------------------
 
 
-# SIGINT on each executor, SIGTERM on the default: the handlers are the same for both signals.
-@pytest.mark.parametrize('signum, executor', [
-    (signal.SIGINT, 'events'), (signal.SIGINT, 'single_threaded'), (signal.SIGTERM, 'auto')],
-    ids=['SIGINT-events', 'SIGINT-single_threaded', 'SIGTERM-auto'])
 def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
-        make_context, ros_env, tmp_path, signum, executor):
-    """The executable answers a pose pair, and on a signal sends a zero command, exits 0."""
+        make_context, ros_env, tmp_path):
+    """
+    On the SingleThreadedExecutor the executable commands, then on SIGINT sends zero, exits 0.
+
+    test_faults.py sends SIGINT and SIGTERM to the executable on its default executor (the
+    EventsExecutor); this is the other one. It answers a pose pair with the law's command
+    and logs its command frame; after the signal exactly one zero command follows, the
+    last one before its cmd_vel writer leaves the graph.
+    """
     assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
     probe = Probe(make_context())
     log_path = tmp_path / 'orientation_controller.log'
     expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
 
-    def spin_until(condition, timeout, feed=None, may_exit=False):
-        deadline = time.monotonic() + timeout
-        while not condition():
-            assert may_exit or proc.poll() is None, \
-                f'exited early with status {proc.returncode}:\n{log_path.read_text()}'
-            if time.monotonic() > deadline:
-                return False
-            if feed is not None:
-                feed()
-            probe.executor.spin_once(timeout_sec=FEED_PERIOD)
-        return True
+    def alive():
+        assert proc.poll() is None, \
+            f'exited early with status {proc.returncode}:\n{log_path.read_text()}'
 
     def feed():
         probe.desired_pub.publish(pose_msg(Q_DESIRED))
@@ -893,30 +825,28 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
     with open(log_path, 'w') as log:
         proc = subprocess.Popen(
             [str(EXECUTABLE), '--ros-args', '--params-file', str(CONFIG),
-             '-p', 'control_rate:=0.0', '-p', 'pose_timeout:=0.0', '-p', f'executor:={executor}'],
+             '-p', 'control_rate:=0.0', '-p', 'pose_timeout:=0.0',
+             '-p', 'executor:=single_threaded'],
             env=ros_env, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log,
             stderr=subprocess.STDOUT)
     try:
-        assert spin_until(lambda: probe.connected(), PROCESS_WAIT), \
+        assert probe.spin_until(probe.connected, PROCESS_WAIT, check=alive), \
             f'the executable was not discovered:\n{log_path.read_text()}'
-        assert spin_until(lambda: probe.commands, WAIT, feed), 'no command'
-        spin_until(lambda: False, 0.3)
-        assert probe.commands
-        for command in probe.commands:
-            assert_close(angular(command), expected)
-        commands = len(probe.commands)
+        assert probe.spin_until(lambda: len(probe.commands) >= 5, WAIT, feed, alive), \
+            'no command'
 
-        proc.send_signal(signum)
-        assert spin_until(
-            lambda: proc.poll() is not None and len(probe.commands) > commands, EXIT_WAIT,
-            may_exit=True), f'no exit or no command after the signal:\n{log_path.read_text()}'
+        proc.send_signal(signal.SIGINT)
+        assert probe.spin_until(
+            lambda: proc.poll() is not None and angular(probe.commands[-1]) == ZERO
+            and probe.command_sub.get_publisher_count() == 0, EXIT_WAIT), \
+            f'no exit or no zero command after the signal:\n{log_path.read_text()}'
         assert proc.returncode == 0, log_path.read_text()
         assert 'commanding Twist on /cmd_vel in the body frame' in log_path.read_text()
-        spin_until(lambda: False, 0.1, may_exit=True)
-        after = probe.commands[commands:]
-        assert [type(c) for c in after] == [Twist]
-        assert angular(after[0]) == ZERO
-        assert linear(after[0]) == ZERO
+        assert all(type(c) is Twist for c in probe.commands)
+        assert [angular(c) == ZERO for c in probe.commands].count(True) == 1
+        assert linear(probe.commands[-1]) == ZERO
+        for command in probe.commands[:-1]:
+            assert_close(angular(command), expected)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -925,44 +855,6 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
 
 
 # 7. Setpoints, numbers, orientation sources, frames, mismatches ----------------------------
-
-
-def test_a_target_sent_once_is_held_while_actual_pose_keeps_coming(make_rig):
-    """With desired_pose_timeout 0, one desired_pose keeps commanding long after pose_timeout."""
-    pose_timeout = 0.2
-    rig = make_rig(control_rate=0.0, pose_timeout=pose_timeout)
-    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
-    rig.send_desired(Q_DESIRED)
-    sent = rig.now_ns()
-    assert_close(angular(rig.send_actual(Q_ACTUAL)[0]), expected)
-    rig.spin_until(lambda: rig.now_ns() - sent > 3 * pose_timeout * 1e9, timeout=WAIT,
-                   feed=lambda: rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL)))
-    command, _ = rig.send_actual(Q_ACTUAL)
-    assert_close(angular(command), expected)
-    assert all(angular(c) != ZERO for c in rig.probe.commands)
-    assert key_values(rig.node.diagnostic_status())['state'] == 'active'
-
-
-def test_held_target_losing_actual_pose_stops_once_then_resumes_on_the_same_target(make_rig):
-    """Stale actual_pose: one zero command; when it returns, the held target applies again."""
-    pose_timeout = 0.2
-    rig = make_rig(control_rate=50.0, pose_timeout=pose_timeout)
-    expected = expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity
-    commands = rig.probe.commands
-
-    def feed_actual():
-        rig.probe.actual_pub.publish(pose_msg(Q_ACTUAL))
-
-    rig.send_desired(Q_DESIRED)
-    assert rig.spin_until(lambda: len(commands) >= 3, feed=feed_actual), 'no commands'
-    assert rig.spin_until(lambda: angular(commands[-1]) == ZERO), 'no zero command'
-    stopped = len(commands)
-    assert key_values(rig.node.diagnostic_status())['state'] == 'stale'
-    assert rig.spin_until(lambda: len(commands) >= stopped + 3, feed=feed_actual), \
-        'commands did not resume on the held target'
-    assert [angular(c) for c in commands].count(ZERO) == 1
-    for command in commands[stopped:]:
-        assert_close(angular(command), expected)
 
 
 def test_a_new_target_while_saturated_applies_at_once_within_the_limit(make_rig):
@@ -1032,7 +924,7 @@ def test_orientation_from_odometry_or_imu_gives_the_same_command_as_a_pose(
     """With actual_pose_type odometry or imu, the command is the law's on that orientation."""
     values = event_driven(actual_pose_type=actual_pose_type, command_frame=command_frame,
                           stamped_command=True)
-    rig = make_rig(stamped=True, **values)
+    rig = make_rig(**values)
     rng = np.random.default_rng(1)
     for _ in range(4):
         q_actual = Rotation.random(rng=rng).as_quat().tolist()
@@ -1052,13 +944,11 @@ def test_imu_without_orientation_is_rejected_as_no_orientation(make_rig):
     """An Imu whose orientation_covariance[0] is -1 (REP-145) is counted, never used."""
     rig = make_rig(**event_driven(actual_pose_type='imu'))
     rig.send_desired(Q_DESIRED)
-    rig.send_rejected(rig.probe.actual_pub, imu_msg(Q_ACTUAL, orientation_known=False),
-                      'actual_pose', 'no_orientation')
-    rig.send_rejected(rig.probe.actual_pub, imu_msg((0.0, 0.0, 0.0, 0.0)),
-                      'actual_pose', 'zero_norm_quaternion')
-    rig.send_rejected(rig.probe.actual_pub, imu_msg((NAN, 0.0, 0.0, 1.0)),
-                      'actual_pose', 'non_finite')
-    assert rig.probe.commands == []
+    rig.send_rejected('actual_pose', imu_msg(Q_ACTUAL, orientation_known=False),
+                      'no_orientation')
+    rig.send_rejected('actual_pose', imu_msg((0.0, 0.0, 0.0, 0.0)), 'zero_norm_quaternion')
+    rig.send_rejected('actual_pose', imu_msg((float('nan'), 0.0, 0.0, 1.0)), 'non_finite')
+    assert rig.counters()['commands_published'] == 0
     command, _ = rig.send_actual(Q_ACTUAL)
     assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity)
 
@@ -1067,8 +957,7 @@ def test_odometry_frame_check_uses_its_header_frame(make_rig):
     """An Odometry whose header.frame_id is not frame_id is rejected as frame_mismatch."""
     rig = make_rig(**event_driven(actual_pose_type='odometry', frame_id='odom'))
     rig.send_desired(Q_DESIRED, frame_id='odom')
-    rig.send_rejected(rig.probe.actual_pub, odometry_msg(Q_ACTUAL, frame_id='map'),
-                      'actual_pose', 'frame_mismatch')
+    rig.send_rejected('actual_pose', odometry_msg(Q_ACTUAL, frame_id='map'), 'frame_mismatch')
     command, _ = rig.send_actual(Q_ACTUAL, frame_id='odom', child_frame_id='odom')
     assert_close(angular(command), expected_command(Q_ACTUAL, Q_DESIRED).angular_velocity)
 
@@ -1076,7 +965,7 @@ def test_odometry_frame_check_uses_its_header_frame(make_rig):
 @pytest.mark.parametrize('stamped, expected_frame', [(False, None), (True, 'base_link')])
 def test_default_command_is_in_the_body_frame(make_rig, stamped, expected_frame):
     """By default cmd_vel carries R^T w, and a stamped one names body_frame_id."""
-    rig = make_rig(stamped=stamped, **event_driven(stamped_command=stamped))
+    rig = make_rig(**event_driven(stamped_command=stamped))
     rig.send_desired(Q_DESIRED)
     command, error = rig.send_actual(Q_ACTUAL)
     R = Rotation.from_quat(Q_ACTUAL).as_matrix()
@@ -1088,8 +977,7 @@ def test_default_command_is_in_the_body_frame(make_rig, stamped, expected_frame)
 
 
 def _wait_for_unmatched(rig, topic, status_key):
-    assert rig.spin_until(
-        lambda: key_values(rig.node.diagnostic_status())[status_key] == '1'), \
+    assert rig.spin_until(lambda: rig.status_values()[status_key] == '1'), \
         f'no unmatched publisher reported on {topic}'
     return rig.node.diagnostic_status()
 
@@ -1103,8 +991,8 @@ def test_best_effort_target_publisher_is_reported_and_warned(make_rig, make_cont
     try:
         status = _wait_for_unmatched(rig, 'desired_pose', 'unmatched_publishers/desired_pose')
         assert rig.spin_until(
-            lambda: key_values(rig.node.diagnostic_status())['incompatible/desired_pose/qos']
-            != '0'), 'no incompatible-QoS event'
+            lambda: rig.status_values()['incompatible/desired_pose/qos'] != '0'), \
+            'no incompatible-QoS event'
         status = rig.node.diagnostic_status()
         assert status.level == DiagnosticStatus.WARN
         assert 'incompatible publishers on /desired_pose' in status.message
