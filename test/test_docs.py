@@ -52,3 +52,13 @@ def test_stability_map_script_draws_the_figure(tmp_path):
     out = tmp_path / 'map.png'
     script['main'](['--out', str(out), '--duration', '0.1'])
     assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_every_test_the_readme_names_exists():
+    """Each test_<file>.py::<test> that the README cites as evidence is a test of that file."""
+    cited = set(re.findall(r'(test_\w+\.py)::(test_\w+)', README))
+    assert cited
+    missing = sorted(
+        f'{name}::{test}' for name, test in cited
+        if not re.search(rf'^def {test}\(', (ROOT / 'test' / name).read_text(), re.M))
+    assert not missing, f'the README cites tests that do not exist: {missing}'
