@@ -11,7 +11,10 @@ then expire exactly when a test says so, and never because the machine stalled.
 Every wait here waits for the event itself; its timeout only bounds a failure.
 """
 
+import math
 from pathlib import Path
+import signal
+import subprocess
 import time
 
 from builtin_interfaces.msg import Time
@@ -21,6 +24,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, controller_node
 from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
+from orientation_controller.installation import config_path, executable_path
 from orientation_controller.runtime import executor_name_for, make_executor
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
@@ -45,6 +49,13 @@ CLOCK_REPEAT = 0.05
 LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
                   'command_frame', 'desired_twist_frame')
 NODE_DEFAULTS = {spec.name: spec.default for spec in controller_node.PARAMETERS}
+# The shipped parameter file of each installed executable.
+CONFIG_FILES = {'mock_plant': 'mock_plant.yaml',
+                'orientation_controller': 'orientation_controller.yaml',
+                'managed_orientation_controller': 'orientation_controller.yaml'}
+# s, from a signal until the process has exited (the executables take well under a second;
+# the rest is room for a loaded machine).
+EXIT_WAIT = 15.0
 
 
 # Numbers ------------------------------------------------------------------------------
@@ -55,6 +66,12 @@ def unit(q):
     q = np.asarray(q, dtype=float)
     q = q / np.abs(q).max()
     return tuple((q / np.linalg.norm(q)).tolist())
+
+
+def quaternion_about(axis, angle):
+    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
+    s = math.sin(0.5 * angle)
+    return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
 
 
 def settings_of(values=None, **more):
@@ -203,6 +220,129 @@ def spin_until(executors, condition, timeout=WAIT, feed=None, feed_period=FEED_P
         for executor in executors:
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
     return True
+
+
+# Processes --------------------------------------------------------------------------
+
+
+class Executables:
+    """
+    Processes started by a test, each logging to a file of its own; kills what is left.
+
+    env: the environment of every process (the run's ROS graph, conftest's ros_env);
+    log_dir: where the logs go. Used as a context manager; on exit every process still
+    running is killed and waited for.
+    """
+
+    def __init__(self, env, log_dir):
+        """Start nothing yet."""
+        self.env = env
+        self.log_dir = Path(log_dir)
+        self.processes = []
+
+    def __enter__(self):
+        """Return self."""
+        return self
+
+    def __exit__(self, *exc_info):
+        """Kill and wait for every process still running."""
+        for process in self.processes:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+
+    def run(self, args, name, cwd=None, env=None):
+        """
+        Start args as a process whose output goes to <log_dir>/<n>-<name>.log; return it.
+
+        The process gets log_path and log(), which returns what it has logged so far.
+        """
+        path = self.log_dir / f'{len(self.processes)}-{name}.log'
+        with open(path, 'w') as log:
+            process = subprocess.Popen(
+                [str(arg) for arg in args], env=self.env if env is None else env, cwd=cwd,
+                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+        process.log_path = path
+        process.log = path.read_text
+        self.processes.append(process)
+        return process
+
+    def start(self, name, *arguments, config=None):
+        """
+        Start the installed executable name with its shipped parameter file; return it.
+
+        arguments: more --ros-args arguments (-p name:=value, -r __ns:=/ns, ...); config:
+        another shipped parameter file than CONFIG_FILES[name].
+        """
+        exe = executable_path(name)
+        assert exe.is_file(), f'{exe} is not installed: run make venv'
+        params = config_path(config or CONFIG_FILES[name])
+        return self.run([exe, '--ros-args', '--params-file', params, *arguments], name)
+
+
+def stop(*processes, signum=signal.SIGINT, returncode=0, timeout=EXIT_WAIT, wait=None):
+    """
+    Signal each process, wait until all have exited, assert each exit status; kill the rest.
+
+    wait(condition, timeout) -> bool, if given, waits meanwhile (a probe that spins, so
+    that it goes on recording); by default the processes are waited for alone. A process
+    that does not exit within timeout s is killed and fails the assertion, with its log.
+    """
+    try:
+        for process in processes:
+            if process.poll() is None:
+                process.send_signal(signum)
+        exited = (wait or _wait_alone)(
+            lambda: all(process.poll() is not None for process in processes), timeout)
+        for process in processes:
+            assert exited and process.poll() is not None, (
+                f'no exit within {timeout} s of {signum!r}:\n{_log_of(process)}')
+            if returncode is not None:
+                assert process.returncode == returncode, (
+                    f'exit status {process.returncode}:\n{_log_of(process)}')
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+
+
+def _wait_alone(condition, timeout):
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(SPIN_TIMEOUT)
+    return bool(condition())
+
+
+def _log_of(process):
+    log = getattr(process, 'log', None)
+    return log() if log is not None else ''
+
+
+class ProbeNode:
+    """
+    A test's node on a Context of its own, with its executor: what every probe shares.
+
+    What it publishes and records is the test's; spin_until spins it (see spin_until).
+    """
+
+    def __init__(self, context, name, namespace='/', start_parameter_services=False):
+        """Create the node in namespace on context, and its executor."""
+        self.context = context
+        self.node = Node(name, namespace=namespace, context=context,
+                         start_parameter_services=start_parameter_services)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout=WAIT, feed=None, feed_period=FEED_PERIOD,
+                   check=None):
+        """Spin the node until condition() holds (see spin_until); return condition()."""
+        return spin_until([self.executor], condition, timeout, feed, feed_period, check)
+
+    def destroy(self):
+        """Stop the executor and destroy the node."""
+        self.executor.shutdown()
+        self.node.destroy_node()
 
 
 class Probe:

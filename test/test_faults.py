@@ -3,7 +3,7 @@ Process-level faults: the installed executables killed, signalled and doubled up
 
 Each test starts mock_plant and orientation_controller as subprocesses with the shipped YAML
 files, in a namespace of its own, and watches them from a probe node in the test process
-(its own rclpy Context and SingleThreadedExecutor). The probe publishes desired_pose at
+(a helpers.ProbeNode, on a Context of its own). The probe publishes desired_pose at
 20 Hz and records cmd_vel, orientation_controller/error, actual_pose and /diagnostics with
 the DDS source timestamp of each message, so order and causality are judged on the
 publisher's clock, not on when the probe got round to a callback.
@@ -13,25 +13,18 @@ from collections import namedtuple
 import math
 import os
 import signal
-import subprocess
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
+from helpers import Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop
 import numpy as np
-from orientation_controller.installation import config_path, executable_path
 import pytest
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 # Real-time closed loops of the executables: marked slow (README).
 pytestmark = pytest.mark.slow
 
-CONFIG_FILES = {'mock_plant': 'mock_plant.yaml',
-                'orientation_controller': 'orientation_controller.yaml'}
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 CONVERGED = 1e-3
 # gains 3: the error falls by e^-3 a second, so a step of 2 rad is below 1e-3 in 2.5 s.
@@ -55,12 +48,6 @@ SETTLE = 20.0
 Sample = namedtuple('Sample', 'received sent seq value')
 
 
-def quaternion_about(axis, angle):
-    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
-    s = math.sin(0.5 * angle)
-    return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
-
-
 def angle_between(p, q):
     """Return the angle of the rotation between the unit quaternions p and q."""
     dot = min(1.0, abs(float(np.dot(p, q))))
@@ -72,7 +59,7 @@ def is_zero(w):
     return all(c == 0.0 for c in w)
 
 
-class Probe:
+class Probe(ProbeNode):
     """
     A node in a Context of its own: publishes the target and records the loop's traffic.
 
@@ -80,19 +67,15 @@ class Probe:
     publisher's system clock), publication sequence number, and the value.
     """
 
-    def __init__(self, namespace):
-        """Create the node in namespace; publish nothing until target is set."""
+    def __init__(self, context, namespace):
+        """Create the node in namespace on context; publish nothing until target is set."""
+        super().__init__(context, 'fault_probe', namespace)
         self.namespace = namespace
-        self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('fault_probe', namespace=namespace, context=self.context,
-                                      start_parameter_services=False)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
         self.target = None
         # Whether the target is published; the target stays known for true_angle().
         self.publishing = True
-        self._next_target = 0.0
         self.commands, self.errors, self.poses, self.diagnostics = [], [], [], []
         # Deep queues: nothing is lost while the test process is descheduled.
         keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -109,8 +92,6 @@ class Probe:
                        reliability=ReliabilityPolicy.BEST_EFFORT))
         self.node.create_subscription(
             DiagnosticArray, '/diagnostics', self._on_diagnostics, keep)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
 
     @staticmethod
     def _recorder(records, value_of):
@@ -127,24 +108,14 @@ class Probe:
                     info['publication_sequence_number'], status))
 
     def _publish_target(self):
-        now = time.monotonic()
-        if self.target is None or not self.publishing or now < self._next_target:
-            return
-        self._next_target = now + TARGET_PERIOD
-        msg = PoseStamped()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.header.frame_id = 'world'
-        o = msg.pose.orientation
-        o.x, o.y, o.z, o.w = self.target
-        self._target_pub.publish(msg)
+        if self.target is not None and self.publishing:
+            self._target_pub.publish(
+                pose_msg(self.target, stamp=self.node.get_clock().now().to_msg()))
 
     def spin_until(self, condition, timeout):
         """Spin, publishing the target, until condition() or timeout s; return condition()."""
-        deadline = time.monotonic() + timeout
-        while not condition() and time.monotonic() < deadline:
-            self._publish_target()
-            self.executor.spin_once(timeout_sec=0.005)
-        return condition()
+        return super().spin_until(condition, timeout, feed=self._publish_target,
+                                  feed_period=TARGET_PERIOD)
 
     def spin_for(self, duration):
         """Spin, publishing the target, for duration seconds."""
@@ -170,12 +141,6 @@ class Probe:
         return (bool(self.errors) and self.errors[-1].sent > since_ns
                 and self.error_angle() < CONVERGED and self.true_angle() < CONVERGED)
 
-    def close(self):
-        """Destroy the node and shut its context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
 
 @pytest.fixture
 def launch(ros_env, tmp_path):
@@ -185,57 +150,35 @@ def launch(ros_env, tmp_path):
     Each starts with its shipped YAML file and -p overrides, logging to tmp_path; whatever
     is still running at the end of the test is killed.
     """
-    started = []
-
-    def start(executable, namespace, *overrides):
-        exe = executable_path(executable)
-        assert exe.is_file(), f'{exe} is not installed: run make venv'
-        args = [str(exe), '--ros-args', '--params-file',
-                str(config_path(CONFIG_FILES[executable])), '-r', f'__ns:={namespace}']
-        for override in overrides:
-            args += ['-p', override]
-        path = tmp_path / f'{len(started)}-{executable}.log'
-        log = path.open('w')
-        process = subprocess.Popen(args, env=ros_env, stdout=log, stderr=subprocess.STDOUT)
-        process.log_path = path
-        started.append((process, log))
-        return process
-
-    yield start
-    for process, log in started:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10.0)
-        log.close()
+    with Executables(ros_env, tmp_path) as executables:
+        def start(executable, namespace, *overrides):
+            return executables.start(executable, '-r', f'__ns:={namespace}',
+                                     *(arg for o in overrides for arg in ('-p', o)))
+        yield start
 
 
 @pytest.fixture
-def probe_in():
+def probe_in(make_context):
     """
-    Return make(name) -> Probe in the namespace /<name>_<pid>; all are closed at the end.
+    Return make(name) -> Probe in the namespace /<name>_<pid>; all are destroyed at the end.
 
     The process id keeps another test run that drew the same ROS_DOMAIN_ID off the topics.
     """
     probes = []
 
     def make(name):
-        probes.append(Probe(f'/{name}_{os.getpid()}'))
+        probes.append(Probe(make_context(), f'/{name}_{os.getpid()}'))
         return probes[-1]
 
     yield make
     for probe in probes:
-        probe.close()
-
-
-def output(process):
-    """Return what a started process has logged so far."""
-    return process.log_path.read_text()
+        probe.destroy()
 
 
 def reports_after(probe, since_ns):
     """Return the controller's diagnostics sent after since_ns, each as {key: value}."""
     hardware_id = f'{probe.namespace}/orientation_controller'
-    return [{kv.key: kv.value for kv in d.value.values} for d in probe.diagnostics
+    return [key_values(d.value) for d in probe.diagnostics
             if d.sent > since_ns and d.value.hardware_id == hardware_id]
 
 
@@ -289,7 +232,7 @@ def start_loop(launch, probe, target, *controller_overrides, plant_overrides=())
     controller = launch('orientation_controller', ns, *controller_overrides)
     probe.target = target
     assert probe.spin_until(lambda: bool(probe.errors and probe.poses), START), (
-        f'no ~/error or actual_pose: {output(plant)} {output(controller)}')
+        f'no ~/error or actual_pose: {plant.log()} {controller.log()}')
     return plant, controller
 
 
@@ -304,12 +247,12 @@ def test_plant_killed_mid_run_gives_one_zero_command_then_silence_and_a_new_plan
     plant.wait()
     wait_for_halt(probe, killed_ns)
     zero = assert_one_zero_command_then_silence(probe, killed_ns)
-    assert controller.poll() is None, output(controller)
+    assert controller.poll() is None, controller.log()
 
     restarted_ns = time.time_ns()
     launch('mock_plant', probe.namespace)
     assert probe.spin_until(lambda: probe.converged(restarted_ns), SETTLE), (
-        f'error {probe.error_angle():.3g} rad after the restart: {output(controller)}')
+        f'error {probe.error_angle():.3g} rad after the restart: {controller.log()}')
     resumed = [c for c in probe.commands if c.sent > zero.sent]
     assert resumed and not is_zero(resumed[0].value)
 
@@ -335,7 +278,7 @@ def test_streamed_target_stopping_gives_one_zero_command_then_silence_and_it_res
     probe.publishing = True
     assert probe.spin_until(lambda: probe.converged(zero.sent), SETTLE), (
         f'error {probe.error_angle():.3g} rad after the target came back: '
-        f'{output(controller)}')
+        f'{controller.log()}')
 
 
 def test_held_target_publisher_stopping_leaves_the_loop_converging_without_a_halt(
@@ -347,7 +290,7 @@ def test_held_target_publisher_stopping_leaves_the_loop_converging_without_a_hal
     probe.publishing = False
     stopped_ns = time.time_ns()
     assert probe.spin_until(lambda: probe.converged(stopped_ns), SETTLE), (
-        f'error {probe.error_angle():.3g} rad with the target held: {output(controller)}')
+        f'error {probe.error_angle():.3g} rad with the target held: {controller.log()}')
     assert not any(is_zero(c.value) for c in probe.commands if c.sent > stopped_ns)
 
 
@@ -381,7 +324,7 @@ def test_controller_killed_mid_manoeuvre_a_new_one_picks_up_and_stays_saturated(
     restarted_ns = time.time_ns()
     second = launch('orientation_controller', probe.namespace, *saturate)
     assert probe.spin_until(lambda: probe.converged(restarted_ns), SETTLE), (
-        f'error {probe.error_angle():.3g} rad after the restart: {output(second)}')
+        f'error {probe.error_angle():.3g} rad after the restart: {second.log()}')
 
     first_error = next(e for e in probe.errors if e.sent > restarted_ns)
     # The body is at rest, so the new controller's first error is the one of that pose.
@@ -405,12 +348,10 @@ def test_sigint_and_sigterm_publish_one_zero_command_then_exit_0(launch, probe_i
     _, controller = start_loop(launch, probe, quaternion_about(TILTED, 1.0))
     assert probe.spin_until(lambda: len(probe.commands) >= 10, SETTLE)
     signalled_ns = time.time_ns()
-    controller.send_signal(signum)
-    assert probe.spin_until(lambda: controller.poll() is not None, START), (
-        'the controller did not exit')
-    # The zero command was acknowledged before the exit, so it is in the probe's queue.
-    probe.spin_until(lambda: is_zero(probe.commands[-1].value), 1.0)
-    assert controller.returncode == 0, output(controller)
+    stop(controller, signum=signum, timeout=START, wait=probe.spin_until)
+    # The zero command was acknowledged before the exit, so it is in the probe's queue: the
+    # wait ends when it is taken from there.
+    probe.spin_until(lambda: is_zero(probe.commands[-1].value), START)
     zeros = [c for c in probe.commands if is_zero(c.value) and c.sent > signalled_ns]
     assert len(zeros) == 1, f'{len(zeros)} zero commands after the signal'
     assert zeros[0] is probe.commands[-1], 'a command followed the zero one'
@@ -497,7 +438,7 @@ def test_a_second_controller_on_the_same_topics_is_reported_in_diagnostics(launc
     def reported():
         return [d for d in probe.diagnostics if d.sent > second_ns
                 and d.value.hardware_id == hardware_id
-                and {kv.key: kv.value for kv in d.value.values}.get('cmd_vel_publishers') == '2']
+                and key_values(d.value).get('cmd_vel_publishers') == '2']
 
     # Nothing in a status, nor rclpy's message info (no publisher GID), says which of the two
     # sent it; the sequence numbers do. Each publisher numbers its messages 1, 2, 3, ... and
@@ -509,7 +450,7 @@ def test_a_second_controller_on_the_same_topics_is_reported_in_diagnostics(launc
                      for earlier in reports[:i] if later.seq <= earlier.seq), None)
     assert probe.spin_until(lambda: one_of_each() is not None, START), (
         'no cmd_vel_publishers 2 from both controllers: numbers '
-        f'{[d.seq for d in reported()]}: {output(second)}')
+        f'{[d.seq for d in reported()]}: {second.log()}')
     for sample in reported():
         status = sample.value
         assert status.level == DiagnosticStatus.WARN, (status.level, status.message)
