@@ -4,7 +4,7 @@ Load and soak: the controller at 1 kHz under a 5 kHz pose stream, and a 20 s soa
 The installed controller runs as a subprocess; a pose publisher process (benchmarks/soak.py
 pose-publisher) sends actual_pose at 5 kHz as a rotation about z whose angle encodes the
 send time, so each ~/error tells how old the pose behind it was. A probe node in the test
-process (its own Context, SingleThreadedExecutor) publishes the target and records the
+process (a helpers.ProbeNode, on a Context of its own) publishes the target and records the
 controller's output. No assertion is about time: how far behind the newest pose sent each
 step was, and how old its pose was, are printed; rates go to the soak report (make soak).
 """
@@ -12,18 +12,15 @@ step was, and how old its pose was, are printed; rates go to the soak report (ma
 import json
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import time
 
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
+from helpers import Executables, pose_msg, ProbeNode, stamp_ns, stop
 import numpy as np
-from orientation_controller.installation import config_path, executable_path
 import psutil
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 # Long and in real time: marked slow, so that a build farm can leave it out (README).
@@ -46,78 +43,52 @@ STILL_COMMANDING = 100
 # The controller's RSS may grow by this much between the warm-up and the end.
 MAX_GROWTH = 3 * 1024 * 1024
 START = 30.0
+TARGET_PERIOD = 0.05
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
 MIB = 1024.0 * 1024.0
 
 
-class Probe:
+class Probe(ProbeNode):
     """Publishes an identity target at 20 Hz and records ~/error and cmd_vel."""
 
     def __init__(self, namespace, context):
         """Create the node in context, a Context of its own."""
-        self.context = context
-        self.node = rclpy.create_node('load_probe', namespace=namespace, context=self.context,
-                                      start_parameter_services=False)
+        super().__init__(context, 'load_probe', namespace)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self._next_target = 0.0
         self.errors = []
         self.commands = 0
         keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(
             Vector3Stamped, 'orientation_controller/error', self._on_error, keep)
         self.node.create_subscription(Twist, 'cmd_vel', self._on_command, keep)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
 
     def _on_command(self, msg):
         self.commands += 1
 
     def _on_error(self, msg):
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.errors.append((stamp, msg.vector.x, msg.vector.y, msg.vector.z))
+        self.errors.append((stamp_ns(msg.header.stamp), msg.vector.x, msg.vector.y,
+                            msg.vector.z))
+
+    def _publish_target(self):
+        self._target_pub.publish(
+            pose_msg(IDENTITY, stamp=self.node.get_clock().now().to_msg()))
 
     def spin_until(self, condition, timeout):
         """Spin, publishing the target, until condition() or timeout s; return condition()."""
-        deadline = time.monotonic() + timeout
-        while not condition() and time.monotonic() < deadline:
-            now = time.monotonic()
-            if now >= self._next_target:
-                self._next_target = now + 0.05
-                msg = PoseStamped()
-                msg.header.stamp = self.node.get_clock().now().to_msg()
-                msg.header.frame_id = 'world'
-                msg.pose.orientation.w = 1.0
-                self._target_pub.publish(msg)
-            self.executor.spin_once(timeout_sec=0.005)
-        return condition()
-
-    def close(self):
-        """Destroy the node and shut its context down."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        return super().spin_until(condition, timeout, feed=self._publish_target,
+                                  feed_period=TARGET_PERIOD)
 
 
 @pytest.fixture
-def processes():
-    """Return a list for started processes; those still running at the end are killed."""
-    started = []
-    yield started
-    for process in started:
-        if process.poll() is None:
-            process.kill()
-        process.communicate(timeout=10.0)
-
-
-def start(processes, args, env):
-    """Start args as a process whose output is collected, and track it."""
-    processes.append(subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True))
-    return processes[-1]
+def executables(ros_env, tmp_path):
+    """Return an Executables logging to tmp_path; what still runs at the end is killed."""
+    with Executables(ros_env, tmp_path) as executables:
+        yield executables
 
 
 def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with_flat_memory(
-        make_context, processes, ros_env, tmp_path):
+        make_context, executables, tmp_path):
     """
     Under 5 kHz of actual_pose the controller keeps commanding on poses sent, and holds RSS.
 
@@ -129,15 +100,13 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     record = tmp_path / 'sent.int64'
     probe = Probe(NAMESPACE, make_context())
     try:
-        controller = start(processes, [
-            str(executable_path('orientation_controller')), '--ros-args',
-            '--params-file', str(config_path('orientation_controller.yaml')),
-            '-r', f'__ns:={NAMESPACE}', '-p', f'control_rate:={CONTROL_RATE}'], ros_env)
+        controller = executables.start('orientation_controller', '-r', f'__ns:={NAMESPACE}',
+                                       '-p', f'control_rate:={CONTROL_RATE}')
         t0_ns = time.time_ns()
-        publisher = start(processes, [
-            sys.executable, str(SOAK), 'pose-publisher', '--namespace', NAMESPACE,
-            '--rate', str(POSE_RATE), '--duration', '60', '--theta0', str(THETA0),
-            '--omega', str(OMEGA), '--t0-ns', str(t0_ns), '--record', str(record)], ros_env)
+        publisher = executables.run([
+            sys.executable, SOAK, 'pose-publisher', '--namespace', NAMESPACE,
+            '--rate', POSE_RATE, '--duration', 60, '--theta0', THETA0,
+            '--omega', OMEGA, '--t0-ns', t0_ns, '--record', record], 'pose-publisher')
         assert probe.spin_until(lambda: bool(probe.errors), START), 'no ~/error'
         probe.spin_until(lambda: False, WARM_UP)
         controller_process = psutil.Process(controller.pid)
@@ -152,11 +121,10 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
             lambda: probe.commands >= end_commands + STILL_COMMANDING, START), (
             f'{probe.commands - end_commands} commands after {LOAD} s of load')
         assert controller.poll() is None
-        publisher.send_signal(signal.SIGINT)
-        published, _ = publisher.communicate(timeout=10.0)
+        stop(publisher)
+        published = publisher.log()
     finally:
-        probe.close()
-    assert publisher.returncode == 0, published
+        probe.destroy()
     sent_times = np.fromfile(record, dtype=np.int64)
 
     stamps = np.array([e[0] for e in probe.errors[warm_errors:]], dtype=np.int64)
