@@ -7,56 +7,42 @@ the command that step must give, so no check depends on how fast the machine is.
 """
 
 import math
-import subprocess
+import signal
 import time
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+from helpers import (angular, CLOCK_REPEAT, Executables, pose_msg, ProbeNode,
+                     quaternion_about, stamp_ns, stamp_of, stop, WAIT, ZERO)
 import numpy as np
-from orientation_controller import so3
-from orientation_controller.installation import config_path, executable_path
 import pytest
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-ZERO = (0.0, 0.0, 0.0)
 PERIOD_NS = 10_000_000  # the control period at control_rate 100
 POSE_TIMEOUT = 0.5
-WAIT = 30.0  # wall s, for what takes milliseconds: discovery, one command
-CLOCK_REPEAT = 0.05  # wall s between two copies of the same /clock message
 AXIS = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 
 
-def stamp_ns(stamp):
-    """Return a builtin_interfaces/Time in ns."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+@pytest.fixture
+def executables(ros_env, tmp_path):
+    """Return an Executables logging to tmp_path; what still runs at the end is killed."""
+    with Executables(ros_env, tmp_path) as executables:
+        yield executables
 
 
-def quaternion_about(axis, angle):
-    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
-    return tuple(so3.quaternion_from_rotation_vector(*(angle * np.asarray(axis))))
+def start(executables, executable, *arguments):
+    """Start an installed executable on simulated time, with its shipped YAML and arguments."""
+    return executables.start(executable, '-p', 'use_sim_time:=true', *arguments)
 
 
-def start(executable, config, *arguments):
-    """Start an installed executable with its shipped YAML file and more arguments."""
-    exe = executable_path(executable)
-    assert exe.is_file(), f'{exe} is not installed: run make venv'
-    return subprocess.Popen(
-        [str(exe), '--ros-args', '--params-file', str(config_path(config)),
-         '-p', 'use_sim_time:=true', *arguments],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-class ClockProbe:
+class ClockProbe(ProbeNode):
     """The test's side: /clock, the poses, and what the controller publishes."""
 
     def __init__(self, context):
         """Create the publishers and subscriptions on a node of the test's own."""
-        node = self.node = Node('sim_time_probe', context=context,
-                                start_parameter_services=False)
+        super().__init__(context, 'sim_time_probe')
+        node = self.node
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.clock_pub = node.create_publisher(Clock, '/clock', 10)
         self.actual_pub = node.create_publisher(PoseStamped, 'actual_pose', reliable)
@@ -70,8 +56,6 @@ class ClockProbe:
             DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
         self.poses = []
         self.now_ns = 0
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(node)
 
     def spin_until(self, condition, timeout=WAIT, process=None):
         """
@@ -80,22 +64,18 @@ class ClockProbe:
         /clock is best effort (rclpy's time source reads it so), and a message can be lost,
         the first one in particular, before the reader has matched the writer. The clock is
         therefore published again every CLOCK_REPEAT s while waiting: the same time again
-        moves nothing.
+        moves nothing. process, if given, must not exit meanwhile.
         """
-        deadline = time.monotonic() + timeout
-        repeat = time.monotonic() + CLOCK_REPEAT
-        while not condition():
-            if process is not None and process.poll() is not None:
-                raise AssertionError(f'exited with {process.returncode}:\n'
-                                     f'{process.communicate()[0]}')
-            now = time.monotonic()
-            if now >= deadline:
-                return condition()
-            if self.now_ns and now >= repeat:
+        def repeat_clock():
+            if self.now_ns:
                 self.set_clock(self.now_ns)
-                repeat = now + CLOCK_REPEAT
-            self.executor.spin_once(timeout_sec=0.005)
-        return True
+
+        def running():
+            if process is not None and process.poll() is not None:
+                raise AssertionError(f'exited with {process.returncode}:\n{process.log()}')
+
+        return super().spin_until(condition, timeout, feed=repeat_clock,
+                                  feed_period=CLOCK_REPEAT, check=running)
 
     def settle(self, t_ns, process):
         """
@@ -118,21 +98,13 @@ class ClockProbe:
     def set_clock(self, t_ns):
         """Publish /clock = t_ns."""
         self.now_ns = t_ns
-        sec, nanosec = divmod(t_ns, 1_000_000_000)
-        self.clock_pub.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+        self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
     def publish_poses(self, q_actual=None, q_desired=None):
         """Publish actual_pose and/or desired_pose, stamped with the probe's clock."""
-        sec, nanosec = divmod(self.now_ns, 1_000_000_000)
         for q, pub in ((q_actual, self.actual_pub), (q_desired, self.desired_pub)):
-            if q is None:
-                continue
-            msg = PoseStamped()
-            msg.header.frame_id = 'world'
-            msg.header.stamp = Time(sec=sec, nanosec=nanosec)
-            o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = q
-            pub.publish(msg)
+            if q is not None:
+                pub.publish(pose_msg(q, stamp=stamp_of(self.now_ns)))
 
     def command_at(self, t_ns, process):
         """Wait for the command stamped t_ns and return its angular part."""
@@ -141,13 +113,7 @@ class ClockProbe:
         if not self.spin_until(lambda: found() is not None, process=process):
             last = [stamp_ns(c.header.stamp) for c in self.commands[-3:]]
             raise AssertionError(f'no command stamped {t_ns} ns; the last were {last}')
-        a = found().twist.angular
-        return (a.x, a.y, a.z)
-
-    def destroy(self):
-        """Stop the executor and destroy the node."""
-        self.executor.shutdown()
-        self.node.destroy_node()
+        return angular(found())
 
 
 # The executors the tests run the controller on. auto is the SingleThreadedExecutor on
@@ -157,16 +123,16 @@ BOTH = pytest.mark.parametrize('controller', ['auto', 'events'], indirect=True)
 
 
 @pytest.fixture
-def controller(make_context, request):
+def controller(make_context, executables, request):
     """Start the controller on simulated time (100 Hz, stamped) and its probe; stop both."""
     probe = ClockProbe(make_context())
     # request.param: the executor, or (the executor, control_rate).
     executor, control_rate = (getattr(request, 'param', 'auto'), '100.0')
     if isinstance(executor, tuple):
         executor, control_rate = executor
-    process = start('orientation_controller', 'orientation_controller.yaml',
-                    '-p', 'stamped_command:=true', '-p', f'pose_timeout:={POSE_TIMEOUT}',
-                    '-p', f'executor:={executor}', '-p', f'control_rate:={control_rate}')
+    process = start(executables, 'orientation_controller', '-p', 'stamped_command:=true',
+                    '-p', f'pose_timeout:={POSE_TIMEOUT}', '-p', f'executor:={executor}',
+                    '-p', f'control_rate:={control_rate}')
     try:
         assert probe.spin_until(lambda: all(
             pub.get_subscription_count() >= 1
@@ -176,10 +142,10 @@ def controller(make_context, request):
             'the controller was not discovered'
         yield probe, process
     finally:
-        process.terminate()
-        output, _ = process.communicate(timeout=WAIT)
-        probe.destroy()
-    assert process.returncode == 0, output
+        try:
+            stop(process, signum=signal.SIGTERM, timeout=WAIT)
+        finally:
+            probe.destroy()
 
 
 Q_ACTUAL = quaternion_about(AXIS, 0.2)
@@ -310,7 +276,7 @@ def test_inputs_that_stop_right_after_a_backward_jump_go_stale_a_timeout_after_i
     assert first + timeout < zero <= first + timeout + PERIOD_NS
 
 
-def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
+def closed_loop_on_simulated_time(make_context, executables, wall_per_step, steps=400):
     """
     Run mock_plant (200 Hz) and the controller (100 Hz, K = 2 I) on the test's clock.
 
@@ -328,9 +294,9 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
         Vector3Stamped, 'orientation_controller/error',
         lambda m: errors.__setitem__(stamp_ns(m.header.stamp), math.hypot(
             m.vector.x, m.vector.y, m.vector.z)), 1000)
-    processes = [start('mock_plant', 'mock_plant.yaml', '-p', 'stamped_command:=true'),
-                 start('orientation_controller', 'orientation_controller.yaml',
-                       '-p', 'stamped_command:=true', '-p', 'gains:=[2, 2, 2]')]
+    processes = [start(executables, 'mock_plant', '-p', 'stamped_command:=true'),
+                 start(executables, 'orientation_controller', '-p', 'stamped_command:=true',
+                       '-p', 'gains:=[2, 2, 2]')]
     step = 5_000_000
     try:
         assert probe.spin_until(lambda: all(
@@ -369,19 +335,18 @@ def closed_loop_on_simulated_time(make_context, wall_per_step, steps=400):
             if remaining > 0.0:
                 time.sleep(remaining)
     finally:
-        for process in processes:
-            process.terminate()
-        for process in processes:
-            process.communicate(timeout=WAIT)
-        probe.destroy()
+        try:
+            stop(*processes, signum=signal.SIGTERM, timeout=WAIT)
+        finally:
+            probe.destroy()
     return {stamp - first: angle for stamp, angle in errors.items() if stamp >= first}
 
 
 def test_a_clock_ten_times_faster_than_the_wall_gives_the_same_loop_per_simulated_second(
-        make_context):
+        make_context, executables):
     """The installed nodes on a clock at 1x and at 10x the wall give the same error curve."""
-    slow = closed_loop_on_simulated_time(make_context, 0.005)
-    fast = closed_loop_on_simulated_time(make_context, 0.0005)
+    slow = closed_loop_on_simulated_time(make_context, executables, 0.005)
+    fast = closed_loop_on_simulated_time(make_context, executables, 0.0005)
     common = sorted(set(slow) & set(fast))
     assert len(common) >= 190
     assert slow[0] == pytest.approx(1.0, abs=1e-6)
@@ -433,6 +398,6 @@ def test_the_event_driven_watchdog_runs_on_simulated_time(controller):
         if probe.spin_until(lambda: len(probe.commands) > commands, wait, process):
             break
     zero = probe.commands[-1]
-    assert (zero.twist.angular.x, zero.twist.angular.y, zero.twist.angular.z) == ZERO
+    assert angular(zero) == ZERO
     assert last_pose + timeout < stamp_ns(zero.header.stamp) <= (
         last_pose + timeout + 2 * watchdog_ns)
