@@ -17,6 +17,8 @@ import time
 import uuid
 
 from geometry_msgs.msg import Twist, TwistStamped
+from helpers import FEED_PERIOD, stamp_ns, twist_msg, unit, write_parameters, yaml_parameters
+from helpers import spin_until as spin_executors_until
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions, mock_plant_node
@@ -25,19 +27,15 @@ from orientation_controller.mock_plant_node import integrate, MockPlant
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters, SetParameters
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
-import yaml
 
 CONFIG = config_path('mock_plant.yaml')
 NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
@@ -53,11 +51,6 @@ IDENTITY = (0.0, 0.0, 0.0, 1.0)
 QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
 
 
-def _ns(stamp):
-    """Return a builtin_interfaces/Time as integer nanoseconds."""
-    return stamp.sec * SECOND + stamp.nanosec
-
-
 def _orientation_msg(msg):
     """Return the geometry_msgs/Quaternion of a PoseStamped, Odometry or Imu."""
     if isinstance(msg, Odometry):
@@ -65,12 +58,6 @@ def _orientation_msg(msg):
     if isinstance(msg, Imu):
         return msg.orientation
     return msg.pose.orientation
-
-
-def _unit(q):
-    """Return q scaled to unit norm, as a float64 array."""
-    q = np.asarray(q, dtype=float)
-    return q / np.linalg.norm(q)
 
 
 def _quaternion_distance(actual, expected):
@@ -105,15 +92,15 @@ def _angle(q):
     return float(Rotation.from_quat(q).magnitude())
 
 
-def spin_until(rigs, condition, what, timeout=WAIT):
-    """Spin the executors of the rigs in turn until condition() holds; fail after timeout."""
-    executors = [e for rig in rigs for e in (rig.plant_executor, rig.probe_executor)]
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f'timed out after {timeout} s waiting for {what}')
-        for executor in executors:
-            executor.spin_once(timeout_sec=0.005 if len(executors) <= 2 else 0.001)
+def spin_until(rigs, condition, what, timeout=WAIT, feed=None, feed_period=FEED_PERIOD):
+    """
+    Spin the executors of the rigs in turn until condition() holds; fail after timeout.
+
+    feed: as in helpers.spin_until.
+    """
+    executors = [e for rig in rigs for e in rig.executors]
+    if not spin_executors_until(executors, condition, timeout, feed, feed_period):
+        pytest.fail(f'timed out after {timeout} s waiting for {what}')
 
 
 class Rig:
@@ -132,6 +119,7 @@ class Rig:
         self.probe = Node('probe', context=probe_context)
         self.probe_executor = SingleThreadedExecutor(context=probe_context)
         self.probe_executor.add_node(self.probe)
+        self.executors = (self.plant_executor, self.probe_executor)
         self.fqn = self.plant.get_fully_qualified_name()
         prefix = self.namespace.rstrip('/')
         self.cmd_topic = f'{prefix}/cmd_vel'
@@ -154,7 +142,7 @@ class Rig:
 
     def _on_pose(self, msg):
         o = _orientation_msg(msg)
-        self.poses.append((_ns(msg.header.stamp), (o.x, o.y, o.z, o.w), msg.header.frame_id))
+        self.poses.append((stamp_ns(msg.header.stamp), (o.x, o.y, o.z, o.w), msg.header.frame_id))
         self.messages.append(msg)
 
     def destroy(self):
@@ -164,14 +152,13 @@ class Rig:
         self.probe.destroy_node()
         self.plant.destroy_node()
 
-    def spin_until(self, condition, what, timeout=WAIT):
+    def spin_until(self, condition, what, timeout=WAIT, feed=None, feed_period=FEED_PERIOD):
         """Spin plant and probe alternately until condition() holds; fail after timeout."""
-        spin_until([self], condition, what, timeout)
+        spin_until([self], condition, what, timeout, feed, feed_period)
 
-    def spin_for(self, seconds):
-        """Spin plant and probe alternately for about the given time."""
-        end = time.monotonic() + seconds
-        self.spin_until(lambda: time.monotonic() > end, 'the end of a pause', seconds + WAIT)
+    def spin_for(self, seconds, feed=None):
+        """Spin plant and probe alternately for the given time, calling feed at every turn."""
+        spin_executors_until(self.executors, lambda: False, seconds, feed, 0.0)
 
     def connected(self):
         """Return whether cmd_vel and actual_pose have matched and a pose has arrived."""
@@ -187,16 +174,8 @@ class Rig:
 
     def send(self, angular, linear=(0.0, 0.0, 0.0)):
         """Publish one command with the given angular and linear parts."""
-        twist = Twist()
-        twist.linear.x, twist.linear.y, twist.linear.z = (float(c) for c in linear)
-        twist.angular.x, twist.angular.y, twist.angular.z = (float(c) for c in angular)
-        if self.stamped:
-            msg = TwistStamped(twist=twist)
-            msg.header.stamp = self.probe.get_clock().now().to_msg()
-            msg.header.frame_id = 'world'
-            self.cmd_pub.publish(msg)
-        else:
-            self.cmd_pub.publish(twist)
+        msg = twist_msg(angular, linear=linear, stamp=self.probe.get_clock().now().to_msg())
+        self.cmd_pub.publish(msg if self.stamped else msg.twist)
 
     def plant_now(self):
         """Return the plant's clock, in nanoseconds."""
@@ -249,14 +228,9 @@ class Rig:
         """Publish t_ns on /clock until the plant's clock reads it (use_sim_time)."""
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(t_ns, SECOND)
-
-        def reached():
-            if self.plant_now() == t_ns:
-                return True
-            self.clock_pub.publish(msg)
-            return False
-
-        self.spin_until(reached, f'the plant clock to read {t_ns} ns')
+        # Published at every turn until the plant has it.
+        self.spin_until(lambda: self.plant_now() == t_ns, f'the plant clock to read {t_ns} ns',
+                        feed=lambda: self.clock_pub.publish(msg), feed_period=0.0)
 
     def pose_at(self, t_ns):
         """Set the clock to t_ns and return the pose stamped t_ns (the tick it causes)."""
@@ -285,8 +259,7 @@ class Rig:
                 pytest.fail(f'no pose within {WAIT} s of simulated-time steps')
             step += 1
             self.set_clock(step * PERIOD_NS)
-            end = time.monotonic() + 0.02
-            self.spin_until(lambda: self.poses or time.monotonic() > end, 'a pose')
+            spin_executors_until(self.executors, lambda: bool(self.poses), 0.02)
         return self.pose_at(t_ns)
 
     def send_and_wait_until_held(self, angular):
@@ -302,14 +275,9 @@ class Rig:
 
 
 @pytest.fixture
-def contexts():
-    """Yield a plant context and a probe context, each initialised and shut down."""
-    plant_context, probe_context = Context(), Context()
-    rclpy.init(context=plant_context, signal_handler_options=SignalHandlerOptions.NO)
-    rclpy.init(context=probe_context, signal_handler_options=SignalHandlerOptions.NO)
-    yield plant_context, probe_context
-    rclpy.shutdown(context=probe_context)
-    rclpy.shutdown(context=plant_context)
+def contexts(make_context):
+    """Return a plant context and a probe context (shut down after the test)."""
+    return make_context(), make_context()
 
 
 @pytest.fixture
@@ -356,7 +324,7 @@ def test_integrate_many_small_steps_equal_one_step_for_constant_w(frame):
     """Integrating a constant w in 1000 steps gives the single step of the whole time."""
     rng = np.random.default_rng(11)
     for _ in range(5):
-        q = tuple(_unit(rng.standard_normal(4)))
+        q = tuple(unit(rng.standard_normal(4)))
         w = tuple(rng.standard_normal(3))
         total = rng.uniform(0.1, 1.0)
         stepped = q
@@ -491,12 +459,12 @@ def test_reset_service_restores_initial_orientation(make_rig):
     rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}).connect()
     rig.send((0.4, 0.0, 0.0))
     rig.hold_window(rig.wait_for_motion(rig.poses[0][1]), duration_ns=200_000_000)
-    assert _quaternion_distance(rig.poses[-1][1], _unit(initial)) > 0.02
+    assert _quaternion_distance(rig.poses[-1][1], unit(initial)) > 0.02
     response = rig.reset()
     after = rig.plant_now()
     assert response.success
     later = rig.wait_for_poses_after(after, 20, 'poses after the reset')
-    assert np.max(np.abs(np.asarray(later[0][1]) - _unit(initial))) <= 1e-12
+    assert np.max(np.abs(np.asarray(later[0][1]) - unit(initial))) <= 1e-12
     assert {q for _, q, _ in later} == {later[0][1]}
 
 
@@ -645,7 +613,7 @@ def test_orientation_noise_scatters_published_poses_but_not_the_state(make_rig):
 
     The true orientation, orientation_at(now), stays exactly the initial one at rest.
     """
-    initial = _unit([0.1, 0.2, 0.3, 0.9])
+    initial = unit([0.1, 0.2, 0.3, 0.9])
     rig = make_rig({'orientation_noise': 0.01, 'initial_orientation': list(initial)}).connect()
     poses = rig.wait_for_poses_after(rig.poses[0][0], 200, 'noisy poses')
     truth = Rotation.from_quat(initial)
@@ -834,8 +802,7 @@ def test_integers_for_doubles_are_accepted_at_startup_as_doubles(contexts, tmp_p
         kwargs['parameter_overrides'] = [
             Parameter(name, value=value) for name, value in INTEGERS_FOR_DOUBLES.items()]
     elif route == 'params_file':
-        path = tmp_path / 'integers.yaml'
-        path.write_text(yaml.safe_dump({'/**': {'ros__parameters': INTEGERS_FOR_DOUBLES}}))
+        path = write_parameters(tmp_path / 'integers.yaml', INTEGERS_FOR_DOUBLES)
         assert ': 2\n' in path.read_text()
         kwargs['cli_args'] = ['--ros-args', '--params-file', str(path)]
     else:
@@ -907,13 +874,7 @@ def test_paused_simulated_time_publishes_nothing_and_holds_the_state(make_rig):
     count = len(rig.poses)
     msg = Clock()
     msg.clock.sec, msg.clock.nanosec = divmod(paused[0], SECOND)
-    end = time.monotonic() + 0.2
-
-    def paused_for_a_while():
-        rig.clock_pub.publish(msg)
-        return time.monotonic() > end
-
-    rig.spin_until(paused_for_a_while, 'the end of the pause')
+    rig.spin_for(0.2, feed=lambda: rig.clock_pub.publish(msg))
     assert len(rig.poses) == count
     assert rig.plant_now() == paused[0]
     assert rig.plant.orientation_at(rig.plant_now()) == paused[1]
@@ -1006,8 +967,7 @@ def test_switching_use_sim_time_off_does_not_integrate_the_change_of_time_base(m
 
 def _config():
     """Return the parameters that config/mock_plant.yaml sets."""
-    with open(CONFIG) as stream:
-        return yaml.safe_load(stream)['/**']['ros__parameters']
+    return yaml_parameters(CONFIG)
 
 
 def test_config_file_sets_every_declared_parameter_and_nothing_else():
