@@ -8,30 +8,24 @@ The commands are TwistStamped, so that each one says when it was published: a co
 stamped while the node was not active would be a leak, and none is waited for.
 """
 
-from pathlib import Path
 import signal
-import subprocess
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from helpers import angular, Executables, key_values, pose_msg, ProbeNode, stamp_ns
+from helpers import stop as stop_processes
 from lifecycle_msgs.msg import Transition, TransitionEvent
 from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
 import numpy as np
 from orientation_controller import control_law
-from orientation_controller.installation import config_path, executable_path
 import psutil
 import pytest
 from rcl_interfaces.srv import SetParameters
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = config_path('orientation_controller.yaml')
-EXECUTABLE = executable_path('managed_orientation_controller')
 NODE = '/orientation_controller'
 
 PROCESS_WAIT = 30.0  # s, for the executable to start and be discovered
@@ -62,23 +56,12 @@ def command_of(q_actual, axis=None):
     return control_law.control_step(SETTINGS, q_actual, Q_DESIRED, ZERO, axis)
 
 
-def pose_msg(q):
-    """Return a PoseStamped in frame world with orientation q = (x, y, z, w)."""
-    msg = PoseStamped()
-    msg.header.frame_id = 'world'
-    o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = (float(c) for c in q)
-    return msg
-
-
-class Manager:
+class Manager(ProbeNode):
     """A probe node: lifecycle and parameter clients, the inputs, every command recorded."""
 
     def __init__(self, context):
         """Create the clients, publishers and subscriptions on a node of context."""
-        self.node = Node('lifecycle_probe', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        super().__init__(context, 'lifecycle_probe')
         self.clients = {
             'change_state': self.node.create_client(ChangeState, f'{NODE}/change_state'),
             'get_state': self.node.create_client(GetState, f'{NODE}/get_state'),
@@ -103,14 +86,12 @@ class Manager:
             lambda msg: self.events.append((msg.start_state.label, msg.goal_state.label)), 100)
 
     def _on_command(self, msg):
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        a = msg.twist.angular
-        self.commands.append((time.time_ns(), stamp, (a.x, a.y, a.z)))
+        self.commands.append((time.time_ns(), stamp_ns(msg.header.stamp), angular(msg)))
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
             if status.hardware_id == NODE:
-                self.diagnosed.append({kv.key: kv.value for kv in status.values}['state'])
+                self.diagnosed.append(key_values(status)['state'])
 
     def wait_for_diagnosed(self, state):
         """Spin until a /diagnostics message published from now on says state; return it."""
@@ -119,15 +100,12 @@ class Manager:
 
     def spin_until(self, condition, timeout=WAIT, feed=True):
         """Spin, sending both poses every FEED_PERIOD when feed, until condition() or timeout."""
-        deadline = time.monotonic() + timeout
-        while not condition():
-            if time.monotonic() > deadline:
-                return False
-            if feed:
-                self.actual_pub.publish(pose_msg(self.actual))
-                self.desired_pub.publish(pose_msg(Q_DESIRED))
-            self.executor.spin_once(timeout_sec=FEED_PERIOD)
-        return True
+        return super().spin_until(condition, timeout, feed=self._feed if feed else None,
+                                  feed_period=FEED_PERIOD)
+
+    def _feed(self):
+        self.actual_pub.publish(pose_msg(self.actual))
+        self.desired_pub.publish(pose_msg(Q_DESIRED))
 
     def call(self, name, request):
         """Call a service of the node (waiting for it), feeding the poses meanwhile."""
@@ -167,11 +145,6 @@ class Manager:
         """Return the angular velocities of the commands stamped at or after t_ns."""
         return [w for _, stamp, w in self.commands if stamp >= t_ns]
 
-    def destroy(self):
-        """Destroy the probe node and its executor."""
-        self.executor.shutdown()
-        self.node.destroy_node()
-
 
 @pytest.fixture
 def manager(make_context):
@@ -184,35 +157,19 @@ def manager(make_context):
 @pytest.fixture
 def start(ros_env, tmp_path):
     """Return a function that starts the executable with extra -p arguments; stop it after."""
-    processes = []
-
-    def start(*parameters):
-        assert EXECUTABLE.is_file(), f'{EXECUTABLE} is not installed'
-        log_path = tmp_path / f'managed_{len(processes)}.log'
-        arguments = ['-p', 'stamped_command:=true', '-p', 'pose_timeout:=0.0']
-        for parameter in parameters:
-            arguments += ['-p', parameter]
-        with open(log_path, 'w') as log:
-            proc = subprocess.Popen(
-                [str(EXECUTABLE), '--ros-args', '--params-file', str(CONFIG), *arguments],
-                env=ros_env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-        proc.log = log_path.read_text
-        processes.append(proc)
-        return proc
-
-    yield start
-    for proc in processes:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    with Executables(ros_env, tmp_path) as executables:
+        def start(*parameters):
+            return executables.start(
+                'managed_orientation_controller', '-p', 'stamped_command:=true',
+                '-p', 'pose_timeout:=0.0', *(arg for p in parameters for arg in ('-p', p)))
+        yield start
 
 
 def stop(manager, proc, signum=signal.SIGINT):
     """Signal proc, spin until it exits; assert exit status 0."""
-    proc.send_signal(signum)
-    assert manager.spin_until(lambda: proc.poll() is not None, EXIT_WAIT, feed=False), \
-        f'no exit after {signum!r}:\n{proc.log()}'
-    assert proc.returncode == 0, proc.log()
+    stop_processes(proc, signum=signum, timeout=EXIT_WAIT,
+                   wait=lambda condition, timeout: manager.spin_until(
+                       condition, timeout, feed=False))
 
 
 def assert_close(w, expected):
