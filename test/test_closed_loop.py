@@ -3,20 +3,16 @@
 import contextlib
 import io
 import math
-import os
-import signal
 import subprocess
 import sys
 
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from helpers import Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop
 import numpy as np
-from orientation_controller import control_law, so3
+from orientation_controller import control_law
 from orientation_controller.harness import Harness, sampled_error_model
-from orientation_controller.installation import config_path, executable_path
 from orientation_controller.runtime import EXECUTORS
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 CONTROL_RATE = 100.0
@@ -29,11 +25,6 @@ CONVERGED = 1e-3
 # that starts on that axis, every command lies along a, so the measured error y[n] = eps . a
 # follows the scalar sampled model below exactly; only rounding separates the two.
 EXACT = 1e-9
-
-
-def quaternion_about(axis, angle):
-    """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
-    return tuple(so3.quaternion_from_rotation_vector(*(angle * np.asarray(axis))))
 
 
 def converge(h, timeout):
@@ -157,7 +148,7 @@ def test_stability_hint_of_the_node_agrees_with_the_loop_at_each_boundary(case, 
         # The node measures the pose interval and judges it on its 1 Hz diagnostics.
         h.advance(1.0)
         hint = h.controller.diagnostic_status()
-        kv = {v.key: v.value for v in hint.values}
+        kv = key_values(hint)
         diverged = h.wait_for(lambda: h.error_angle() > 2.0, timeout=3.0)
         final = h.error_angle()
     assert float(kv['pose_interval']) == pytest.approx(1.0 / plant_rate, rel=1e-9)
@@ -179,7 +170,7 @@ def test_stability_hint_is_logged_once_while_its_verdict_holds(capfd):
     with lockstep(40.0, plant_rate=200.0) as h:
         h.set_target(quaternion_about(TILTED, 0.5))
         h.advance(5.0)
-        kv = {v.key: v.value for v in h.controller.diagnostic_status().values}
+        kv = key_values(h.controller.diagnostic_status())
     assert 'is oscillatory' in kv['stability_hint']
     assert float(kv['pose_interval']) == pytest.approx(0.005, rel=1e-9)
     assert capfd.readouterr().err.count('the sampled loop is') == 1
@@ -379,66 +370,35 @@ def test_two_robots_in_namespaces_converge_to_their_own_targets(executor):
             h.__exit__(None, None, None)
 
 
-class _Probe:
+class _Probe(ProbeNode):
     """Publishes a target and records ~/error, in a context of its own (from make_context)."""
 
     def __init__(self, context):
-        self.context = context
-        self.node = rclpy.create_node('probe', context=self.context)
+        super().__init__(context, 'probe')
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
         self.errors = []
         self.node.create_subscription(
             Vector3Stamped, 'orientation_controller/error',
             lambda m: self.errors.append(math.hypot(m.vector.x, m.vector.y, m.vector.z)), 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
 
     def spin_until(self, condition, timeout, target=None):
-        deadline = self.node.get_clock().now().nanoseconds + int(timeout * 1e9)
-        while not condition() and self.node.get_clock().now().nanoseconds < deadline:
-            if target is not None:
-                msg = PoseStamped()
-                msg.header.frame_id = 'world'
-                o = msg.pose.orientation
-                o.x, o.y, o.z, o.w = target
-                self.target_pub.publish(msg)
-            self.executor.spin_once(timeout_sec=0.02)
-        return condition()
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
+        """Spin, publishing target (if given) meanwhile, until condition() or timeout s."""
+        feed = None if target is None else lambda: self.target_pub.publish(pose_msg(target))
+        return super().spin_until(condition, timeout, feed=feed)
 
 
-def _start(executable, config, *arguments):
-    exe = executable_path(executable)
-    assert exe.is_file(), f'{exe} is not installed: run make venv'
-    return subprocess.Popen(
-        [str(exe), '--ros-args', '--params-file', str(config_path(config)), *arguments],
-        env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _stop(processes):
-    """SIGINT each process; assert that each exits 0; kill what is left."""
-    try:
-        for process in processes:
-            process.send_signal(signal.SIGINT)
-        for process in processes:
-            output, _ = process.communicate(timeout=15.0)
-            assert process.returncode == 0, output
-    finally:
-        for process in processes:
-            if process.poll() is None:
-                process.kill()
-                process.communicate()
+@pytest.fixture
+def executables(ros_env, tmp_path):
+    """Return an Executables logging to tmp_path; what still runs at the end is killed."""
+    with Executables(ros_env, tmp_path) as executables:
+        yield executables
 
 
 @pytest.mark.slow
-def test_installed_executables_close_the_loop_and_exit_cleanly(make_context):
+def test_installed_executables_close_the_loop_and_exit_cleanly(make_context, executables):
     """As ros2 run would: both executables with the shipped YAML converge, then exit 0."""
-    processes = [_start('mock_plant', 'mock_plant.yaml'),
-                 _start('orientation_controller', 'orientation_controller.yaml')]
+    processes = [executables.start('mock_plant'), executables.start('orientation_controller')]
     probe = _Probe(make_context())
     try:
         alpha0 = 0.3
@@ -447,20 +407,18 @@ def test_installed_executables_close_the_loop_and_exit_cleanly(make_context):
         # The shipped gains are K = I: the error decays as exp(-t).
         assert probe.spin_until(
             lambda: probe.errors[-1] < CONVERGED, math.log(alpha0 / CONVERGED) + 10.0, target)
-        _stop(processes)
+        stop(*processes)
     finally:
-        _stop(p for p in processes if p.poll() is None)
-        probe.close()
+        probe.destroy()
 
 
 @pytest.mark.slow
 def test_a_target_published_once_is_reached_and_held_by_the_installed_executables(
-        make_context):
+        make_context, executables):
     """As ros2 topic pub --once: one desired_pose; the loop converges and stays converged."""
     k = 3
-    processes = [_start('mock_plant', 'mock_plant.yaml'),
-                 _start('orientation_controller', 'orientation_controller.yaml',
-                        '-p', f'gains:=[{k}, {k}, {k}]')]
+    processes = [executables.start('mock_plant'),
+                 executables.start('orientation_controller', '-p', f'gains:=[{k}, {k}, {k}]')]
     probe = _Probe(make_context())
     try:
         # First the identity, where the body is: its zero errors reaching the probe show that
@@ -469,11 +427,8 @@ def test_a_target_published_once_is_reached_and_held_by_the_installed_executable
         assert probe.spin_until(lambda: bool(probe.errors), 30.0, (0.0, 0.0, 0.0, 1.0)), (
             'no ~/error')
         assert max(probe.errors) == 0.0
-        msg = PoseStamped()
-        msg.header.frame_id = 'world'
-        o = msg.pose.orientation
-        o.z, o.w = math.sin(math.pi / 4), math.cos(math.pi / 4)
-        probe.target_pub.publish(msg)
+        probe.target_pub.publish(pose_msg((0.0, 0.0, math.sin(math.pi / 4),
+                                           math.cos(math.pi / 4))))
         # The shipped pose_timeout is 0.5 s: a target that went stale would stop the loop
         # within a second, long before exp(-3 t) takes 90 degrees below 1e-3 rad.
         assert probe.spin_until(
@@ -487,7 +442,6 @@ def test_a_target_published_once_is_reached_and_held_by_the_installed_executable
         # Held: the controller keeps commanding, with no further target, and stays there.
         assert probe.spin_until(lambda: len(probe.errors) >= converged + 200, 30.0)
         assert max(probe.errors[converged:]) < CONVERGED
-        _stop(processes)
+        stop(*processes)
     finally:
-        _stop(p for p in processes if p.poll() is None)
-        probe.close()
+        probe.destroy()
