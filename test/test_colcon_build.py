@@ -6,12 +6,13 @@ import importlib.metadata
 import os
 from pathlib import Path
 import shutil
-import signal
 import subprocess
 import sys
 import time
 
+from helpers import Executables, ProbeNode, stop
 import pytest
+from rcl_interfaces.srv import ListParameters
 import yaml
 
 # A nested colcon build: marked slow, so that a build farm can leave it out (README).
@@ -127,28 +128,12 @@ def test_installed_console_scripts_match_setup_py(workspace):
     assert installed == sorted(declared)
 
 
-class GraphProbe:
-    """A ROS node of its own (private context) that looks at this run's ROS graph."""
+class GraphProbe(ProbeNode):
+    """A ROS node of its own (on a Context from make_context) that looks at this run's graph."""
 
-    def __enter__(self):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(
-            'colcon_build_test_probe', context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        return self
-
-    def __exit__(self, *exc_info):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.shutdown(context=self.context)
+    def __init__(self, context):
+        """Create the node and its executor."""
+        super().__init__(context, 'colcon_build_test_probe')
 
     def node_names(self):
         """Return the fully qualified names of the other nodes in the graph."""
@@ -162,12 +147,14 @@ class GraphProbe:
 
     def wait_for_new_nodes(self, known, proc, deadline):
         """Wait until nodes not in `known` are in the graph; return their names."""
-        while True:
-            new = self.node_names() - known
-            if new:
-                return new
-            self._check(proc, deadline, 'no new ROS node appeared')
-            self.executor.spin_once(timeout_sec=0.1)
+        new = set()
+
+        def appeared():
+            new.update(self.node_names() - known)
+            return bool(new)
+
+        self._wait_for(appeared, proc, deadline, 'no new ROS node appeared')
+        return new
 
     def list_parameters(self, node_fqn, proc, deadline):
         """
@@ -175,26 +162,25 @@ class GraphProbe:
 
         An answer shows that the node is not only up but also spinning.
         """
-        from rcl_interfaces.srv import ListParameters
-
         client = self.node.create_client(ListParameters, node_fqn + '/list_parameters')
         try:
-            while not client.service_is_ready():
-                self._check(proc, deadline, '%s/list_parameters never came up' % node_fqn)
-                self.executor.spin_once(timeout_sec=0.1)
+            self._wait_for(client.service_is_ready, proc, deadline,
+                           '%s/list_parameters never came up' % node_fqn)
             future = client.call_async(ListParameters.Request())
-            while not future.done():
-                self._check(proc, deadline, '%s did not answer list_parameters' % node_fqn)
-                self.executor.spin_once(timeout_sec=0.1)
+            self._wait_for(future.done, proc, deadline,
+                           '%s did not answer list_parameters' % node_fqn)
             return set(future.result().result.names)
         finally:
             self.node.destroy_client(client)
 
-    @staticmethod
-    def _check(proc, deadline, message):
-        if proc.poll() is not None:
-            pytest.fail('process exited early with status %d' % proc.returncode)
-        if time.monotonic() > deadline:
+    def _wait_for(self, condition, proc, deadline, message):
+        """Spin until condition() holds; fail if proc exits first or at the deadline."""
+        def running():
+            if proc.poll() is not None:
+                pytest.fail('process exited early with status %d' % proc.returncode)
+
+        if not self.spin_until(condition, max(0.0, deadline - time.monotonic()),
+                               check=running):
             pytest.fail(message + ' in time')
 
 
@@ -218,7 +204,8 @@ def parameters_for(params_file, node_fqn):
 
 
 @pytest.mark.parametrize('executable', declared_console_scripts())
-def test_executable_starts_and_stops_on_sigint(workspace, ros_env, executable, tmp_path):
+def test_executable_starts_and_stops_on_sigint(workspace, ros_env, executable, make_context,
+                                               tmp_path):
     program = workspace.lib / executable
     assert program.is_file() and os.access(program, os.X_OK), program
     # The managed controller is the controller's node and reads the same file.
@@ -226,36 +213,27 @@ def test_executable_starts_and_stops_on_sigint(workspace, ros_env, executable, t
         executable.replace('managed_', '', 1) + '.yaml')
     assert params_file.is_file(), params_file
 
-    log_path = tmp_path / (executable + '.log')
     env = workspace.env(ros_env)
     env['PYTHONUNBUFFERED'] = '1'
-    with GraphProbe() as probe, open(log_path, 'w') as log:
-        known = probe.node_names()
-        proc = subprocess.Popen(
-            [str(program), '--ros-args', '--params-file', str(params_file)],
-            cwd=workspace.root, env=env, stdin=subprocess.DEVNULL, stdout=log,
-            stderr=subprocess.STDOUT)
-        try:
-            deadline = time.monotonic() + UP_TIMEOUT
-            new_nodes = probe.wait_for_new_nodes(known, proc, deadline)
-            # Prefer the node named like the executable, if it has several.
-            node_fqn = min(new_nodes, key=lambda n: (not n.endswith('/' + executable), n))
-            declared = probe.list_parameters(node_fqn, proc, deadline)
-            undeclared = parameters_for(params_file, node_fqn) - declared
-            assert not undeclared, \
-                '%s sets parameters that %s does not declare: %s' % (
-                    params_file.name, node_fqn, sorted(undeclared))
-
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=EXIT_TIMEOUT)
-        except BaseException:
-            log.flush()
-            print('--- output of %s ---\n%s' % (executable, log_path.read_text()))
-            raise
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    assert proc.returncode == 0, \
-        '%s exited with status %d after SIGINT:\n%s' % (
-            executable, proc.returncode, log_path.read_text())
+    probe = GraphProbe(make_context())
+    try:
+        with Executables(env, tmp_path) as executables:
+            known = probe.node_names()
+            proc = executables.run([program, '--ros-args', '--params-file', params_file],
+                                   executable, cwd=workspace.root)
+            try:
+                deadline = time.monotonic() + UP_TIMEOUT
+                new_nodes = probe.wait_for_new_nodes(known, proc, deadline)
+                # Prefer the node named like the executable, if it has several.
+                node_fqn = min(new_nodes, key=lambda n: (not n.endswith('/' + executable), n))
+                declared = probe.list_parameters(node_fqn, proc, deadline)
+                undeclared = parameters_for(params_file, node_fqn) - declared
+                assert not undeclared, \
+                    '%s sets parameters that %s does not declare: %s' % (
+                        params_file.name, node_fqn, sorted(undeclared))
+                stop(proc, timeout=EXIT_TIMEOUT)
+            except BaseException:
+                print('--- output of %s ---\n%s' % (executable, proc.log()))
+                raise
+    finally:
+        probe.destroy()
