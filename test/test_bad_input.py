@@ -33,6 +33,7 @@ from orientation_controller.controller_node import (
 from orientation_controller.installation import config_path, executable_path
 import pytest
 from rclpy.exceptions import ParameterException
+from rclpy.node import Node
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = config_path('orientation_controller.yaml')
@@ -880,15 +881,33 @@ def named_in_the_reason(name):
     return 'gain' if name == 'gains' else name
 
 
+@pytest.fixture(scope='module')
+def construction_context(make_module_context):
+    """
+    Return one Context for all the failed constructions, held open by a node of its own.
+
+    A node that fails to construct is destroyed at once. Were it the last node of its
+    context, its DDS participant would go with it, and Fast DDS 2.14 can deadlock destroying
+    a participant while another one in this process exchanges intraprocess heartbeats with it
+    (seen here: DomainParticipant::set_listener spinning, with the GIL held, against an event
+    thread in StatefulReader::processHeartbeatMsg). The keeper keeps the participant alive.
+    """
+    context = make_module_context()
+    keeper = Node('construction_keeper', context=context)
+    yield context
+    keeper.destroy_node()
+
+
 @pytest.mark.parametrize('case', START_UP_CASES)
 def test_bad_parameter_in_the_params_file_makes_construction_raise_naming_it(
-        make_context, tmp_path, case):
+        construction_context, tmp_path, case):
     """OrientationController() on a parameter file with a bad value raises, naming it."""
     name, value = BAD_PARAMETERS[case]
     path = write_parameters(tmp_path / 'bad.yaml', {**yaml_parameters(CONFIG), name: value})
     with pytest.raises((ValueError, ParameterException), match=named_in_the_reason(name)):
         OrientationController(
-            context=make_context(), cli_args=['--ros-args', '--params-file', str(path)])
+            context=construction_context,
+            cli_args=['--ros-args', '--params-file', str(path)])
 
 
 @pytest.mark.parametrize('case', START_UP_CASES)
