@@ -56,6 +56,7 @@ class ClockProbe(ProbeNode):
             DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
         self.poses = []
         self.now_ns = 0
+        self._clock_sent = 0.0  # time.monotonic() of the last /clock message
 
     def spin_until(self, condition, timeout=WAIT, process=None):
         """
@@ -63,19 +64,22 @@ class ClockProbe(ProbeNode):
 
         /clock is best effort (rclpy's time source reads it so), and a message can be lost,
         the first one in particular, before the reader has matched the writer. The clock is
-        therefore published again every CLOCK_REPEAT s while waiting: the same time again
-        moves nothing. process, if given, must not exit meanwhile.
+        therefore published again while waiting, CLOCK_REPEAT s after the last copy: the
+        same time again moves nothing. Never sooner: the EventsExecutor can run a timer twice
+        on a clock message and then skip its next period (runtime.executor_name_for), which
+        a copy at once after every step would provoke at every step. process, if given, must
+        not exit meanwhile.
         """
         def repeat_clock():
-            if self.now_ns:
+            if self.now_ns and time.monotonic() - self._clock_sent >= CLOCK_REPEAT:
                 self.set_clock(self.now_ns)
 
         def running():
             if process is not None and process.poll() is not None:
                 raise AssertionError(f'exited with {process.returncode}:\n{process.log()}')
 
-        return super().spin_until(condition, timeout, feed=repeat_clock,
-                                  feed_period=CLOCK_REPEAT, check=running)
+        return super().spin_until(condition, timeout, feed=repeat_clock, feed_period=0.0,
+                                  check=running)
 
     def settle(self, t_ns, process):
         """
@@ -98,6 +102,7 @@ class ClockProbe(ProbeNode):
     def set_clock(self, t_ns):
         """Publish /clock = t_ns."""
         self.now_ns = t_ns
+        self._clock_sent = time.monotonic()
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
     def publish_poses(self, q_actual=None, q_desired=None):
