@@ -303,11 +303,16 @@ def test_controller_killed_mid_manoeuvre_a_new_one_picks_up_and_stays_saturated(
     orientation the body is at, and no command of either exceeds max_angular_velocity, nor
     does one command differ from the one before by more than it.
     """
-    limit = 1.0
+    # At 0.5 rad/s the body needs 4.6 s from an error of 2.8 rad to 0.5 rad (the least at
+    # which the new controller still starts saturated, above limit / k = 0.17 rad), less the
+    # 0.25 rad it turns on the held command: the probe may see the 2.8 rad up to 4 s late and
+    # the kill still comes mid-manoeuvre. At 1 rad/s (2 s of margin) a run on a machine
+    # loaded by two other test runs once killed too late.
+    limit = 0.5
     saturate = (FAST, f'max_angular_velocity:={limit}')
     probe = probe_in('f3')
     _, first = start_loop(launch, probe, quaternion_about(TILTED, 3.0), *saturate)
-    assert probe.spin_until(lambda: probe.reached(2.5), SETTLE)
+    assert probe.spin_until(lambda: probe.reached(2.8), SETTLE)
     killed_ns = time.time_ns()
     first.kill()
     first.wait()

@@ -32,6 +32,7 @@ PROCESS_WAIT = 30.0  # s, for the executable to start and be discovered
 WAIT = 10.0  # s, for what takes milliseconds: a service call, a command, a graph change
 EXIT_WAIT = 15.0  # s, for the exit after a signal (the process ends 5 s after it at most)
 FEED_PERIOD = 0.01  # s, between the poses the probe sends while it spins
+FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable first call before another
 CYCLES = 100
 # RSS a process may gain over CYCLES activate/deactivate cycles after the first ten: an
 # endpoint or timer kept per cycle would cost more (a Fast DDS endpoint is tens of KiB).
@@ -62,6 +63,7 @@ class Manager(ProbeNode):
     def __init__(self, context):
         """Create the clients, publishers and subscriptions on a node of context."""
         super().__init__(context, 'lifecycle_probe')
+        self.answered = set()
         self.clients = {
             'change_state': self.node.create_client(ChangeState, f'{NODE}/change_state'),
             'get_state': self.node.create_client(GetState, f'{NODE}/get_state'),
@@ -110,10 +112,34 @@ class Manager(ProbeNode):
     def call(self, name, request):
         """Call a service of the node (waiting for it), feeding the poses meanwhile."""
         client = self.clients[name]
-        assert self.spin_until(client.service_is_ready, PROCESS_WAIT), f'no {name} service'
+        if name not in self.answered:
+            self._first_answer(name)
         future = client.call_async(request)
         assert self.spin_until(future.done), f'{name} did not answer'
         return future.result()
+
+    def _first_answer(self, name):
+        """
+        Call the service with a request that changes nothing until one is answered.
+
+        service_is_ready() says that the server reads the requests; the reply of a first
+        call can still be lost while its writer has not matched this client's reader, which
+        on a loaded machine takes a while. Only requests that change nothing are repeated.
+        """
+        client = self.clients[name]
+        assert self.spin_until(client.service_is_ready, PROCESS_WAIT), f'no {name} service'
+        harmless = client.srv_type.Request()
+        if name == 'change_state':
+            # A label that names no transition: refused, the state stays as it is.
+            harmless.transition.label = 'no_such_transition'
+        deadline = time.monotonic() + PROCESS_WAIT
+        while time.monotonic() < deadline:
+            future = client.call_async(harmless)
+            if self.spin_until(future.done, FIRST_ANSWER_WAIT):
+                self.answered.add(name)
+                return
+            client.remove_pending_request(future)
+        raise AssertionError(f'{name} never answered')
 
     def transition(self, label):
         """Request a transition by id; return whether it succeeded."""

@@ -14,8 +14,10 @@ PYTHON_KEYS = {
     'numpy': 'python3-numpy', 'psutil': 'python3-psutil', 'pytest': 'python3-pytest',
     'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
 }
-# Modules of this repository that the benchmarks import by file (benchmarks/ is on sys.path).
-LOCAL = {PACKAGE} | {path.stem for path in (ROOT / 'benchmarks').glob('*.py')}
+# Modules of this repository that the benchmarks and tests import by file (their folders are
+# on sys.path).
+LOCAL = {PACKAGE} | {path.stem for folder in ('benchmarks', 'test')
+                     for path in (ROOT / folder).glob('*.py')}
 
 
 def _imports(folder):
