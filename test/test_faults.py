@@ -264,10 +264,15 @@ def test_streamed_target_stopping_gives_one_zero_command_then_silence_and_it_res
 
     One zero command, then silence; the target back, the loop converges.
     """
+    # Saturated at 0.5 rad/s, the body needs 3.3 s from 1.8 rad to 0.17 rad (limit / k) and
+    # 1 s more to 10 * CONVERGED: the probe may see the 1.8 rad up to 3.5 s late (plus the
+    # 0.5 s timeout) and the halt still comes mid-manoeuvre. Unsaturated at k = 3 from
+    # 1.0 rad, a run on a loaded machine once stopped the target too late.
     probe = probe_in('f2')
     _, controller = start_loop(launch, probe, quaternion_about(TILTED, 2.0), FAST,
+                               'max_angular_velocity:=0.5',
                                f'desired_pose_timeout:={POSE_TIMEOUT}')
-    assert probe.spin_until(lambda: probe.reached(1.0), SETTLE)
+    assert probe.spin_until(lambda: probe.reached(1.8), SETTLE)
     probe.publishing = False
     stopped_ns = time.time_ns()
     wait_for_halt(probe, stopped_ns)
