@@ -43,10 +43,13 @@ class ManagedOrientationController(ControllerBehaviour, NamedRefusals, Lifecycle
         self._config = None
         self._init_behaviour(refused)
         self._state, self._detail = UNCONFIGURED, UNCONFIGURED
+        read_only = {spec.name for spec in PARAMETERS if spec.read_only}
         for name, reason in self._refused_at_startup.items():
+            until = (f'the node is restarted with a valid {name} (read-only)'
+                     if name in read_only else f'{name} is set')
             self.get_logger().error(
                 f'start-up value of {name} refused, the default stands in and configure '
-                f'fails until {name} is set: {reason}')
+                f'fails until {until}: {reason}')
 
     def on_configure(self, state):
         """Validate the parameters; make the endpoints, or fail and stay unconfigured."""

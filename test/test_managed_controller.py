@@ -330,6 +330,21 @@ def test_an_invalid_parameter_set_fails_configure_until_fixed_then_sigint_exits_
     assert manager.commands == []
 
 
+def test_an_invalid_read_only_start_up_value_fails_configure_until_a_restart(manager, start):
+    """An unknown executor: held back, the process spins on the default, configure fails."""
+    proc = start('executor:=multi_threaded')
+    assert manager.state() == 'unconfigured'
+    assert not manager.transition('configure')
+    assert manager.spin_until(lambda: 'configure failed' in proc.log())
+    assert 'until the node is restarted with a valid executor (read-only)' in proc.log()
+    result = manager.set_parameter('executor', 'events')
+    assert not result.successful and 'read-only' in result.reason
+    assert not manager.transition('configure')
+    assert manager.state() == 'unconfigured'
+    stop(manager, proc)
+    assert manager.commands == []
+
+
 def test_repeated_cycles_leak_no_command_no_endpoint_and_no_memory(manager, start):
     """
     CYCLES activate/deactivate cycles, then cleanup/configure cycles; SIGTERM when inactive.
