@@ -100,12 +100,18 @@ def stamp_ns(stamp):
 # Messages ---------------------------------------------------------------------------
 
 
-def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
-    """Return a PoseStamped with orientation q = (x, y, z, w)."""
-    msg = PoseStamped()
+def stamped_msg(msg_type, frame_id, stamp=None):
+    """Return a new msg_type whose header has frame_id and, if given, stamp."""
+    msg = msg_type()
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp
+    return msg
+
+
+def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
+    """Return a PoseStamped with orientation q = (x, y, z, w)."""
+    msg = stamped_msg(PoseStamped, frame_id, stamp)
     p, o = msg.pose.position, msg.pose.orientation
     p.x, p.y, p.z = (float(c) for c in position)
     o.x, o.y, o.z, o.w = (float(c) for c in q)
@@ -114,16 +120,15 @@ def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
 
 def odometry_msg(q, frame_id='world', child_frame_id='chassis', stamp=None):
     """Return a nav_msgs/Odometry with pose.pose.orientation q = (x, y, z, w)."""
-    msg = Odometry(child_frame_id=child_frame_id)
-    msg.header = pose_msg(q, frame_id, stamp=stamp).header
+    msg = stamped_msg(Odometry, frame_id, stamp)
+    msg.child_frame_id = child_frame_id
     msg.pose.pose = pose_msg(q).pose
     return msg
 
 
 def imu_msg(q, frame_id='imu_link', orientation_known=True, stamp=None):
     """Return a sensor_msgs/Imu with orientation q; REP-145's -1 flag when not known."""
-    msg = Imu()
-    msg.header = pose_msg(q, frame_id, stamp=stamp).header
+    msg = stamped_msg(Imu, frame_id, stamp)
     msg.orientation = pose_msg(q).pose.orientation
     if not orientation_known:
         msg.orientation_covariance[0] = -1.0
@@ -137,10 +142,7 @@ ACTUAL_MESSAGES = {'pose_stamped': (PoseStamped, pose_msg), 'odometry': (Odometr
 
 def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
     """Return a TwistStamped with the given angular and linear parts."""
-    msg = TwistStamped()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
+    msg = stamped_msg(TwistStamped, frame_id, stamp)
     a, v = msg.twist.angular, msg.twist.linear
     a.x, a.y, a.z = (float(c) for c in angular)
     v.x, v.y, v.z = (float(c) for c in linear)
@@ -345,7 +347,7 @@ class ProbeNode:
         self.node.destroy_node()
 
 
-class Probe:
+class Probe(ProbeNode):
     """
     The other side of a controller's interface, on a Context of its own.
 
@@ -360,8 +362,8 @@ class Probe:
                  actual_pose_type='pose_stamped', sim_time=False, controller=NODE_NAME,
                  name='controller_test_probe'):
         """Create the publishers, subscribers and parameter clients, and an executor."""
-        node = self.node = Node(name, namespace=namespace or '/', context=context,
-                                start_parameter_services=False)
+        super().__init__(context, name, namespace or '/')
+        node = self.node
         self.controller = f"{namespace.rstrip('/')}/{controller}"
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
@@ -389,8 +391,6 @@ class Probe:
             GetParameters, f'{self.controller}/get_parameters')
         self.describe_client = node.create_client(
             DescribeParameters, f'{self.controller}/describe_parameters')
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(node)
 
     def subscribe_commands(self, stamped):
         """Subscribe to cmd_vel as TwistStamped or Twist, replacing the subscription."""
@@ -418,15 +418,6 @@ class Probe:
     def publish_clock(self, t_ns):
         """Publish /clock = t_ns."""
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
-
-    def spin_until(self, condition, timeout=WAIT, feed=None, check=None):
-        """Spin the probe alone until condition() holds (see spin_until); return condition()."""
-        return spin_until([self.executor], condition, timeout, feed, check=check)
-
-    def destroy(self):
-        """Stop the executor and destroy the node."""
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 class Rig:

@@ -832,7 +832,7 @@ def test_executable_commands_then_publishes_zero_and_exits_zero_on_signal(
     try:
         assert probe.spin_until(probe.connected, PROCESS_WAIT, check=alive), \
             f'the executable was not discovered:\n{log_path.read_text()}'
-        assert probe.spin_until(lambda: len(probe.commands) >= 5, WAIT, feed, alive), \
+        assert probe.spin_until(lambda: len(probe.commands) >= 5, WAIT, feed, check=alive), \
             'no command'
 
         proc.send_signal(signal.SIGINT)
