@@ -85,9 +85,9 @@ def declare_from_specs(node, specs, refused=None, checks=None):
     subclasses, with the reason, for a start-up value (YAML or command line) of the wrong
     type or out of range.
 
-    With a dict refused, nothing raises: a start-up value that rclpy refuses, or that a
-    function of checks ({name: check}) raises ValueError for, is recorded there as
-    {name: reason} and the parameter is declared with its default.
+    With a dict refused (checks come with it), nothing raises: a start-up value that rclpy
+    refuses, or that a function of checks ({name: check}) raises ValueError for, is recorded
+    there as {name: reason} and the parameter is declared with its default.
     """
     by_name = {spec.name: spec for spec in specs}
     # rclpy keeps the start-up values (parameter_overrides, -p, --params-file) in this dict
@@ -99,10 +99,6 @@ def declare_from_specs(node, specs, refused=None, checks=None):
     node.add_pre_set_parameters_callback(
         lambda parameters: [double_from_integer(by_name[p.name], p) if p.name in by_name
                             else p for p in parameters])
-    if refused is None:
-        declared = node.declare_parameters(
-            '', [(spec.name, spec.default, descriptor_from_spec(spec)) for spec in specs])
-        return {parameter.name: parameter.value for parameter in declared}
     for name, check in (checks or {}).items():
         if name in overrides:
             try:
@@ -116,6 +112,8 @@ def declare_from_specs(node, specs, refused=None, checks=None):
             parameter = node.declare_parameter(
                 spec.name, spec.default, descriptor_from_spec(spec))
         except ParameterException as error:
+            if refused is None:
+                raise
             refused[spec.name] = str(error)
             overrides.pop(spec.name, None)
             parameter = node.declare_parameter(
