@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>orientation_controller</name>
-  <version>0.2.0</version>
+  <version>0.3.0</version>
   <description>
     Orientation feedback controller for a rigid body using the angle-axis (log-map) law
     w = w_d + K eps, with eps = vee(log(R_d R^T)), together with a mock plant that integrates
@@ -24,8 +24,8 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- The demo's plot (python -m orientation_controller.demo). -->
-  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- launch/closed_loop.launch.xml, for ros2 launch; no module of the package imports it. -->
+  <exec_depend>ros2launch</exec_depend>
 
   <!-- What colcon test needs; rosdep install brings test_depend keys by default. -->
   <test_depend>ament_flake8</test_depend>
@@ -35,6 +35,9 @@
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-psutil</test_depend>
   <test_depend>python3-yaml</test_depend>
+  <!-- The plots of make demo and make stability-map, and their tests; no executable that
+       ros2 run starts imports it. -->
+  <test_depend>python3-matplotlib</test_depend>
   <!-- test_colcon_build.py builds the package in a nested workspace. -->
   <test_depend>python3-colcon-common-extensions</test_depend>
 

@@ -10,7 +10,7 @@ with controller and plant at 1 kHz.
 import math
 import time
 
-from orientation_controller.harness import Harness
+from orientation_controller.testing import Harness
 
 CASES = {
     'defaults (controller 100 Hz, plant 200 Hz, target 50 Hz)': ({}, {}),

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 from orientation_controller import control_law, so3
-from orientation_controller.harness import Harness, sampled_error_model
+from orientation_controller.sampled_loop import sampled_error_model
+from orientation_controller.testing import Harness
 
 RATE = 100.0
 ALPHA0 = 0.05
@@ -51,7 +52,7 @@ def main(argv=None):
             k = kt / period
             y = measured(k, pose_first, args.duration) / ALPHA0
             model = np.array(sampled_error_model(1.0, k, period, tau, len(y)))
-            verdict = control_law.loop_behaviour(k, period, tau)
+            verdict = sampled_loop.loop_behaviour(k, period, tau)
             line, = ax.plot(model, lw=1.0, label=f'k T = {kt:g}: {verdict}')
             ax.plot(y, '.', ms=3, color=line.get_color())
             print(f'{delay:10s} k T = {kt:4g}  {verdict:11s}  steps {len(y):3d}  '

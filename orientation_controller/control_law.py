@@ -5,7 +5,7 @@ The control law w = w_d + K eps of eq. (21), as a pure step function.
 and returns a ``Command``. The one piece of state it needs, the side of the error axis chosen
 on the previous cycle (hysteresis near pi), goes in as an argument and comes back in the
 result, so the function stays pure. Conventions are those of ``so3``; the reasoning behind
-the hysteresis, the saturation and the stability hint is in doc/theory.md.
+the hysteresis and the saturation is in doc/theory.md; the sampled loop is in sampled_loop.
 """
 
 from dataclasses import dataclass, field
@@ -21,19 +21,6 @@ FRAMES = ('world', 'body')
 # The largest pi_hysteresis: a band wider than this would hold the long way round for
 # errors that are nowhere near the ambiguity at pi.
 MAX_PI_HYSTERESIS = 0.5
-
-# What the sampled loop does, from best to worst: the verdicts of loop_behaviour
-# (doc/theory.md, The sampled loop).
-BEHAVIOURS = ('monotone', 'oscillatory', 'marginal', 'unstable')
-
-# A root within 1e-6 of the unit circle is marginal, and one within 1e-6 of the non-negative
-# reals counts as real and non-negative. The roots carry rounding of about 1e-16, except near
-# a double root, where the square root of the discriminant turns it into about 1e-8: 1e-6
-# stays above that. And 1e-6 is below what a run can see: a root of modulus 1 -+ 1e-6 changes
-# the error by a factor e in 1e6 steps (17 minutes at 1 kHz), and a root 1e-6 from the
-# non-negative reals adds an overshoot of 1e-6 of the error, or one that appears only after
-# about 1e6 steps, when a double root (at most 1/2) has decayed the error to nothing.
-ROOT_TOLERANCE = 1e-6
 
 # Relative asymmetry accepted in a 9-number K: what a YAML file that prints its numbers
 # to 10 significant digits can introduce. The accepted K is symmetrised.
@@ -154,28 +141,6 @@ class Command(NamedTuple):
     axis: Optional[Vector3]
 
 
-# The partial sums of rotate() reach at most 13 times the largest component of v, so
-# below 2^1019 (5.6e307) none overflows; a larger v is rotated scaled by 2^-8, which is exact.
-_ROTATE_UNSCALED = 2.0 ** 1019
-_ROTATE_SCALE = 2.0 ** 8
-
-
-def rotate(q, v):
-    """Return R(q) v for a unit quaternion q = (x, y, z, w): v + 2 w (u x v) + 2 u x (u x v)."""
-    vx, vy, vz = v
-    scale = 1.0
-    if max(abs(vx), abs(vy), abs(vz)) >= _ROTATE_UNSCALED:
-        scale = _ROTATE_SCALE
-        vx, vy, vz = vx / scale, vy / scale, vz / scale
-    x, y, z, w = q
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return ((vx + w * tx + y * tz - z * ty) * scale,
-            (vy + w * ty + z * tx - x * tz) * scale,
-            (vz + w * tz + x * ty - y * tx) * scale)
-
-
 def error_vector_from_quaternions(q_desired, q_actual):
     """
     Return eps = vee(log(R_d R^T)), eqs. (19) and (8), from unit quaternions.
@@ -185,7 +150,7 @@ def error_vector_from_quaternions(q_desired, q_actual):
     """
     x, y, z, w = q_actual
     error = so3.quaternion_multiply(q_desired, (-x, -y, -z, w))
-    return so3.rotation_vector_from_matrix9(so3.matrix9_from_unit_quaternion(*error))
+    return so3.rotation_vector_from_flat_matrix(so3.flat_matrix_from_unit_quaternion(*error))
 
 
 def _scaled_to(v, length):
@@ -258,7 +223,7 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
         axis = None
 
     if settings.desired_twist_frame == 'body':
-        w_desired = rotate(q_desired, w_desired)
+        w_desired = so3.rotate(q_desired, w_desired)
     dx, dy, dz = w_desired
     ux = uy = uz = 0.0
     if alpha >= settings.error_deadband:
@@ -279,157 +244,9 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     w = (wx, wy, wz)
     if settings.command_frame == 'body':
         x, y, z, qw = q_actual
-        w = rotate((-x, -y, -z, qw), w)
+        w = so3.rotate((-x, -y, -z, qw), w)
         # The rotation keeps the norm, which is finite, but rounding can carry a component
         # of a command at the very limit of the doubles past it.
         if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
             raise ValueError('command is not finite')
     return Command(w, (ex, ey, ez), alpha, saturated, axis)
-
-
-def _check_loop(k, period, pose_age):
-    k, period, pose_age = float(k), float(period), float(pose_age)
-    if not (math.isfinite(k) and k >= 0.0):
-        raise ValueError(f'gain must be finite and >= 0, got {k}')
-    if not (math.isfinite(period) and period > 0.0):
-        raise ValueError(f'period must be finite and > 0, got {period}')
-    if not (math.isfinite(pose_age) and 0.0 <= pose_age <= period):
-        raise ValueError(f'pose_age must be in [0, period = {period}], got {pose_age}')
-    return k, period, pose_age
-
-
-def sampled_loop_roots(k, period, pose_age):
-    """
-    Return the roots (z1, z2), |z1| >= |z2|, of z^2 - (1 - k (T - tau)) z + k tau, as complex.
-
-    The sampled loop of w = k eps (eq. 21) with a zero-order hold of period T, driven by a
-    pose tau old (0 <= tau <= T): y[n+1] = y[n] - k tau y[n-1] - k (T - tau) y[n], with
-    y[n] the measured error (doc/theory.md, The sampled loop). Raises ValueError for a
-    negative or non-finite k, a period that is not positive and finite, a tau outside
-    [0, T], or a k T that overflows.
-    """
-    k, period, pose_age = _check_loop(k, period, pose_age)
-    if not math.isfinite(k * period):
-        raise ValueError(f'k * period overflows: k = {k}, period = {period}')
-    h = 0.5 * (1.0 - k * (period - pose_age))
-    c = k * pose_age
-    # The roots are h -+ sqrt(h^2 - c). h^2 - c is formed as a product of sums, which cannot
-    # overflow where h^2 would; the root of larger modulus is formed first, without
-    # cancellation, and the other as c / z1.
-    root_c = math.sqrt(c)
-    if abs(h) < root_c:
-        imaginary = math.sqrt((root_c - abs(h)) * (root_c + abs(h)))
-        return (complex(h, imaginary), complex(h, -imaginary))
-    z1 = h + math.copysign(math.sqrt(abs(h) - root_c) * math.sqrt(abs(h) + root_c), h)
-    z2 = c / z1 if z1 != 0.0 else 0.0
-    return (complex(z1), complex(z2))
-
-
-def loop_behaviour(k, period, pose_age):
-    """
-    Return what the sampled loop of sampled_loop_roots does: one of BEHAVIOURS.
-
-    'monotone': both roots real, in [0, 1): from rest the error decays without overshoot;
-    'oscillatory': it converges with overshoot (complex roots) or alternation (negative
-    ones); 'marginal': the largest |z| is 1; 'unstable': it is above 1. Both tolerances
-    are ROOT_TOLERANCE. A k T that overflows is 'unstable'.
-    """
-    k, period, pose_age = _check_loop(k, period, pose_age)
-    if not math.isfinite(k * period):
-        # k T > 1e308: either k tau >= k T / 4 > 1 or k (T - 2 tau) >= k T / 2 > 2.
-        return 'unstable'
-    roots = sampled_loop_roots(k, period, pose_age)
-    largest = abs(roots[0])
-    if largest > 1.0 + ROOT_TOLERANCE:
-        return 'unstable'
-    if largest >= 1.0 - ROOT_TOLERANCE:
-        return 'marginal'
-    if all(abs(z.imag) <= ROOT_TOLERANCE and z.real >= -ROOT_TOLERANCE for z in roots):
-        return 'monotone'
-    return 'oscillatory'
-
-
-def largest_monotone_gain(period, pose_age):
-    """
-    Return the largest k for which the sampled loop is monotone: 1 / (sqrt(T) + sqrt(tau))^2.
-
-    1 / (4 T) with one period of delay (tau = T), 1 / T without (tau = 0). The loop is
-    monotone for every k up to it, and oscillatory, marginal or unstable above it
-    (doc/theory.md, The sampled loop).
-    """
-    _, period, pose_age = _check_loop(0.0, period, pose_age)
-    return 1.0 / (math.sqrt(period) + math.sqrt(pose_age)) ** 2
-
-
-def largest_stable_gain(period, pose_age):
-    """
-    Return the k at which the sampled loop becomes marginal; it is stable below, unstable above.
-
-    Jury's conditions: stable iff k tau < 1 and k T < 2 + 2 k tau, so the bound is 1 / tau
-    for tau >= T / 4, and 2 / (T - 2 tau) below: 1 / T with one period of delay, 2 / T
-    without (doc/theory.md, The sampled loop).
-    """
-    _, period, pose_age = _check_loop(0.0, period, pose_age)
-    if 4.0 * pose_age >= period:
-        return 1.0 / pose_age
-    return 2.0 / (period - 2.0 * pose_age)
-
-
-def stability_hint(settings, control_rate, pose_interval=None):
-    """
-    Return a one-line warning when the sampled loop is not monotone, else None.
-
-    control_rate: Hz; 0 means one step per pose received (event-driven).
-    pose_interval: s between poses, as measured; None while not measured.
-    The loop is that of sampled_loop_roots for k = lambda_max(K), the worst mode of an SPD K.
-    A pose slower than the control rate is reused for several steps, so the period T_eff is
-    max(control period, pose interval), and the pose age tau at a step that uses a new pose
-    is anywhere in [0, min(control period, pose interval)]: the verdict is the worse of its
-    two ends (the worst over that range). Event-driven: T_eff = pose interval, tau = 0.
-    Without a pose_interval, tau = T_eff = the control period: one period of delay, the worst
-    case for a pose at least as fast as the control rate; without either, None.
-    The warning names lambda_max(K), T_eff, tau, the verdict, the gain limits, and the
-    control_rate that would make the loop monotone when one exists; when none does, it says
-    that the pose rate limits the loop (doc/theory.md, The sampled loop).
-    Raises ValueError for a pose_interval that is not finite and > 0.
-    """
-    if pose_interval is not None:
-        pose_interval = float(pose_interval)
-        if not (math.isfinite(pose_interval) and pose_interval > 0.0):
-            raise ValueError(f'pose_interval must be finite and > 0, got {pose_interval}')
-    k = settings.lambda_max
-    if control_rate <= 0.0:
-        if pose_interval is None:
-            return None
-        period, ages = pose_interval, (0.0,)
-        source, age_text = 'the pose interval, event-driven', '= 0'
-        advice = 'the pose rate limits it: lower the gains or raise the pose rate'
-    else:
-        control_period = 1.0 / control_rate
-        if pose_interval is None:
-            period, ages = control_period, (control_period,)
-            source, age_text = 'the control period', '= T_eff (pose interval not measured)'
-            # tau = T: monotone iff k T <= 1/4.
-            advice = f'lower the gains or raise control_rate to {4.0 * k:.3g} Hz or more'
-        else:
-            period = max(control_period, pose_interval)
-            ages = (0.0, min(control_period, pose_interval))
-            source = ('the pose interval' if pose_interval > control_period
-                      else 'the control period')
-            age_text = f'0 to {1e3 * ages[1]:.3g} ms'
-            # Monotone iff k <= 1 / (sqrt(control period) + sqrt(pose interval))^2, which
-            # some control period achieves iff k pose_interval < 1.
-            if k * pose_interval >= 1.0:
-                advice = ('the pose rate limits it, a higher control_rate cannot help: lower '
-                          'the gains or raise the pose rate')
-            else:
-                needed = (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
-                advice = f'lower the gains or raise control_rate to {needed:.3g} Hz or more'
-    verdict = max((loop_behaviour(k, period, tau) for tau in ages), key=BEHAVIOURS.index)
-    if verdict == 'monotone':
-        return None
-    monotone_gain = largest_monotone_gain(period, ages[-1])
-    stable_gain = min(largest_stable_gain(period, tau) for tau in ages)
-    return (f'lambda_max(K) = {k:.4g} 1/s with T_eff = {1e3 * period:.4g} ms ({source}) and '
-            f'pose age tau {age_text}: the sampled loop is {verdict} (monotone for '
-            f'lambda_max(K) <= {monotone_gain:.4g}, stable below {stable_gain:.4g}); {advice}')

@@ -25,6 +25,20 @@ ORIENTATION_TYPES = (POSE_STAMPED, ODOMETRY, IMU)
 MESSAGE_TYPES = {POSE_STAMPED: PoseStamped, ODOMETRY: Odometry, IMU: Imu}
 
 
+def rejection_reasons(topic, actual_pose_type=POSE_STAMPED):
+    """
+    Return the REASONS a message on the controller's input topic can be rejected for.
+
+    Only an Imu can say it carries no orientation, and it names no reference frame to
+    disagree with; a twist has no quaternion.
+    """
+    if topic == 'desired_twist':
+        return (NON_FINITE, FRAME_MISMATCH)
+    if topic == 'actual_pose' and actual_pose_type == IMU:
+        return (NON_FINITE, ZERO_NORM_QUATERNION, NO_ORIENTATION)
+    return (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH)
+
+
 def check_orientation_type(name):
     """Return name when it is one of ORIENTATION_TYPES, else raise ValueError saying so."""
     if name not in ORIENTATION_TYPES:
@@ -118,18 +132,21 @@ def angular_velocity_from_twist_msg(msg):
     return values[3:]
 
 
-def check_frame_id(frame_id, expected):
+def check_frame_id(frame_id, expected, source=''):
     """
     Raise RejectedMessage(FRAME_MISMATCH) when both frame ids are set and differ.
 
     An empty frame_id on either side is not checked: it names no frame to disagree with.
+    source says where expected comes from ('the frame_id parameter', 'the frame of
+    actual_pose'); the message names it.
     """
     if frame_id and expected and frame_id != expected:
         # Quoted as they are: repr would double a backslash, and a shortened frame could then
         # spell out the whole one.
+        where = f' ({source})' if source else ''
         raise RejectedMessage(
             FRAME_MISMATCH,
-            f"frame_id '{_shortened(frame_id)}' is not '{_shortened(expected)}'")
+            f"frame_id '{_shortened(frame_id)}' is not '{_shortened(expected)}'{where}")
 
 
 def _shortened(text, limit=64):

@@ -14,61 +14,17 @@ import sys
 
 from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
-from orientation_controller import control_law, conversions, so3
-from orientation_controller.parameters import (
-    check_value, declare_from_specs, NamedRefusals, ParameterSpec, values_with_changes)
-from orientation_controller.runtime import check_executor, EXECUTOR_PARAMETER, run_node
+from orientation_controller import conversions, parameters, so3
+from orientation_controller.parameters import check_choice, check_value
+from orientation_controller.ros_parameters import (
+    declare_from_specs, name_parameter_refusals, values_with_changes)
+from orientation_controller.runtime import run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import ClockChange, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
-
-PARAMETERS = (
-    ParameterSpec(
-        'initial_orientation', [0.0, 0.0, 0.0, 1.0],
-        'quaternion (x, y, z, w) of the body at start and after ~/reset; normalised',
-        constraints='4 finite numbers of norm >= 1e-6'),
-    ParameterSpec('rate', 200.0, 'Hz at which actual_pose is published', (1.0, 5000.0),
-                  read_only=True),
-    ParameterSpec(
-        'command_frame', 'body',
-        'frame of the cmd_vel angular velocity: body (R <- R exp(S(w dt)), the ROS reading '
-        'of a cmd_vel) or world (R <- exp(S(w dt)) R)', constraints='body or world'),
-    ParameterSpec(
-        'command_timeout', 0.5,
-        's; with no command for this long the body stops (w = 0); 0 = never',
-        (0.0, 3600.0)),
-    ParameterSpec(
-        'max_angular_velocity', 0.0,
-        "rad/s, the actuator's limit on the norm of w, which keeps its direction; 0 = none",
-        (0.0, 1000.0)),
-    ParameterSpec(
-        'orientation_noise', 0.0,
-        'rad, standard deviation of each component of a random rotation vector applied to '
-        'the published orientation only, never to the state', (0.0, math.pi)),
-    ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
-    ParameterSpec(
-        'actual_pose_type', conversions.POSE_STAMPED,
-        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
-        '(nav_msgs/Odometry, with the body-frame angular velocity) or imu (sensor_msgs/Imu '
-        'in the body frame, REP-145)',
-        constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
-    ParameterSpec(
-        'frame_id', 'world',
-        'header.frame_id of actual_pose, the frame its orientation is expressed in; not used '
-        'by imu, whose header names the body frame'),
-    ParameterSpec(
-        'child_frame_id', 'base_link',
-        "the body's frame: child_frame_id of an odometry actual_pose, header.frame_id of an "
-        'imu one; not used by pose_stamped'),
-    ParameterSpec(
-        'stamped_command', False,
-        'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
-        read_only=True),
-    EXECUTOR_PARAMETER,
-)
 
 _ZERO = (0.0, 0.0, 0.0)
 
@@ -103,13 +59,17 @@ def _set_vector3(msg, v):
     msg.x, msg.y, msg.z = v
 
 
-class MockPlant(NamedRefusals, Node):
+NODE_NAME = 'mock_plant'
+
+
+class MockPlant(Node):
     """A body whose orientation follows the commanded angular velocity exactly."""
 
     def __init__(self, **kwargs):
         """Declare the parameters, then start publishing actual_pose."""
-        super().__init__('mock_plant', **kwargs)
-        values = declare_from_specs(self, PARAMETERS)
+        super().__init__(NODE_NAME, **kwargs)
+        name_parameter_refusals(self)
+        values = declare_from_specs(self, parameters.MOCK_PLANT)
         self._check(values)
         self._values = values
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -172,7 +132,7 @@ class MockPlant(NamedRefusals, Node):
             return w
         x, y, z, qw = self._q
         # R^T w, as the controller's body-frame command: the rotation of the conjugate.
-        return control_law.rotate((-x, -y, -z, qw), w)
+        return so3.rotate((-x, -y, -z, qw), w)
 
     def _integrated(self, now):
         """
@@ -199,15 +159,13 @@ class MockPlant(NamedRefusals, Node):
         for name, value in values.items():
             check_value(name, value)
         so3.check_quaternion(list(values['initial_orientation']))
-        check_executor(values['executor'])
-        if values['command_frame'] not in ('world', 'body'):
-            raise ValueError(
-                f"command_frame must be 'world' or 'body', got {values['command_frame']!r}")
+        check_choice('executor', values['executor'], parameters.EXECUTOR_NAMES)
+        check_choice('command_frame', values['command_frame'], ('world', 'body'))
         conversions.check_orientation_type(values['actual_pose_type'])
 
-    def _validate_parameters(self, parameters):
+    def _validate_parameters(self, changes):
         try:
-            values = values_with_changes(self, PARAMETERS, parameters)
+            values = values_with_changes(self, parameters.MOCK_PLANT, changes)
             self._check(values)
         except (ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
@@ -306,7 +264,7 @@ class MockPlant(NamedRefusals, Node):
 
 def main(args=None):
     """Run the mock_plant node."""
-    sys.exit(run_node(MockPlant, args))
+    sys.exit(run_node(MockPlant, NODE_NAME, args))
 
 
 if __name__ == '__main__':

@@ -1,21 +1,19 @@
 """
-One table per node declares every parameter: name, default, description and range.
+Every parameter of the package's nodes, declared once: name, default, range, one line.
 
-The nodes, the README table and the YAML files in config/ say the same thing; a test checks
-that the YAML files set every declared parameter and nothing else.
-
-A double or double array accepts an integer or integer array, by every route a user has: a
-``--params-file``, ``-p name:=value``, and the ``set_parameters`` service that
-``ros2 param set`` calls. It is stored and reported as a double. Booleans and strings stay
-refused, and every refusal names the parameter.
+The nodes' ParameterDescriptors (ros_parameters), the README's parameter tables and the
+commented YAML files in config/ are all made from these tables; ``python -m
+orientation_controller.parameters`` rewrites the last two, and a test fails when any of them
+disagrees with the tables. No rclpy here: the tables are plain data.
 """
 
 import math
+from pathlib import Path
+import re
+import sys
 from typing import Any, NamedTuple, Optional, Tuple
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.parameter import Parameter
+from orientation_controller import control_law, conversions
 
 
 class ParameterSpec(NamedTuple):
@@ -35,123 +33,135 @@ class ParameterSpec(NamedTuple):
     read_only: bool = False
 
 
-def descriptor_from_spec(spec):
-    """Return the rcl_interfaces/ParameterDescriptor of a ParameterSpec."""
-    descriptor = ParameterDescriptor(
-        name=spec.name, description=spec.description,
-        additional_constraints=spec.constraints, read_only=spec.read_only)
-    if spec.value_range is not None:
-        low, high = spec.value_range
-        if isinstance(spec.default, float):
-            descriptor.floating_point_range = [
-                FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-        else:
-            descriptor.integer_range = [
-                IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-    return descriptor
+MAX_CONTROL_RATE = 5000.0
+EXECUTOR_NAMES = ('auto', 'events', 'single_threaded')
 
+EXECUTOR = ParameterSpec(
+    'executor', 'auto',
+    'rclpy executor that spins the node: auto (events on the wall clock, single_threaded '
+    'with use_sim_time), events (rclpy.experimental.EventsExecutor, the cheapest) or '
+    "single_threaded (rclpy.executors.SingleThreadedExecutor, the default of rclpy's own "
+    'spin)', constraints=', '.join(EXECUTOR_NAMES), read_only=True)
 
-def _is_double(default):
-    return isinstance(default, float)
+CONTROLLER = (
+    ParameterSpec(
+        'gains', [1.0, 1.0, 1.0],
+        'K of w = w_d + K eps, in 1/s: 3 numbers (a positive diagonal) or 9 (a row-major '
+        'symmetric positive definite matrix); for K = k I the error decays as exp(-k t)',
+        constraints='3 entries > 0, or 9 entries of a symmetric positive definite matrix'),
+    ParameterSpec(
+        'control_rate', 100.0,
+        'Hz; 0 computes once per actual_pose message (lowest latency); keep '
+        'lambda_max(K) / control_rate below 0.25, the node warns when the sampled loop '
+        'would overshoot or diverge',
+        (0.0, MAX_CONTROL_RATE)),
+    ParameterSpec(
+        'max_angular_velocity', 0.0,
+        'rad/s limit on the norm of the command, met by scaling the feedback K eps (the error '
+        'keeps decreasing while |w_d| is below it); 0 = none',
+        (0.0, 1000.0)),
+    ParameterSpec(
+        'error_deadband', 0.0,
+        'rad; below this error angle the feedback K eps is zero (w_d still applies); must stay '
+        'below pi - pi_hysteresis',
+        (0.0, math.pi)),
+    ParameterSpec(
+        'pi_hysteresis', 0.05,
+        'rad; above pi - pi_hysteresis the error axis keeps the side of the previous step, so '
+        'noise at 180 degrees cannot flip the command',
+        (0.0, control_law.MAX_PI_HYSTERESIS)),
+    ParameterSpec(
+        'pose_timeout', 0.5,
+        's; an actual_pose older than this (receive time) stops the controller with one '
+        'zero command; 0 = never stale',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'desired_pose_timeout', 0.0,
+        's; a desired_pose older than this stops the controller as pose_timeout does; '
+        '0 = the target is held until a new one replaces it',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'twist_timeout', 0.5,
+        's; a desired_twist older than this is ignored (w_d = 0); 0 = never stale',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'frame_id', '',
+        'when set, inputs whose non-empty header.frame_id differs are rejected; when empty, '
+        'actual_pose and desired_pose must agree with each other'),
+    ParameterSpec(
+        'command_frame', 'body',
+        'frame of the published command: body (R^T w, what a cmd_vel consumer reads) or world',
+        constraints='world or body'),
+    ParameterSpec(
+        'body_frame_id', 'base_link',
+        'header.frame_id of a stamped body-frame command; an Odometry child_frame_id or an '
+        'Imu header.frame_id, when set, takes its place'),
+    ParameterSpec(
+        'desired_twist_frame', 'world',
+        'frame of w_d on desired_twist: world, or body (the desired frame)',
+        constraints='world or body'),
+    ParameterSpec(
+        'stamped_command', False,
+        'publish geometry_msgs/TwistStamped instead of Twist; the node warns about cmd_vel '
+        'subscribers of the other type'),
+    ParameterSpec(
+        'actual_pose_type', conversions.POSE_STAMPED,
+        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
+        '(nav_msgs/Odometry) or imu (sensor_msgs/Imu)',
+        constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
+    EXECUTOR,
+)
 
+MOCK_PLANT = (
+    ParameterSpec(
+        'initial_orientation', [0.0, 0.0, 0.0, 1.0],
+        'quaternion (x, y, z, w) of the body at start and after ~/reset; normalised',
+        constraints='4 finite numbers of norm >= 1e-6'),
+    ParameterSpec('rate', 200.0, 'Hz at which actual_pose is published', (1.0, 5000.0),
+                  read_only=True),
+    ParameterSpec(
+        'command_frame', 'body',
+        'frame of the cmd_vel angular velocity: body (R <- R exp(S(w dt)), the ROS reading '
+        'of a cmd_vel) or world (R <- exp(S(w dt)) R)', constraints='body or world'),
+    ParameterSpec(
+        'command_timeout', 0.5,
+        's; with no command for this long the body stops (w = 0); 0 = never',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'max_angular_velocity', 0.0,
+        "rad/s, the actuator's limit on the norm of w, which keeps its direction; 0 = none",
+        (0.0, 1000.0)),
+    ParameterSpec(
+        'orientation_noise', 0.0,
+        'rad, standard deviation of each component of a random rotation vector applied to '
+        'the published orientation only, never to the state', (0.0, math.pi)),
+    ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
+    ParameterSpec(
+        'actual_pose_type', conversions.POSE_STAMPED,
+        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
+        '(nav_msgs/Odometry, with the body-frame angular velocity) or imu (sensor_msgs/Imu '
+        'in the body frame, REP-145)',
+        constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
+    ParameterSpec(
+        'frame_id', 'world',
+        'header.frame_id of actual_pose, the frame its orientation is expressed in; not used '
+        'by imu, whose header names the body frame'),
+    ParameterSpec(
+        'child_frame_id', 'base_link',
+        "the body's frame: child_frame_id of an odometry actual_pose, header.frame_id of an "
+        'imu one; not used by pose_stamped'),
+    ParameterSpec(
+        'stamped_command', False,
+        'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
+        read_only=True),
+    EXECUTOR,
+)
 
-def _is_double_array(default):
-    return isinstance(default, list) and bool(default) and all(map(_is_double, default))
-
-
-def double_from_integer(spec, parameter):
-    """
-    Return parameter as a double (array) when spec declares one and it holds an integer (array).
-
-    Any other parameter is returned as it is, for rclpy's type check to refuse or accept.
-    A bool is its own parameter type, never an integer, so it stays refused.
-    """
-    if _is_double(spec.default) and parameter.type_ == Parameter.Type.INTEGER:
-        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
-    if (_is_double_array(spec.default)
-            and parameter.type_ == Parameter.Type.INTEGER_ARRAY):
-        return Parameter(
-            parameter.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in parameter.value])
-    return parameter
-
-
-def declare_from_specs(node, specs, refused=None, checks=None):
-    """
-    Declare every parameter of specs on node and return {name: value}.
-
-    Integer start-up values of double parameters become doubles first: rclpy would refuse
-    them in declare_parameters, before any callback can convert them. Later changes are
-    converted by the pre-set callback this installs. Raises rclpy's ParameterException
-    subclasses, with the reason, for a start-up value (YAML or command line) of the wrong
-    type or out of range.
-
-    With a dict refused (checks come with it), nothing raises: a start-up value that rclpy
-    refuses, or that a function of checks ({name: check}) raises ValueError for, is recorded
-    there as {name: reason} and the parameter is declared with its default.
-    """
-    by_name = {spec.name: spec for spec in specs}
-    # rclpy keeps the start-up values (parameter_overrides, -p, --params-file) in this dict
-    # and offers no public way to change one before it is declared.
-    overrides = node._parameter_overrides
-    for name, parameter in list(overrides.items()):
-        if name in by_name:
-            overrides[name] = double_from_integer(by_name[name], parameter)
-    node.add_pre_set_parameters_callback(
-        lambda parameters: [double_from_integer(by_name[p.name], p) if p.name in by_name
-                            else p for p in parameters])
-    for name, check in (checks or {}).items():
-        if name in overrides:
-            try:
-                check(overrides[name].value)
-            except ValueError as error:
-                refused[name] = str(error)
-                del overrides[name]
-    values = {}
-    for spec in specs:
-        try:
-            parameter = node.declare_parameter(
-                spec.name, spec.default, descriptor_from_spec(spec))
-        except ParameterException as error:
-            if refused is None:
-                raise
-            refused[spec.name] = str(error)
-            overrides.pop(spec.name, None)
-            parameter = node.declare_parameter(
-                spec.name, spec.default, descriptor_from_spec(spec))
-        values[spec.name] = parameter.value
-    return values
-
-
-def reason_naming(parameters, result):
-    """
-    Return result with its reason prefixed by the parameters' names unless it names one.
-
-    rclpy's own refusals ('Wrong parameter type, expected ...', 'Static parameter cannot be
-    undeclared') do not say which parameter they are about.
-    """
-    if result.successful or any(p.name in result.reason for p in parameters):
-        return result
-    result.reason = f"{', '.join(p.name for p in parameters)}: {result.reason}"
-    return result
-
-
-class NamedRefusals:
-    """A Node mixin whose set_parameters results always name the parameter they refuse."""
-
-    def set_parameters(self, parameter_list):
-        """Set each parameter as Node.set_parameters does; every refusal names its parameter."""
-        return [self.set_parameters_atomically([parameter]) for parameter in parameter_list]
-
-    def set_parameters_atomically(self, parameter_list):
-        """Set the parameters as Node does; a refusal names the parameters (the service route)."""
-        return reason_naming(parameter_list, super().set_parameters_atomically(parameter_list))
-
-
-def values_with_changes(node, specs, parameters):
-    """Return {name: value} of the node's current values with the requested changes applied."""
-    values = {spec.name: node.get_parameter(spec.name).value for spec in specs}
-    values.update((parameter.name, parameter.value) for parameter in parameters)
-    return values
+# The node of each table, its parameter file in config/, and the README heading of its table.
+TABLES = {
+    'orientation_controller': CONTROLLER,
+    'mock_plant': MOCK_PLANT,
+}
 
 
 def check_value(name, value):
@@ -166,3 +176,102 @@ def check_value(name, value):
     if isinstance(value, float) and not math.isfinite(value):
         raise ValueError(f'{name} must be finite, got {value}')
     return value
+
+
+def check_choice(name, value, choices):
+    """Return value when it is one of choices, else raise ValueError naming them."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def type_name(spec):
+    """Return the ROS parameter type of a spec's default: 'double', 'double[]', 'string'..."""
+    default = spec.default
+    if isinstance(default, list):
+        return type_name(spec._replace(default=default[0])) + '[]'
+    return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[type(default)]
+
+
+def value_text(value):
+    """Return a parameter value as YAML and the command line write it."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, list):
+        return '[' + ', '.join(map(value_text, value)) + ']'
+    if isinstance(value, str):
+        return f"'{value}'"
+    return repr(value)
+
+
+def range_text(spec):
+    """Return the range column: 'low to high', the constraints, or ''."""
+    if spec.value_range is not None:
+        low, high = spec.value_range
+        return f'{value_text(type(spec.default)(low))} to {value_text(type(spec.default)(high))}'
+    return spec.constraints
+
+
+def markdown_table(specs):
+    """Return the README's parameter table of specs, one row a parameter."""
+    rows = ['| name | type | default | range | description |', '|---|---|---|---|---|']
+    for spec in specs:
+        description = spec.description + (' (read-only)' if spec.read_only else '')
+        rows.append(f'| `{spec.name}` | {type_name(spec)} | `{value_text(spec.default)}` | '
+                    f'{range_text(spec)} | {description} |')
+    return '\n'.join(rows) + '\n'
+
+
+def _comment(text, width=91):
+    """Return text as '    # '-prefixed lines of at most width characters after the '#'."""
+    lines, line = [], ''
+    for word in text.split():
+        if line and len(line) + 1 + len(word) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = f'{line} {word}' if line else word
+    lines.append(line)
+    return ''.join(f'    # {line}\n' for line in lines)
+
+
+def yaml_text(node, specs):
+    """Return the parameter file of a node: every parameter at its default, commented."""
+    text = (f'# Parameters of the {node} node, each at its default (generated from\n'
+            '# orientation_controller/parameters.py). `ros2 param set` changes any of them\n'
+            '# while the node runs, except those marked read-only. Integers are accepted\n'
+            '# where a double is declared (500 means 500.0).\n'
+            '/**:\n  ros__parameters:\n')
+    for spec in specs:
+        notes = [range_text(spec)] if range_text(spec) else []
+        if spec.read_only:
+            notes.append('read-only')
+        suffix = f" ({'; '.join(notes)})" if notes else ''
+        text += _comment(spec.description + suffix)
+        text += f'    {spec.name}: {value_text(spec.default)}\n'
+    return text
+
+
+def readme_with_tables(readme):
+    """Return the README text with each table between its markers made anew from TABLES."""
+    for node, specs in TABLES.items():
+        pattern = re.compile(
+            rf'(<!-- parameters of {node} -->\n).*?(<!-- end of parameters -->)', re.S)
+        if not pattern.search(readme):
+            raise ValueError(f'README has no <!-- parameters of {node} --> marker')
+        readme = pattern.sub(
+            lambda match: match.group(1) + markdown_table(specs) + match.group(2), readme)
+    return readme
+
+
+def main(argv=None):
+    """Rewrite config/*.yaml and the README's parameter tables from TABLES."""
+    root = Path(argv[0] if argv else sys.argv[1] if len(sys.argv) > 1 else '.')
+    for node, specs in TABLES.items():
+        (root / 'config' / f'{node}.yaml').write_text(yaml_text(node, specs))
+    readme = root / 'README.md'
+    readme.write_text(readme_with_tables(readme.read_text()))
+
+
+if __name__ == '__main__':
+    main()

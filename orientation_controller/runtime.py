@@ -9,7 +9,8 @@ import sys
 import threading
 import time
 
-from orientation_controller.parameters import ParameterSpec
+from orientation_controller.parameters import check_choice, EXECUTOR_NAMES
+from orientation_controller.rclpy_private import RCLError
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -25,13 +26,6 @@ from rclpy.signals import SignalHandlerOptions
 EXECUTORS = {'events': EventsExecutor, 'single_threaded': SingleThreadedExecutor}
 AUTO = 'auto'
 
-EXECUTOR_PARAMETER = ParameterSpec(
-    'executor', AUTO,
-    'rclpy executor that spins the node: auto (events on the wall clock, single_threaded '
-    'with use_sim_time), events (rclpy.experimental.EventsExecutor, the cheapest) or '
-    "single_threaded (rclpy.executors.SingleThreadedExecutor, the default of rclpy's own "
-    'spin)', constraints=', '.join((AUTO, *EXECUTORS)), read_only=True)
-
 # From the first SIGINT or SIGTERM, the process ends within this many seconds whatever hangs.
 # Teardown takes well under a second here (one zero command acknowledged, then the endpoints
 # destroyed); a supervisor that escalates to SIGKILL usually waits 10 s or more.
@@ -40,10 +34,7 @@ EXIT_DEADLINE = 5.0
 
 def check_executor(name, allow_auto=True):
     """Return name when it names an executor of EXECUTORS (or auto), else raise ValueError."""
-    names = (AUTO, *EXECUTORS) if allow_auto else tuple(EXECUTORS)
-    if name not in names:
-        raise ValueError(f'executor must be one of {names}, got {name!r}')
-    return name
+    return check_choice('executor', name, EXECUTOR_NAMES if allow_auto else tuple(EXECUTORS))
 
 
 def executor_name_for(node):
@@ -113,16 +104,24 @@ def exit_after_signal(deadline, stopped):
     threading.Thread(target=watch, name='exit_after_signal', daemon=True).start()
 
 
-def run_node(node_factory, args=None, before_exit=None):
+def run_node(node_factory, node_name, args=None, before_exit=None):
     """
     Spin the node that node_factory() makes until SIGINT or SIGTERM; return the exit status.
 
     rclpy's own signal handlers shut the context down before anything can be published, so
     they are replaced by ones that only end the loop, after which before_exit(node), if given,
-    can still publish. A node that cannot start (a bad parameter) logs why and returns 1. From
-    the signal on, the process ends within EXIT_DEADLINE s (see exit_after_signal).
+    can still publish. A command line that rcl cannot parse, or a node that cannot start (a
+    bad parameter), is logged under node_name, without a traceback, and returns 1. From the
+    signal on, the process ends within EXIT_DEADLINE s (see exit_after_signal).
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    logger = rclpy.logging.get_logger(node_name)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:
+        logger.fatal(
+            f'cannot parse the command line: {error}. A value with spaces must be quoted '
+            "whole, e.g. -p 'gains:=[3.0, 3.0, 3.0]'")
+        return 1
     stop = []
     stopped = []
 
@@ -135,7 +134,7 @@ def run_node(node_factory, args=None, before_exit=None):
     try:
         node = node_factory()
     except (ParameterException, ValueError) as error:
-        rclpy.logging.get_logger('startup').fatal(f'invalid parameters: {error}')
+        logger.fatal(f'invalid parameters: {error}')
         rclpy.try_shutdown()
         return 1
     # What start-up allocated lives as long as the process: moved out of the collector's

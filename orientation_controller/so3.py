@@ -9,8 +9,9 @@ Conventions, used by every module of this package:
 - angular velocity is spatial (world frame): ``dR/dt = S(w) R`` (eq. 6);
 - the orientation error is ``E = R_d R^T`` (eq. 19) and ``eps = vee(log(E))``.
 
-The public functions take array-likes and return float64 arrays. The ``*9`` functions are
-the same maps on plain row-major 9-tuples of floats, without validation: the control step
+The public functions take array-likes and return float64 arrays. The ``flat_matrix``
+functions are the same maps on plain row-major 9-tuples of floats, without validation, and
+``rotate`` and the quaternion functions work on plain tuples too: the control step
 calls them at up to 1 kHz, where numpy's per-call overhead on 3x3 arrays would cost more
 than the arithmetic.
 """
@@ -51,7 +52,7 @@ def skew(v):
 
 def vee(S):
     """Return the vector v with skew(v) = S, (S[2, 1], S[0, 2], S[1, 0]): eq. (5) inverted."""
-    m = _matrix9(S, 'matrix')
+    m = _flat_matrix(S, 'matrix')
     return np.array([m[7], m[2], m[3]])
 
 
@@ -63,7 +64,7 @@ def exp(a):
     with alpha = |a|; tiny angles use its series in a.
     """
     x, y, z = _vector3(a, 'rotation vector')
-    return np.array(matrix9_from_rotation_vector(x, y, z)).reshape(3, 3)
+    return np.array(flat_matrix_from_rotation_vector(x, y, z)).reshape(3, 3)
 
 
 def log(R):
@@ -76,7 +77,7 @@ def log(R):
     (R + R^T) / 2 - cos(alpha) I = (1 - cos(alpha)) a a^T, with the sign of v; at exactly pi,
     where v = 0, either sign names the same rotation. R is validated by check_rotation_matrix.
     """
-    return np.array(rotation_vector_from_matrix9(_checked_matrix9(R)))
+    return np.array(rotation_vector_from_flat_matrix(_checked_flat_matrix(R)))
 
 
 def matrix_from_quaternion(q):
@@ -86,7 +87,7 @@ def matrix_from_quaternion(q):
     Raises ValueError when q is not 4 finite numbers of norm at least QUATERNION_MIN_NORM.
     """
     x, y, z, w = _unit_quaternion(q)
-    return np.array(matrix9_from_unit_quaternion(x, y, z, w)).reshape(3, 3)
+    return np.array(flat_matrix_from_unit_quaternion(x, y, z, w)).reshape(3, 3)
 
 
 def quaternion_from_matrix(R):
@@ -97,7 +98,7 @@ def quaternion_from_matrix(R):
     component that is divided by, so no division is by less than 1/2. R is validated by
     check_rotation_matrix.
     """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _checked_matrix9(R)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _checked_flat_matrix(R)
     trace = r00 + r11 + r22
     if trace >= r00 and trace >= r11 and trace >= r22:
         s = 2.0 * math.sqrt(1.0 + trace)
@@ -126,7 +127,7 @@ def check_rotation_matrix(R):
     det(R) < 0 (a reflection). An accepted matrix that is off SO(3) by more than rounding is
     replaced by its nearest rotation matrix, the orthogonal polar factor.
     """
-    return np.array(_checked_matrix9(R)).reshape(3, 3)
+    return np.array(_checked_flat_matrix(R)).reshape(3, 3)
 
 
 def check_quaternion(q):
@@ -184,7 +185,29 @@ def quaternion_multiply(p, q):
             w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
 
 
-def matrix9_from_unit_quaternion(x, y, z, w):
+# The partial sums of rotate() reach at most 13 times the largest component of v, so
+# below 2^1019 (5.6e307) none overflows; a larger v is rotated scaled by 2^-8, which is exact.
+_ROTATE_UNSCALED = 2.0 ** 1019
+_ROTATE_SCALE = 2.0 ** 8
+
+
+def rotate(q, v):
+    """Return R(q) v for a unit quaternion q = (x, y, z, w): v + 2 w (u x v) + 2 u x (u x v)."""
+    vx, vy, vz = v
+    scale = 1.0
+    if max(abs(vx), abs(vy), abs(vz)) >= _ROTATE_UNSCALED:
+        scale = _ROTATE_SCALE
+        vx, vy, vz = vx / scale, vy / scale, vz / scale
+    x, y, z, w = q
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return ((vx + w * tx + y * tz - z * ty) * scale,
+            (vy + w * ty + z * tx - x * tz) * scale,
+            (vz + w * tz + x * ty - y * tx) * scale)
+
+
+def flat_matrix_from_unit_quaternion(x, y, z, w):
     """Return the row-major rotation matrix of the unit quaternion (x, y, z, w)."""
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -196,7 +219,7 @@ def matrix9_from_unit_quaternion(x, y, z, w):
     )
 
 
-def matrix9_from_rotation_vector(x, y, z):
+def flat_matrix_from_rotation_vector(x, y, z):
     """Return the row-major exp(S(a)) of a = (x, y, z), Rodrigues' formula, eq. (10)."""
     alpha = math.hypot(x, y, z)
     if alpha < _SERIES_ANGLE:
@@ -222,7 +245,7 @@ def matrix9_from_rotation_vector(x, y, z):
     )
 
 
-def rotation_vector_from_matrix9(m):
+def rotation_vector_from_flat_matrix(m):
     """Return vee(log(R)) of a row-major rotation matrix R, as in log, without validation."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = m
     vx, vy, vz = r21 - r12, r02 - r20, r10 - r01
@@ -264,7 +287,7 @@ def _vector3(v, what):
     return a.tolist()
 
 
-def _matrix9(M, what):
+def _flat_matrix(M, what):
     a = np.asarray(M, dtype=np.float64)
     if a.shape != (3, 3):
         raise ValueError(f'{what} must have shape (3, 3), got {a.shape}')
@@ -290,8 +313,8 @@ def _orthonormality_error(m):
     return math.sqrt(g00 * g00 + g11 * g11 + g22 * g22 + 2.0 * (g01 * g01 + g02 * g02 + g12 * g12))
 
 
-def _checked_matrix9(R):
-    m = _matrix9(R, 'rotation matrix')
+def _checked_flat_matrix(R):
+    m = _flat_matrix(R, 'rotation matrix')
     if not all(map(math.isfinite, m)):
         raise ValueError('rotation matrix is not finite')
     error = _orthonormality_error(m)

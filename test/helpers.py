@@ -22,10 +22,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import numpy as np
-from orientation_controller import control_law, controller_node
-from orientation_controller.controller_node import INPUT_TOPICS, OrientationController
-from orientation_controller.installation import config_path, executable_path
+from orientation_controller import control_law, parameters
+from orientation_controller.controller_node import OrientationController
+from orientation_controller.core import INPUT_TOPICS
 from orientation_controller.runtime import executor_name_for, make_executor
+from orientation_controller.testing.processes import (  # noqa: F401
+    CONFIG_FILES, Executables, EXIT_WAIT, stop)
+from orientation_controller.testing.spin import (  # noqa: F401
+    FEED_PERIOD, spin_until, SPIN_TIMEOUT, WAIT)
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -38,24 +42,12 @@ import yaml
 NODE_NAME = 'orientation_controller'
 ZERO = (0.0, 0.0, 0.0)
 
-# s: the bound on waiting for what takes milliseconds (discovery, a message, a service
-# call), with room for a loaded 2-core machine; the wait ends at the event.
-WAIT = 30.0
-FEED_PERIOD = 0.02  # s, between two calls of a feed while spinning
-SPIN_TIMEOUT = 0.002  # s, of one turn of an executor
 # s between two copies of the same /clock message: /clock is best effort, so one can be lost.
 CLOCK_REPEAT = 0.05
 
 LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
                   'command_frame', 'desired_twist_frame')
-NODE_DEFAULTS = {spec.name: spec.default for spec in controller_node.PARAMETERS}
-# The shipped parameter file of each installed executable.
-CONFIG_FILES = {'mock_plant': 'mock_plant.yaml',
-                'orientation_controller': 'orientation_controller.yaml',
-                'managed_orientation_controller': 'orientation_controller.yaml'}
-# s, from a signal until the process has exited (the executables take well under a second;
-# the rest is room for a loaded machine).
-EXIT_WAIT = 15.0
+NODE_DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
 
 
 # Numbers ------------------------------------------------------------------------------
@@ -200,125 +192,7 @@ def python_value(value):
 # Spinning ---------------------------------------------------------------------------
 
 
-def spin_until(executors, condition, timeout=WAIT, feed=None, feed_period=FEED_PERIOD,
-               check=None):
-    """
-    Give each executor a turn until condition() holds or timeout s pass; return condition().
-
-    feed, if given, is called at once and then every feed_period s, to publish meanwhile;
-    check, if given, is called before each turn and may raise (a process that exited).
-    """
-    deadline = time.monotonic() + timeout
-    next_feed = time.monotonic()
-    while not condition():
-        if check is not None:
-            check()
-        now = time.monotonic()
-        if now >= deadline:
-            return bool(condition())
-        if feed is not None and now >= next_feed:
-            feed()
-            next_feed = now + feed_period
-        for executor in executors:
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
-    return True
-
-
 # Processes --------------------------------------------------------------------------
-
-
-class Executables:
-    """
-    Processes started by a test, each logging to a file of its own; kills what is left.
-
-    env: the environment of every process (the run's ROS graph, conftest's ros_env);
-    log_dir: where the logs go. Used as a context manager; on exit every process still
-    running is killed and waited for.
-    """
-
-    def __init__(self, env, log_dir):
-        """Start nothing yet."""
-        self.env = env
-        self.log_dir = Path(log_dir)
-        self.processes = []
-
-    def __enter__(self):
-        """Return self."""
-        return self
-
-    def __exit__(self, *exc_info):
-        """Kill and wait for every process still running."""
-        for process in self.processes:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-
-    def run(self, args, name, cwd=None, env=None):
-        """
-        Start args as a process whose output goes to <log_dir>/<n>-<name>.log; return it.
-
-        The process gets log_path and log(), which returns what it has logged so far.
-        """
-        path = self.log_dir / f'{len(self.processes)}-{name}.log'
-        with open(path, 'w') as log:
-            process = subprocess.Popen(
-                [str(arg) for arg in args], env=self.env if env is None else env, cwd=cwd,
-                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-        process.log_path = path
-        process.log = path.read_text
-        self.processes.append(process)
-        return process
-
-    def start(self, name, *arguments, config=None):
-        """
-        Start the installed executable name with its shipped parameter file; return it.
-
-        arguments: more --ros-args arguments (-p name:=value, -r __ns:=/ns, ...); config:
-        another shipped parameter file than CONFIG_FILES[name].
-        """
-        exe = executable_path(name)
-        assert exe.is_file(), f'{exe} is not installed: run make venv'
-        params = config_path(config or CONFIG_FILES[name])
-        return self.run([exe, '--ros-args', '--params-file', params, *arguments], name)
-
-
-def stop(*processes, signum=signal.SIGINT, returncode=0, timeout=EXIT_WAIT, wait=None):
-    """
-    Signal each process, wait until all have exited, assert each exit status; kill the rest.
-
-    wait(condition, timeout) -> bool, if given, waits meanwhile (a probe that spins, so
-    that it goes on recording); by default the processes are waited for alone. A process
-    that does not exit within timeout s is killed and fails the assertion, with its log.
-    """
-    try:
-        for process in processes:
-            if process.poll() is None:
-                process.send_signal(signum)
-        exited = (wait or _wait_alone)(
-            lambda: all(process.poll() is not None for process in processes), timeout)
-        for process in processes:
-            assert exited and process.poll() is not None, (
-                f'no exit within {timeout} s of {signum!r}:\n{_log_of(process)}')
-            if returncode is not None:
-                assert process.returncode == returncode, (
-                    f'exit status {process.returncode}:\n{_log_of(process)}')
-    finally:
-        for process in processes:
-            if process.poll() is None:
-                process.kill()
-                process.wait()
-
-
-def _wait_alone(condition, timeout):
-    deadline = time.monotonic() + timeout
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(SPIN_TIMEOUT)
-    return bool(condition())
-
-
-def _log_of(process):
-    log = getattr(process, 'log', None)
-    return log() if log is not None else ''
 
 
 class ProbeNode:

@@ -10,7 +10,8 @@ from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from helpers import Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop
 import numpy as np
 from orientation_controller import control_law
-from orientation_controller.harness import Harness, sampled_error_model
+from orientation_controller.sampled_loop import sampled_error_model
+from orientation_controller.testing import Harness
 from orientation_controller.runtime import EXECUTORS
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -318,7 +319,7 @@ def test_a_gain_change_through_the_parameter_service_applies_from_the_next_step(
 
 LOCKSTEP_SCENARIO = """
 import hashlib, math
-from orientation_controller.harness import Harness
+from orientation_controller.testing import Harness
 with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
              sim_time=True) as h:
     h.set_target((0.0, 0.0, math.sin(1.25), math.cos(1.25)), angular_velocity=(0.0, 0.0, 0.3))

@@ -387,7 +387,7 @@ def test_rotate_matches_scipy():
     rotations = Rotation.random(200, random_state=0)
     for rotation, v in zip(rotations, rng.uniform(-10.0, 10.0, (200, 3))):
         _assert_close(
-            control_law.rotate(_quaternion(rotation), tuple(v)), rotation.as_matrix() @ v,
+            so3.rotate(_quaternion(rotation), tuple(v)), rotation.as_matrix() @ v,
             1e-13 * np.linalg.norm(v))
 
 
@@ -987,7 +987,7 @@ def test_sampled_loop_roots_solve_the_recursion(kt, ratio):
     """y[n] = A z1^n + B z2^n with the roots reproduces the simulated recursion to 1e-9."""
     period = 0.01
     k, pose_age = kt / period, ratio * period
-    z1, z2 = control_law.sampled_loop_roots(k, period, pose_age)
+    z1, z2 = sampled_loop.sampled_loop_roots(k, period, pose_age)
     assert abs(z1) >= abs(z2)
     b, c = 1.0 - k * (period - pose_age), k * pose_age
     for z in (z1, z2):
@@ -1016,7 +1016,7 @@ def test_sampled_loop_roots_solve_the_recursion(kt, ratio):
     (1.0, 'marginal'), (1.0 + 1e-4, 'unstable'), (1.2, 'unstable')])
 def test_loop_behaviour_with_one_period_of_delay(kt, expected):
     """With tau = T: monotone to k T = 1/4, oscillatory to 1, marginal at 1, unstable beyond."""
-    assert control_law.loop_behaviour(kt / 0.01, 0.01, 0.01) == expected
+    assert sampled_loop.loop_behaviour(kt / 0.01, 0.01, 0.01) == expected
 
 
 @pytest.mark.parametrize('kt, expected', [
@@ -1027,7 +1027,7 @@ def test_loop_behaviour_with_one_period_of_delay(kt, expected):
     (2.0, 'marginal'), (2.0 + 1e-4, 'unstable'), (3.0, 'unstable')])
 def test_loop_behaviour_without_delay(kt, expected):
     """With tau = 0: monotone to k T = 1, alternating to 2, marginal at 2, unstable beyond."""
-    assert control_law.loop_behaviour(kt / 0.01, 0.01, 0.0) == expected
+    assert sampled_loop.loop_behaviour(kt / 0.01, 0.01, 0.0) == expected
 
 
 @pytest.mark.parametrize('ratio', [0.0, 0.01, 0.1, 0.2, 0.25, 0.3, 0.5, 0.9, 1.0])
@@ -1035,12 +1035,12 @@ def test_loop_behaviour_without_delay(kt, expected):
 def test_gain_limits_are_the_boundaries_of_the_roots(period, ratio):
     """The closed-form gain limits are where the roots leave [0, 1) and the unit disc."""
     pose_age = ratio * period
-    monotone = control_law.largest_monotone_gain(period, pose_age)
-    stable = control_law.largest_stable_gain(period, pose_age)
+    monotone = sampled_loop.largest_monotone_gain(period, pose_age)
+    stable = sampled_loop.largest_stable_gain(period, pose_age)
     assert monotone < stable
 
     def behaviour(k):
-        return control_law.loop_behaviour(k, period, pose_age)
+        return sampled_loop.loop_behaviour(k, period, pose_age)
 
     assert behaviour(monotone * (1.0 - 1e-4)) == 'monotone'
     assert behaviour(monotone) == 'monotone'
@@ -1050,20 +1050,20 @@ def test_gain_limits_are_the_boundaries_of_the_roots(period, ratio):
     assert behaviour(stable * (1.0 + 1e-4)) == 'unstable'
     # At the stable limit the largest root is on the unit circle; at the monotone one the
     # roots are a double root (or, with tau = 0, the dead-beat root 0).
-    z1, z2 = control_law.sampled_loop_roots(stable, period, pose_age)
+    z1, z2 = sampled_loop.sampled_loop_roots(stable, period, pose_age)
     assert abs(z1) == pytest.approx(1.0, abs=1e-7)
-    z1, z2 = control_law.sampled_loop_roots(monotone, period, pose_age)
+    z1, z2 = sampled_loop.sampled_loop_roots(monotone, period, pose_age)
     assert abs(z1 - z2) <= 1e-7 or (ratio == 0.0 and abs(z1) <= 1e-12)
 
 
 def test_gain_limits_closed_forms_at_the_ends():
     """1 / (4 T) and 1 / T with tau = T; 1 / T and 2 / T with tau = 0; 4 / T at tau = T / 4."""
     period = 0.02
-    assert control_law.largest_monotone_gain(period, period) == pytest.approx(12.5, rel=1e-15)
-    assert control_law.largest_stable_gain(period, period) == pytest.approx(50.0, rel=1e-15)
-    assert control_law.largest_monotone_gain(period, 0.0) == pytest.approx(50.0, rel=1e-15)
-    assert control_law.largest_stable_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
-    assert control_law.largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
+    assert sampled_loop.largest_monotone_gain(period, period) == pytest.approx(12.5, rel=1e-15)
+    assert sampled_loop.largest_stable_gain(period, period) == pytest.approx(50.0, rel=1e-15)
+    assert sampled_loop.largest_monotone_gain(period, 0.0) == pytest.approx(50.0, rel=1e-15)
+    assert sampled_loop.largest_stable_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
+    assert sampled_loop.largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
 
 
 def test_jury_conditions_match_the_roots():
@@ -1077,9 +1077,9 @@ def test_jury_conditions_match_the_roots():
         margin = min(abs(k * pose_age - 1.0), abs(k * period - 2.0 - 2.0 * k * pose_age))
         if margin < 1e-3:
             continue
-        largest = abs(control_law.sampled_loop_roots(k, period, pose_age)[0])
+        largest = abs(sampled_loop.sampled_loop_roots(k, period, pose_age)[0])
         assert (largest < 1.0) == all(jury), (k, period, pose_age, largest)
-        assert (largest < 1.0) == (k < control_law.largest_stable_gain(period, pose_age))
+        assert (largest < 1.0) == (k < sampled_loop.largest_stable_gain(period, pose_age))
 
 
 @pytest.mark.parametrize('ratio', [0.0, 0.05, 0.25, 0.3, 1.0])
@@ -1087,8 +1087,8 @@ def test_loop_behaviour_worsens_monotonically_with_the_gain(ratio):
     """Along k the verdict only worsens: the oscillatory region is an interval from k_osc."""
     period = 0.01
     ks = np.linspace(1e-3, 600.0, 20001)
-    order = [control_law.BEHAVIOURS.index(
-        control_law.loop_behaviour(k, period, ratio * period)) for k in ks]
+    order = [sampled_loop.BEHAVIOURS.index(
+        sampled_loop.loop_behaviour(k, period, ratio * period)) for k in ks]
     assert min(np.diff(order)) >= 0
     assert order[0] == 0 and order[-1] == 3
 
@@ -1098,7 +1098,7 @@ def test_monotone_loop_decays_from_rest_without_overshoot(ratio):
     """At the monotone limit the error from rest never changes sign; just above it does."""
     period = 0.01
     pose_age = ratio * period
-    k = control_law.largest_monotone_gain(period, pose_age)
+    k = sampled_loop.largest_monotone_gain(period, pose_age)
     for previous in (0.0, 1.0):
         y = _recursion(k, period, pose_age, previous, 1.0, 200)
         assert y.min() >= 0.0 and np.diff(y).max() <= 0.0
@@ -1112,21 +1112,21 @@ def test_monotone_loop_decays_from_rest_without_overshoot(ratio):
     (1.0, 0.01, math.nan)])
 def test_loop_functions_reject_invalid_arguments(args):
     """A negative or non-finite gain, a period <= 0 and a pose age outside [0, T] raise."""
-    for function in (control_law.sampled_loop_roots, control_law.loop_behaviour):
+    for function in (sampled_loop.sampled_loop_roots, sampled_loop.loop_behaviour):
         with pytest.raises(ValueError, match='must be'):
             function(*args)
     if args[0] == 1.0:
-        for function in (control_law.largest_monotone_gain, control_law.largest_stable_gain):
+        for function in (sampled_loop.largest_monotone_gain, sampled_loop.largest_stable_gain):
             with pytest.raises(ValueError, match='must be'):
                 function(*args[1:])
 
 
 def test_loop_behaviour_of_an_overflowing_gain_is_unstable():
     """A k T beyond the float range is unstable; the roots refuse it."""
-    assert control_law.loop_behaviour(1e308, 10.0, 5.0) == 'unstable'
-    assert control_law.loop_behaviour(1e300, 1.0, 0.5) == 'unstable'
+    assert sampled_loop.loop_behaviour(1e308, 10.0, 5.0) == 'unstable'
+    assert sampled_loop.loop_behaviour(1e300, 1.0, 0.5) == 'unstable'
     with pytest.raises(ValueError, match='overflows'):
-        control_law.sampled_loop_roots(1e308, 10.0, 5.0)
+        sampled_loop.sampled_loop_roots(1e308, 10.0, 5.0)
 
 
 def _simulated_errors(k, control_rate, pose_interval, phase, duration, start=1e-3):
@@ -1163,7 +1163,7 @@ def _simulated_errors(k, control_rate, pose_interval, phase, duration, start=1e-
 def test_stability_hint_review_case_slow_pose_is_unstable_and_blames_the_pose_rate():
     """Control 1 kHz, pose 50 Hz, k = 120: k T_eff = 2.4 > 2 + 2 k tau; the loop diverges."""
     config = control_law.ControlSettings(gains=(120.0, 120.0, 120.0))
-    hint = control_law.stability_hint(config, 1000.0, 1.0 / 50.0)
+    hint = sampled_loop.stability_hint(config, 1000.0, 1.0 / 50.0)
     assert 'unstable' in hint
     assert 'T_eff = 20 ms (the pose interval)' in hint and 'tau 0 to 1 ms' in hint
     assert 'stable below 100' in hint
@@ -1173,13 +1173,13 @@ def test_stability_hint_review_case_slow_pose_is_unstable_and_blames_the_pose_ra
         assert abs(errors[-1]) > 1.0, phase
     # The pose rate limits it: no control rate makes the hint go away.
     for rate in (50.0, 200.0, 1e3, 1e4, 1e6):
-        assert 'raise control_rate' not in control_law.stability_hint(config, rate, 0.02)
+        assert 'raise control_rate' not in sampled_loop.stability_hint(config, rate, 0.02)
 
 
 def test_stability_hint_review_case_fast_pose_is_oscillatory():
     """Control 100 Hz, pose 200 Hz, k = 190: k tau < 1, k T < 2: it converges with overshoot."""
     config = control_law.ControlSettings(gains=(190.0, 190.0, 190.0))
-    hint = control_law.stability_hint(config, 100.0, 1.0 / 200.0)
+    hint = sampled_loop.stability_hint(config, 100.0, 1.0 / 200.0)
     assert 'oscillatory' in hint and 'unstable' not in hint
     assert 'T_eff = 10 ms (the control period)' in hint and 'tau 0 to 5 ms' in hint
     assert 'stable below 200' in hint
@@ -1192,22 +1192,22 @@ def test_stability_hint_review_case_fast_pose_is_oscillatory():
 def test_stability_hint_review_case_event_driven_is_unstable():
     """Event-driven at 200 Hz, k = 450: tau = 0 and k T = 2.25 > 2; the loop diverges."""
     config = control_law.ControlSettings(gains=(450.0, 450.0, 450.0))
-    hint = control_law.stability_hint(config, 0.0, 1.0 / 200.0)
+    hint = sampled_loop.stability_hint(config, 0.0, 1.0 / 200.0)
     assert 'unstable' in hint and 'event-driven' in hint and 'tau = 0' in hint
     assert 'raise control_rate' not in hint
     errors = _simulated_errors(450.0, 0.0, 1.0 / 200.0, 0.0, duration=5.0)
     assert abs(errors[-1]) > 1.0
     monotone = control_law.ControlSettings(gains=(200.0, 200.0, 200.0))
-    assert control_law.stability_hint(monotone, 0.0, 1.0 / 200.0) is None
+    assert sampled_loop.stability_hint(monotone, 0.0, 1.0 / 200.0) is None
 
 
 def test_stability_hint_takes_the_worse_end_of_the_pose_age():
     """Control 250 Hz, pose 50 Hz, k = 150: stable for tau = 4 ms, unstable near tau = 0."""
     period, control_period = 0.02, 0.004
-    assert control_law.loop_behaviour(150.0, period, control_period) == 'oscillatory'
-    assert control_law.loop_behaviour(150.0, period, 0.0) == 'unstable'
+    assert sampled_loop.loop_behaviour(150.0, period, control_period) == 'oscillatory'
+    assert sampled_loop.loop_behaviour(150.0, period, 0.0) == 'unstable'
     config = control_law.ControlSettings(gains=(150.0, 150.0, 150.0))
-    assert 'unstable' in control_law.stability_hint(config, 250.0, period)
+    assert 'unstable' in sampled_loop.stability_hint(config, 250.0, period)
     assert abs(_simulated_errors(150.0, 250.0, period, 2e-4, duration=5.0)[-1]) > 1.0
     errors = _simulated_errors(150.0, 250.0, period, 3.8e-3, duration=5.0)
     assert np.abs(errors[-10:]).max() < 1e-3 * errors[0]
@@ -1217,43 +1217,43 @@ def test_stability_hint_without_pose_interval_assumes_one_period_of_delay():
     """With two arguments: None to lambda_max T = 1/4, oscillatory to 1, marginal, unstable."""
     config = control_law.ControlSettings(gains=COUPLED_GAINS)
     lambda_max = config.lambda_max
-    assert control_law.stability_hint(config, 20.0) is None
-    assert control_law.stability_hint(config, 4.0 * lambda_max) is None
+    assert sampled_loop.stability_hint(config, 20.0) is None
+    assert sampled_loop.stability_hint(config, 4.0 * lambda_max) is None
     for rate in (4.0 * lambda_max * (1.0 - 1e-4), 10.0, 2.0 * lambda_max,
                  lambda_max * (1.0 + 1e-4)):
-        hint = control_law.stability_hint(config, rate)
+        hint = sampled_loop.stability_hint(config, rate)
         assert 'oscillatory' in hint and 'unstable' not in hint, rate
         assert f'raise control_rate to {4.0 * lambda_max:.3g} Hz' in hint
         assert 'tau = T_eff (pose interval not measured)' in hint
-    assert 'marginal' in control_law.stability_hint(config, lambda_max)
+    assert 'marginal' in sampled_loop.stability_hint(config, lambda_max)
     for rate in (lambda_max * (1.0 - 1e-4), 2.5, 0.1):
-        assert 'unstable' in control_law.stability_hint(config, rate), rate
+        assert 'unstable' in sampled_loop.stability_hint(config, rate), rate
 
 
 def test_stability_hint_uses_largest_eigenvalue():
     """At rate 10 the coupled K (lambda_max 3, largest diagonal 2) is flagged."""
     config = control_law.ControlSettings(gains=COUPLED_GAINS)
-    assert 'oscillatory' in control_law.stability_hint(config, 10.0)
-    assert 'lambda_max(K) = 3 1/s' in control_law.stability_hint(config, 10.0)
+    assert 'oscillatory' in sampled_loop.stability_hint(config, 10.0)
+    assert 'lambda_max(K) = 3 1/s' in sampled_loop.stability_hint(config, 10.0)
     diagonal = control_law.ControlSettings(gains=(2.0, 2.0, 1.0))
-    assert control_law.stability_hint(diagonal, 10.0) is None
+    assert sampled_loop.stability_hint(diagonal, 10.0) is None
 
 
 @pytest.mark.parametrize('k, pose_interval', [(30.0, 0.02), (190.0, 0.005), (40.0, 0.001)])
 def test_stability_hint_control_rate_it_names_makes_the_loop_monotone(k, pose_interval):
     """The control_rate the hint names removes the hint; 1 % below it does not."""
     config = control_law.ControlSettings(gains=(k, k, k))
-    hint = control_law.stability_hint(config, 10.0, pose_interval)
+    hint = sampled_loop.stability_hint(config, 10.0, pose_interval)
     needed = (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
     assert f'raise control_rate to {needed:.3g} Hz' in hint
-    assert control_law.stability_hint(config, needed * (1.0 + 1e-9), pose_interval) is None
-    assert control_law.stability_hint(config, needed * 0.99, pose_interval) is not None
+    assert sampled_loop.stability_hint(config, needed * (1.0 + 1e-9), pose_interval) is None
+    assert sampled_loop.stability_hint(config, needed * 0.99, pose_interval) is not None
 
 
 def test_stability_hint_none_without_rate_or_pose_interval():
     """control_rate 0 (one step per pose message) and no pose_interval gives no hint."""
     config = control_law.ControlSettings(gains=(1e6, 1e6, 1e6))
-    assert control_law.stability_hint(config, 0.0) is None
+    assert sampled_loop.stability_hint(config, 0.0) is None
 
 
 @pytest.mark.parametrize('pose_interval', [0.0, -0.01, math.nan, math.inf])
@@ -1261,7 +1261,7 @@ def test_stability_hint_rejects_invalid_pose_interval(pose_interval):
     """A pose_interval that is not finite and > 0 raises ValueError."""
     config = control_law.ControlSettings()
     with pytest.raises(ValueError, match='pose_interval must be finite and > 0'):
-        control_law.stability_hint(config, 100.0, pose_interval)
+        sampled_loop.stability_hint(config, 100.0, pose_interval)
 
 
 # --- Non-finite commands --------------------------------------------------------------------

@@ -478,7 +478,7 @@ def test_every_parameter_is_described_with_its_range_through_describe_parameters
     parameters whose values a range cannot state name them in additional_constraints.
     """
     rig = make_rig(**event_driven())
-    specs = controller_node.PARAMETERS
+    specs = parameters.CONTROLLER
     descriptors = rig.describe_parameters([spec.name for spec in specs])
     assert len(descriptors) == len(specs)
     for spec, descriptor in zip(specs, descriptors):
@@ -506,7 +506,7 @@ def test_stability_hint_is_logged_at_start_up_and_on_each_change_and_warned_in_d
     rate = 100.0
 
     def hint(k):
-        return control_law.stability_hint(settings_of(gains=[k] * 3), rate)
+        return sampled_loop.stability_hint(settings_of(gains=[k] * 3), rate)
 
     def logged(k):
         text = capfd.readouterr().err
@@ -771,7 +771,7 @@ def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
 
 def test_parameter_file_sets_every_declared_parameter_and_nothing_else():
     """config/orientation_controller.yaml sets exactly the parameters the node declares."""
-    assert set(yaml_parameters(CONFIG)) == {spec.name for spec in controller_node.PARAMETERS}
+    assert set(yaml_parameters(CONFIG)) == {spec.name for spec in parameters.CONTROLLER}
 
 
 @pytest.mark.parametrize('source', ['config', 'non_default_copy'])
@@ -781,11 +781,11 @@ def test_parameter_file_loads_through_params_file_argument(make_context, tmp_pat
         tmp_path / 'params.yaml', GOOD_VALUES)
     expected = yaml_parameters(path)
     if source == 'non_default_copy':
-        assert all(expected[s.name] != s.default for s in controller_node.PARAMETERS)
+        assert all(expected[s.name] != s.default for s in parameters.CONTROLLER)
     node = OrientationController(
         context=make_context(), cli_args=['--ros-args', '--params-file', str(path)])
     try:
-        for spec in controller_node.PARAMETERS:
+        for spec in parameters.CONTROLLER:
             value = node.get_parameter(spec.name).value
             if isinstance(spec.default, list):
                 value = list(value)

@@ -24,8 +24,8 @@ def _table_rows(heading):
 
 
 @pytest.mark.parametrize('heading, specs', [
-    ('### The `orientation_controller` node', controller_node.PARAMETERS),
-    ('### The `mock_plant` node', mock_plant_node.PARAMETERS),
+    ('### The `orientation_controller` node', parameters.CONTROLLER),
+    ('### The `mock_plant` node', parameters.MOCK_PLANT),
 ])
 def test_readme_parameter_tables_list_every_parameter_with_its_default(heading, specs):
     """Each README parameter table names exactly the declared parameters, with their defaults."""

@@ -38,7 +38,7 @@ from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 
 CONFIG = config_path('mock_plant.yaml')
-NAMES = [spec.name for spec in mock_plant_node.PARAMETERS]
+NAMES = [spec.name for spec in parameters.MOCK_PLANT]
 READ_ONLY = {'rate', 'seed', 'stamped_command', 'actual_pose_type', 'executor'}
 
 WAIT = 10.0
@@ -971,14 +971,14 @@ def _config():
 
 
 def test_config_file_sets_every_declared_parameter_and_nothing_else():
-    """config/mock_plant.yaml sets exactly the parameters in mock_plant_node.PARAMETERS."""
+    """config/mock_plant.yaml sets exactly the parameters in parameters.MOCK_PLANT."""
     assert sorted(_config()) == sorted(NAMES)
 
 
 def test_config_file_values_are_the_declared_defaults():
     """config/mock_plant.yaml sets every parameter to its declared default, of its type."""
     config = _config()
-    for spec in mock_plant_node.PARAMETERS:
+    for spec in parameters.MOCK_PLANT:
         assert config[spec.name] == spec.default, spec.name
         assert type(config[spec.name]) is type(spec.default), spec.name
 

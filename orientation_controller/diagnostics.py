@@ -1,0 +1,165 @@
+"""
+What the controller counts and the DiagnosticStatus it publishes once a second.
+
+Messages only, no rclpy: the node gathers the graph's counts (``GraphCounts``) and hands
+them in with its core, so the status is built and tested without DDS. The keys are listed
+in doc/behaviour.md.
+"""
+
+from collections import Counter
+from typing import Dict, NamedTuple
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from orientation_controller import conversions, sampled_loop
+from orientation_controller.core import ControllerState, INPUT_TOPICS
+
+NON_FINITE_COMMAND = 'non_finite_command'
+
+
+class GraphCounts(NamedTuple):
+    """What the ROS graph says about the node's endpoints at one instant."""
+
+    command_topic: str
+    command_publishers: int
+    command_subscribers_of_other_type: int
+    unmatched_publishers: Dict[str, int]
+
+
+class InputCounters:
+    """Rejected messages by input and reason, incompatible-QoS events by input."""
+
+    def __init__(self):
+        """Start from zero."""
+        self.rejected = Counter()
+        self.incompatible_qos = Counter()
+        self._reported = 0
+
+    def reject(self, topic, reason):
+        """Count one rejection of a message on topic for reason; return the count so far."""
+        self.rejected[f'{topic}/{reason}'] += 1
+        return self.rejected[f'{topic}/{reason}']
+
+    def count_incompatible_qos(self, topic):
+        """Count one incompatible-QoS event of topic's subscription; return the count so far."""
+        self.incompatible_qos[topic] += 1
+        return self.incompatible_qos[topic]
+
+    def rejected_since_report(self):
+        """Return how many messages were rejected since the last mark_reported()."""
+        return sum(self.rejected.values()) - self._reported
+
+    def mark_reported(self):
+        """Note that a status including every rejection so far has gone out."""
+        self._reported = sum(self.rejected.values())
+
+
+def _plural(count, noun):
+    return f'{count} {noun}' + ('' if count == 1 else 's')
+
+
+def _level_and_message(core, counters, hint, graph):
+    level, message = DiagnosticStatus.OK, core.detail
+    if core.state in (ControllerState.STALE, ControllerState.FAULT):
+        level = DiagnosticStatus.ERROR
+    elif core.state is ControllerState.WAITING:
+        level = DiagnosticStatus.WARN
+    problems = []
+    if graph.command_publishers > 1:
+        problems.append(f'{graph.command_publishers} publishers on {graph.command_topic}')
+    if graph.command_subscribers_of_other_type:
+        problems.append(
+            f'{_plural(graph.command_subscribers_of_other_type, "subscriber")} of '
+            f'{graph.command_topic} expect another message type (stamped_command)')
+    rejected = counters.rejected_since_report()
+    if rejected > 0:
+        problems.append(f'{_plural(rejected, "input")} rejected')
+    if hint is not None:
+        problems.append('gains too high for the sampled loop (see stability_hint)')
+    for topic, count in graph.unmatched_publishers.items():
+        if count > 0:
+            problems.append(f'{_plural(count, "incompatible publisher")} on {topic}')
+    if problems:
+        level = max(level, DiagnosticStatus.WARN)
+        message = '; '.join([message, *problems])
+    return level, message
+
+
+def controller_status(name, hardware_id, core, counters, hint, graph, commands_published):
+    """
+    Return the DiagnosticStatus of a controller.
+
+    core: its core.ControllerCore; counters: its InputCounters; hint: the current
+    sampled_loop.StabilityHint or None; graph: GraphCounts. The level is ERROR while stale
+    or in fault, WARN while waiting, and at least WARN for each problem the message lists;
+    rejections count when they rose since the last published status.
+    """
+    config = core.config
+    level, message = _level_and_message(core, counters, hint, graph)
+    last = core.last_command
+    pose_interval = core.inputs.pose_interval
+    values = {
+        'state': core.state.value,
+        'error_angle': f'{last.error_angle:.6g}' if last else 'none',
+        'saturated': str(bool(last and last.saturated)),
+        'actual_pose_type': config.actual_pose_type,
+        'command_frame': config.control.command_frame,
+        'gains': ', '.join(f'{k:g}' for k in config.control.gains),
+        'control_rate': f'{config.control_rate:g}',
+        'stability_hint': 'ok' if hint is None else hint.message,
+        'pose_interval': 'none' if pose_interval is None else f'{pose_interval:.6g}',
+        'commands_published': str(commands_published),
+        'cmd_vel_publishers': str(graph.command_publishers),
+        'cmd_vel_subscribers_of_other_type': str(graph.command_subscribers_of_other_type),
+    }
+    for topic in INPUT_TOPICS:
+        for reason in conversions.rejection_reasons(topic, config.actual_pose_type):
+            values[f'rejected/{topic}/{reason}'] = str(counters.rejected[f'{topic}/{reason}'])
+    values[f'rejected/command/{NON_FINITE_COMMAND}'] = str(
+        counters.rejected[f'command/{NON_FINITE_COMMAND}'])
+    for topic in INPUT_TOPICS:
+        values[f'unmatched_publishers/{topic}'] = str(graph.unmatched_publishers.get(topic, 0))
+        values[f'incompatible_qos/{topic}'] = str(counters.incompatible_qos[topic])
+    return DiagnosticStatus(
+        level=level, name=f'{name}: orientation control', message=message,
+        hardware_id=hardware_id, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+
+class StatusReporter:
+    """The stability hint and the graph's warnings of a controller, logged as they change."""
+
+    def __init__(self, logger, throttle=1.0):
+        """Log to logger (an rclpy logger); repeated graph warnings at most every throttle s."""
+        self._log = logger
+        self._throttle = throttle
+        self.hint = None
+
+    def update_hint(self, settings, control_rate, pose_interval, settings_changed):
+        """
+        Recompute the stability hint; log it on a change of settings or of its verdict.
+
+        From the diagnostics timer (settings_changed False) only a new verdict is logged:
+        the message quotes the measured pose interval, which changes with its jitter. A hint
+        that clears is logged once.
+        """
+        hint = sampled_loop.stability_hint(settings, control_rate, pose_interval)
+        old_verdict = None if self.hint is None else self.hint.verdict
+        if hint is not None and (settings_changed or hint.verdict is not old_verdict):
+            self._log.warning(hint.message)
+        elif hint is None and self.hint is not None:
+            self._log.info('stability hint cleared: the sampled loop is monotone')
+        self.hint = hint
+
+    def warn_about(self, graph):
+        """Warn about publishers the inputs cannot hear and cmd_vel readers of another type."""
+        for topic, count in graph.unmatched_publishers.items():
+            if count > 0:
+                self._log.warning(
+                    f'{_plural(count, "publisher")} on {topic} not connected to this node: '
+                    'another message type or an incompatible QoS',
+                    throttle_duration_sec=self._throttle)
+        if graph.command_subscribers_of_other_type:
+            self._log.warning(
+                f'{_plural(graph.command_subscribers_of_other_type, "subscriber")} of '
+                f'{graph.command_topic} expect another message type than this node publishes '
+                '(see stamped_command): they receive no command',
+                throttle_duration_sec=self._throttle)
