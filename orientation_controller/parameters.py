@@ -38,76 +38,71 @@ EXECUTOR_NAMES = ('auto', 'events', 'single_threaded')
 
 EXECUTOR = ParameterSpec(
     'executor', 'auto',
-    'rclpy executor that spins the node: auto (events on the wall clock, single_threaded '
-    'with use_sim_time), events (rclpy.experimental.EventsExecutor, the cheapest) or '
-    "single_threaded (rclpy.executors.SingleThreadedExecutor, the default of rclpy's own "
-    'spin)', constraints=', '.join(EXECUTOR_NAMES), read_only=True)
+    'rclpy executor: events (rclpy.experimental.EventsExecutor), single_threaded '
+    '(SingleThreadedExecutor) or auto (events, but single_threaded with use_sim_time)',
+    constraints=', '.join(EXECUTOR_NAMES), read_only=True)
 
 CONTROLLER = (
     ParameterSpec(
         'gains', [1.0, 1.0, 1.0],
-        'K of w = w_d + K eps, in 1/s: 3 numbers (a positive diagonal) or 9 (a row-major '
-        'symmetric positive definite matrix); for K = k I the error decays as exp(-k t)',
-        constraints='3 entries > 0, or 9 entries of a symmetric positive definite matrix'),
+        'K of w = w_d + K eps, in 1/s: a diagonal (3 numbers) or a row-major matrix (9)',
+        constraints='3 entries > 0, or 9 of a symmetric positive definite matrix'),
     ParameterSpec(
         'control_rate', 100.0,
-        'Hz; 0 computes once per actual_pose message (lowest latency); keep '
-        'lambda_max(K) / control_rate below 0.25, the node warns when the sampled loop '
-        'would overshoot or diverge',
+        'Hz of the control step; 0 = one step per actual_pose (lowest latency); the node '
+        'warns when K is too high for the sampled loop',
         (0.0, MAX_CONTROL_RATE)),
     ParameterSpec(
         'max_angular_velocity', 0.0,
-        'rad/s limit on the norm of the command, met by scaling the feedback K eps (the error '
-        'keeps decreasing while |w_d| is below it); 0 = none',
+        'rad/s limit on the norm of the command, met by scaling the feedback K eps alone; '
+        '0 = none',
         (0.0, 1000.0)),
     ParameterSpec(
         'error_deadband', 0.0,
-        'rad; below this error angle the feedback K eps is zero (w_d still applies); must stay '
-        'below pi - pi_hysteresis',
+        'rad; below this error angle the feedback K eps is zero (w_d still applies); below '
+        'pi - pi_hysteresis',
         (0.0, math.pi)),
     ParameterSpec(
         'pi_hysteresis', 0.05,
-        'rad; above pi - pi_hysteresis the error axis keeps the side of the previous step, so '
-        'noise at 180 degrees cannot flip the command',
+        'rad; above pi - pi_hysteresis the error axis keeps the side of the previous step',
         (0.0, control_law.MAX_PI_HYSTERESIS)),
     ParameterSpec(
         'pose_timeout', 0.5,
         's; an actual_pose older than this (receive time) stops the controller with one '
-        'zero command; 0 = never stale',
+        'zero command; 0 = never',
         (0.0, 3600.0)),
     ParameterSpec(
         'desired_pose_timeout', 0.0,
-        's; a desired_pose older than this stops the controller as pose_timeout does; '
-        '0 = the target is held until a new one replaces it',
+        's; a desired_pose older than this stops the controller too; 0 = held until replaced',
         (0.0, 3600.0)),
     ParameterSpec(
         'twist_timeout', 0.5,
-        's; a desired_twist older than this is ignored (w_d = 0); 0 = never stale',
+        's; a desired_twist older than this is ignored (w_d = 0); 0 = never',
         (0.0, 3600.0)),
     ParameterSpec(
         'frame_id', '',
-        'when set, inputs whose non-empty header.frame_id differs are rejected; when empty, '
-        'actual_pose and desired_pose must agree with each other'),
+        'inputs whose non-empty header.frame_id differs are rejected; when empty, '
+        'actual_pose and desired_pose must agree'),
     ParameterSpec(
         'command_frame', 'body',
         'frame of the published command: body (R^T w, what a cmd_vel consumer reads) or world',
         constraints='world or body'),
     ParameterSpec(
         'body_frame_id', 'base_link',
-        'header.frame_id of a stamped body-frame command; an Odometry child_frame_id or an '
-        'Imu header.frame_id, when set, takes its place'),
+        'header.frame_id of a stamped body-frame command, unless an Odometry child_frame_id '
+        'or an Imu header.frame_id names the body'),
     ParameterSpec(
         'desired_twist_frame', 'world',
         'frame of w_d on desired_twist: world, or body (the desired frame)',
         constraints='world or body'),
     ParameterSpec(
         'stamped_command', False,
-        'publish geometry_msgs/TwistStamped instead of Twist; the node warns about cmd_vel '
-        'subscribers of the other type'),
+        'publish geometry_msgs/TwistStamped instead of Twist; cmd_vel subscribers of the '
+        'other type are warned about'),
     ParameterSpec(
         'actual_pose_type', conversions.POSE_STAMPED,
-        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
-        '(nav_msgs/Odometry) or imu (sensor_msgs/Imu)',
+        'message type of actual_pose: geometry_msgs/PoseStamped, nav_msgs/Odometry or '
+        'sensor_msgs/Imu',
         constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
     EXECUTOR,
 )
@@ -121,35 +116,33 @@ MOCK_PLANT = (
                   read_only=True),
     ParameterSpec(
         'command_frame', 'body',
-        'frame of the cmd_vel angular velocity: body (R <- R exp(S(w dt)), the ROS reading '
-        'of a cmd_vel) or world (R <- exp(S(w dt)) R)', constraints='body or world'),
+        'frame of the commanded w: body (R <- R exp(S(w dt)), how ROS reads a cmd_vel) or '
+        'world (R <- exp(S(w dt)) R)', constraints='body or world'),
     ParameterSpec(
         'command_timeout', 0.5,
         's; with no command for this long the body stops (w = 0); 0 = never',
         (0.0, 3600.0)),
     ParameterSpec(
         'max_angular_velocity', 0.0,
-        "rad/s, the actuator's limit on the norm of w, which keeps its direction; 0 = none",
+        "rad/s, the actuator's limit on the norm of w, direction kept; 0 = none",
         (0.0, 1000.0)),
     ParameterSpec(
         'orientation_noise', 0.0,
         'rad, standard deviation of each component of a random rotation vector applied to '
-        'the published orientation only, never to the state', (0.0, math.pi)),
+        'the published orientation only', (0.0, math.pi)),
     ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
     ParameterSpec(
         'actual_pose_type', conversions.POSE_STAMPED,
-        'message type of actual_pose: pose_stamped (geometry_msgs/PoseStamped), odometry '
-        '(nav_msgs/Odometry, with the body-frame angular velocity) or imu (sensor_msgs/Imu '
-        'in the body frame, REP-145)',
+        'message type of actual_pose: PoseStamped, Odometry (with the body-frame angular '
+        'velocity) or Imu (REP-145)',
         constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
     ParameterSpec(
         'frame_id', 'world',
-        'header.frame_id of actual_pose, the frame its orientation is expressed in; not used '
-        'by imu, whose header names the body frame'),
+        'header.frame_id of actual_pose, the frame of its orientation; not used by imu'),
     ParameterSpec(
         'child_frame_id', 'base_link',
         "the body's frame: child_frame_id of an odometry actual_pose, header.frame_id of an "
-        'imu one; not used by pose_stamped'),
+        'imu one'),
     ParameterSpec(
         'stamped_command', False,
         'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
@@ -204,11 +197,16 @@ def value_text(value):
     return repr(value)
 
 
+def _bound_text(spec, bound):
+    """Return one end of a range in the default's type, pi by its name."""
+    return 'pi' if bound == math.pi else value_text(type(spec.default)(bound))
+
+
 def range_text(spec):
     """Return the range column: 'low to high', the constraints, or ''."""
     if spec.value_range is not None:
         low, high = spec.value_range
-        return f'{value_text(type(spec.default)(low))} to {value_text(type(spec.default)(high))}'
+        return f'{_bound_text(spec, low)} to {_bound_text(spec, high)}'
     return spec.constraints
 
 
@@ -217,8 +215,9 @@ def markdown_table(specs):
     rows = ['| name | type | default | range | description |', '|---|---|---|---|---|']
     for spec in specs:
         description = spec.description + (' (read-only)' if spec.read_only else '')
-        rows.append(f'| `{spec.name}` | {type_name(spec)} | `{value_text(spec.default)}` | '
-                    f'{range_text(spec)} | {description} |')
+        cells = [f'`{spec.name}`', type_name(spec), f'`{value_text(spec.default)}`',
+                 range_text(spec), description]
+        rows.append('| ' + ' | '.join(cell.replace('|', '\\|') for cell in cells) + ' |')
     return '\n'.join(rows) + '\n'
 
 
