@@ -1,10 +1,11 @@
 """
-What the benchmarks share: the ROS environment, server processes, probes and statistics.
+What the benchmarks share: the ROS environment, server processes, the probe and statistics.
 
 Every process a benchmark starts gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the
-random ROS_DOMAIN_ID that ros_environment() chose for the run, and is stopped in a finally.
-The probe that talks to the servers lives in the benchmark's own process, on a private
-rclpy Context with a SingleThreadedExecutor.
+random ROS_DOMAIN_ID that ros_environment() chose for the run; it is started and stopped by
+the package's own orientation_controller.testing.processes. The probe that talks to the
+servers lives in the benchmark's own process, on a private rclpy Context with a
+SingleThreadedExecutor, and waits with orientation_controller.testing.spin.spin_until.
 """
 
 import contextlib
@@ -14,14 +15,12 @@ import os
 from pathlib import Path
 import platform
 import random
-import signal
-import subprocess
 import sys
-import time
 
 from geometry_msgs.msg import PoseStamped
 import numpy as np
-from orientation_controller.installation import config_path, executable_path
+from orientation_controller.testing.processes import Executables, ros_arguments, stop
+from orientation_controller.testing.spin import FEED_PERIOD, spin_until, WAIT
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
@@ -30,20 +29,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-ROOT = Path(__file__).resolve().parents[1]
-BENCHMARKS = ROOT / 'benchmarks'
-CONFIG = config_path('orientation_controller.yaml')
-CONTROLLER = executable_path('orientation_controller')
+BENCHMARKS = Path(__file__).resolve().parent
 BARE_NODES = BENCHMARKS / 'bare_nodes.py'
-
 ROS_DOMAIN_ID_RANGE = (1, 101)
 
-# Discovery of a process that was just started takes well under a second on an idle
-# machine; the deadline leaves room for a machine that other test runs keep busy.
-DISCOVERY_TIMEOUT = 30.0
-
-# A node that ignores SIGINT for this long is killed.
-STOP_TIMEOUT = 5.0
+# Parameters every benchmarked controller gets on top of the shipped file: run.py's
+# --controller-executor sets 'executor' here, to measure one executor against the other.
+CONTROLLER_PARAMETERS = {}
 
 
 def ros_environment():
@@ -60,25 +52,8 @@ def ros_environment():
         os.environ.pop(name, None)
 
 
-# Parameters every benchmarked controller gets on top of the shipped file: run.py's
-# --controller-executor sets 'executor' here, to measure one executor against the other.
-CONTROLLER_PARAMETERS = {}
-
-
-def controller_command(namespace, **parameters):
-    """Return the command line of the installed controller with the shipped parameter file."""
-    return [str(CONTROLLER), '--ros-args', '--params-file', str(CONFIG),
-            '-r', f'__ns:={namespace}'] + _parameter_arguments(
-                {**CONTROLLER_PARAMETERS, **parameters})
-
-
-def bare_node_command(kind, namespace, **parameters):
-    """Return the command line of a node of benchmarks/bare_nodes.py: relay or timer."""
-    return [sys.executable, str(BARE_NODES), kind, '--ros-args',
-            '-r', f'__ns:={namespace}'] + _parameter_arguments(parameters)
-
-
-def _parameter_arguments(parameters):
+def parameter_arguments(parameters):
+    """Return the -p name:=value arguments of a {name: value} dict."""
     arguments = []
     for name, value in parameters.items():
         text = ('true' if value else 'false') if isinstance(value, bool) else repr(value)
@@ -86,56 +61,16 @@ def _parameter_arguments(parameters):
     return arguments
 
 
-@contextlib.contextmanager
-def server_processes(named_commands, log_dir):
-    """
-    Start each (name, command) as a process, yield the list of Popen, stop them on exit.
-
-    stdout and stderr go to <log_dir>/<name>.log. A process is stopped with SIGINT, as a
-    user would, and killed when it has not exited after STOP_TIMEOUT.
-    """
-    log_dir = Path(log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    processes = []
-    try:
-        for name, command in named_commands:
-            with open(log_dir / f'{name}.log', 'w') as log:
-                processes.append(subprocess.Popen(
-                    command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                    cwd=ROOT))
-        yield processes
-    finally:
-        for process in processes:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        for process in processes:
-            try:
-                process.wait(timeout=STOP_TIMEOUT)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+def controller_command(namespace, **parameters):
+    """Return the command line of the installed controller with the shipped parameter file."""
+    return ros_arguments('orientation_controller', '-r', f'__ns:={namespace}',
+                         *parameter_arguments({**CONTROLLER_PARAMETERS, **parameters}))
 
 
-@contextlib.contextmanager
-def probe_and_servers(probe_name, commands, side, log_dir):
-    """
-    Start the server processes and a probe; yield (probe, processes, sides) once matched.
-
-    commands is [(log name, namespace, command)], the controller first. side(probe,
-    namespace) returns the probe's side of one server (actual_pub, desired_pub,
-    command_sub); sides holds one per server. The yield waits until every actual_pub and
-    command_sub has matched, and the controller's desired_pub: the bare nodes do not
-    subscribe to desired_pose. The probe outlives the servers, so that it acknowledges the
-    controller's last (zero) command at once instead of making it wait for the
-    acknowledgement until its timeout.
-    """
-    with Probe(probe_name) as probe:
-        with server_processes([(name, command) for name, _, command in commands],
-                              log_dir) as processes:
-            sides = [side(probe, namespace) for _, namespace, _ in commands]
-            probe.wait_for_discovery([sides[0].desired_pub] + [s.actual_pub for s in sides],
-                                     [s.command_sub for s in sides], processes)
-            yield probe, processes, sides
+def bare_node_command(kind, namespace, **parameters):
+    """Return the command line of a node of benchmarks/bare_nodes.py: relay or timer."""
+    return [sys.executable, str(BARE_NODES), kind, '--ros-args',
+            '-r', f'__ns:={namespace}'] + parameter_arguments(parameters)
 
 
 def check_running(processes):
@@ -146,7 +81,7 @@ def check_running(processes):
 
 
 class Probe:
-    """A node on a private Context, its executor, and helpers to spin it until something."""
+    """A node on a private Context and its executor, spun until something holds."""
 
     def __init__(self, name):
         """Initialise a Context and create the node and its executor."""
@@ -157,32 +92,21 @@ class Probe:
         self.executor.add_node(self.node)
         self._clients = {}
 
-    def spin_until(self, condition, timeout, processes=()):
-        """Spin until condition() holds or timeout s pass; return condition()."""
-        deadline = time.monotonic() + timeout
-        while not condition():
-            if time.monotonic() >= deadline:
-                return bool(condition())
-            check_running(processes)
-            self.executor.spin_once(timeout_sec=0.01)
-        return True
+    def spin_until(self, condition, timeout=WAIT, processes=(), feed=None,
+                   feed_period=FEED_PERIOD):
+        """Spin until condition() holds or timeout s pass; raise if a process exited."""
+        return spin_until([self.executor], condition, timeout, feed=feed,
+                          feed_period=feed_period, check=lambda: check_running(processes))
 
-    def spin_for(self, duration):
+    def spin_for(self, duration, processes=()):
         """Spin for duration s."""
-        deadline = time.monotonic() + duration
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return
-            self.executor.spin_once(timeout_sec=min(remaining, 0.01))
+        self.spin_until(lambda: False, duration, processes)
 
     def wait_for_discovery(self, publishers, subscriptions, processes=()):
         """Wait until every publisher and subscription has matched one peer, or raise."""
-        def matched():
-            return (all(p.get_subscription_count() >= 1 for p in publishers)
-                    and all(s.get_publisher_count() >= 1 for s in subscriptions))
-
-        if not self.spin_until(matched, DISCOVERY_TIMEOUT, processes):
+        if not self.spin_until(lambda: all(p.get_subscription_count() for p in publishers)
+                               and all(s.get_publisher_count() for s in subscriptions),
+                               processes=processes):
             raise TimeoutError('the benchmark probe did not discover the server processes')
 
     def set_parameters(self, node_name, processes=(), **values):
@@ -191,11 +115,11 @@ class Probe:
         if client is None:
             client = self._clients[node_name] = self.node.create_client(
                 SetParameters, f'{node_name}/set_parameters')
-        if not self.spin_until(client.service_is_ready, DISCOVERY_TIMEOUT, processes):
+        if not self.spin_until(client.service_is_ready, processes=processes):
             raise TimeoutError(f'no parameter service of {node_name}')
         future = client.call_async(SetParameters.Request(parameters=[
             Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-        if not self.spin_until(future.done, DISCOVERY_TIMEOUT, processes):
+        if not self.spin_until(future.done, processes=processes):
             raise TimeoutError(f'no answer from the parameter service of {node_name}')
         for result in future.result().results:
             if not result.successful:
@@ -211,6 +135,28 @@ class Probe:
         self.node.destroy_node()
         self.context.try_shutdown()
         return False
+
+
+@contextlib.contextmanager
+def probe_and_servers(probe_name, commands, side, log_dir):
+    """
+    Start the server processes and a probe; yield (probe, processes, sides) once matched.
+
+    commands is [(log name, namespace, command)], the controller first. side(probe,
+    namespace) returns the probe's side of one server (actual_pub, desired_pub,
+    command_sub); sides holds one per server. The yield waits until every actual_pub and
+    command_sub has matched, and the controller's desired_pub: the bare nodes do not
+    subscribe to desired_pose. At the end the servers get SIGINT and must exit 0 while the
+    probe spins, so that it acknowledges the controller's last (zero) command at once; on
+    an error they are killed.
+    """
+    with Probe(probe_name) as probe, Executables(dict(os.environ), log_dir) as executables:
+        processes = [executables.run(command, name) for name, _, command in commands]
+        sides = [side(probe, namespace) for _, namespace, _ in commands]
+        probe.wait_for_discovery([sides[0].desired_pub] + [s.actual_pub for s in sides],
+                                 [s.command_sub for s in sides], processes)
+        yield probe, processes, sides
+        stop(*processes, wait=probe.spin_until)
 
 
 def percentile(values, q):

@@ -4,12 +4,11 @@ Run the benchmarks and write benchmarks/results.md (the entry point of make benc
     .venv/bin/python benchmarks/run.py                      # the full run, a few minutes
     .venv/bin/python benchmarks/run.py --smoke --output x.md  # seconds, figures meaningless
 
-Four sections: the kernel (so3.log and a control step against scipy, in this process), the
-latency of the event-driven controller against a bare relay, the achieved rate, period
-jitter and CPU of the controller in timer mode against a bare timer node, and the growth of
-the controller's resident set at 1 kHz; and the wall-clock cost of a simulated second of the
-lockstep harness. Every ratio is of two figures measured in the same
-run, interleaved, because the machine is shared and absolute figures drift with its load.
+Five sections, each in a process of its own: the kernel (so3.log and a control step against
+scipy), the latency of the event-driven controller against a bare relay, the rate, jitter
+and CPU of the controller in timer mode against a bare timer node, the controller's
+resident set at 1 kHz, and the cost of a simulated second of the lockstep harness. How each
+is taken: benchmarks/README.md.
 """
 
 import argparse
@@ -22,6 +21,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 
 import common
@@ -30,23 +30,25 @@ import latency
 import lockstep
 import memory
 import numpy as np
+from orientation_controller import parameters
 import rate_cpu
 
 DEFAULT_OUTPUT = common.BENCHMARKS / 'results.md'
 
-# The targets of issue 12 (issue 6's kernel and memory targets stay). The bare nodes are
-# spun by rclpy's default executor, the floor that the controller is to get below.
-STEP_OVER_SCIPY = 0.25
-LATENCY_P50_RATIO = 0.9
-LATENCY_P99_RATIO = 1.0
-CPU_PER_COMMAND_RATIO = 0.5
-CPU_PER_COMMAND_AT = 1000.0
-CPU_AT_2KHZ = 0.5
-ACHIEVED_OF_PLAIN_LOOP = 0.995
-ACHIEVED_FRACTION = 0.995
-ACHIEVED_AT = 1000.0
-MEMORY_GROWTH = 1024 * 1024
-# Lockstep must run faster than real time at the default rates (issue 11).
+# The targets, named by what they measure. The bare nodes are spun by rclpy's default
+# executor: the floor that the controller is to get below.
+CONTROL_STEP_OVER_SCIPY_STEP = 0.25
+LATENCY_P50_OVER_RELAY = 0.9
+LATENCY_P99_OVER_RELAY = 1.0
+CPU_PER_COMMAND_OVER_BARE_TIMER = 0.5
+CPU_PER_COMMAND_RATE = 1000.0
+CPU_SHARE_RATE = 2000.0
+CPU_SHARE_OF_ONE_CORE = 0.5
+ACHIEVED_RATE_OVER_PLAIN_LOOP = 0.995
+ACHIEVED_RATE_SHARE = 0.995
+ACHIEVED_RATE_AT = 1000.0
+MEMORY_GROWTH_AFTER_WARM_UP = 1024 * 1024
+# Lockstep must run faster than real time at the default rates.
 LOCKSTEP_WALL_PER_SIMULATED = 1.0
 
 # Resamples of the bootstrap interval of a latency ratio: enough for the 2.5 % and 97.5 %
@@ -54,7 +56,7 @@ LOCKSTEP_WALL_PER_SIMULATED = 1.0
 BOOTSTRAP_RESAMPLES = 1000
 
 # A section that was asked to stop has this long to stop its servers (each has
-# common.STOP_TIMEOUT) before it is killed.
+# orientation_controller.testing.processes.EXIT_WAIT) before it is killed.
 SECTION_STOP_TIMEOUT = 15.0
 
 
@@ -109,8 +111,8 @@ def kernel_table(figures, targets):
     table.add('so3.log / scipy from_matrix().as_rotvec()', f'{log / scipy_log:.3f}')
     table.add('control_step / scipy from_matrix().as_rotvec()', f'{step / scipy_log:.3f}')
     table.add('control_step / scipy step', f'{step / scipy_step:.3f}')
-    targets.check(f'kernel: control_step / scipy step <= {STEP_OVER_SCIPY}',
-                  f'{step / scipy_step:.3f}', step / scipy_step <= STEP_OVER_SCIPY)
+    targets.check(f'kernel: control_step / scipy step <= {CONTROL_STEP_OVER_SCIPY_STEP}',
+                  f'{step / scipy_step:.3f}', step / scipy_step <= CONTROL_STEP_OVER_SCIPY_STEP)
     return table
 
 
@@ -132,7 +134,7 @@ def latency_table(figures, targets):
     samples = {name: figures[name] for name in ('controller', 'relay')}
     table.add('samples (lost and taken again)',
               *(f'{len(samples[n])} ({figures["lost"][n]})' for n in samples), '', '')
-    for q, target in ((50.0, LATENCY_P50_RATIO), (99.0, LATENCY_P99_RATIO)):
+    for q, target in ((50.0, LATENCY_P50_OVER_RELAY), (99.0, LATENCY_P99_OVER_RELAY)):
         c, r = (common.percentile(samples[n], q) * 1e-9 for n in ('controller', 'relay'))
         table.add(f'p{q:.0f}', _us(c), _us(r), f'{c / r:.3f}',
                   _ratio_interval(samples['controller'], samples['relay'], q))
@@ -148,42 +150,38 @@ def rate_table(figures, targets):
         'rate', 'achieved c', 'achieved b', 'achieved, plain loop', 'p99 jitter c',
         'p99 jitter b', 'CPU c', 'CPU b', 'CPU c / b', 'CPU per command c',
         'CPU per command b', 'per command c / b')
-    stops = None
+    below = [f['setting'] for f in figures
+             if f['controller']['rate'] / f['setting'] < ACHIEVED_RATE_SHARE]
     for servers in figures:
-        rate, c, b = servers['setting'], servers['controller'], servers['bare']
+        rate, c, b, loop = (servers[k] for k in ('setting', 'controller', 'bare', 'loop'))
+        per_command = c['cpu_per_command'] / b['cpu_per_command']
         table.add(
             f'{rate:g} Hz', _percent(c['rate'] / rate), _percent(b['rate'] / rate),
-            _percent(servers['loop'] / rate),
-            _us(c['jitter_p99']), _us(b['jitter_p99']), _percent(c['cpu']),
-            _percent(b['cpu']), f'{c["cpu"] / b["cpu"]:.3f}', _us(c['cpu_per_command']),
-            _us(b['cpu_per_command']), f'{c["cpu_per_command"] / b["cpu_per_command"]:.3f}')
-        if c['rate'] / rate < ACHIEVED_FRACTION and stops is None:
-            stops = rate
-        if rate == ACHIEVED_AT:
-            of_loop = c['rate'] / servers['loop']
+            _percent(loop / rate), _us(c['jitter_p99']), _us(b['jitter_p99']),
+            _percent(c['cpu']), _percent(b['cpu']), f'{c["cpu"] / b["cpu"]:.3f}',
+            _us(c['cpu_per_command']), _us(b['cpu_per_command']), f'{per_command:.3f}')
+        if rate == ACHIEVED_RATE_AT:
             targets.check(
-                f'rate: controller achieves >= {ACHIEVED_OF_PLAIN_LOOP:g} x the plain loop at '
-                f'{ACHIEVED_AT:g} Hz', f'{of_loop:.3f} ({_percent(c["rate"] / rate)}; bare '
-                f'node {_percent(b["rate"] / rate)}, plain loop '
-                f'{_percent(servers["loop"] / rate)})', of_loop >= ACHIEVED_OF_PLAIN_LOOP)
-            targets.add(f'rate: {100.0 * ACHIEVED_FRACTION:g} % of {ACHIEVED_AT:g} Hz (a '
-                        'figure of the machine)', _percent(c['rate'] / rate), '')
+                f'rate: controller achieves >= {ACHIEVED_RATE_OVER_PLAIN_LOOP:g} x the plain '
+                f'loop at {rate:g} Hz', f'{c["rate"] / loop:.3f} ({_percent(c["rate"] / rate)}; '
+                f'bare node {_percent(b["rate"] / rate)}, plain loop {_percent(loop / rate)})',
+                c['rate'] / loop >= ACHIEVED_RATE_OVER_PLAIN_LOOP)
+            targets.add(f'rate: {100.0 * ACHIEVED_RATE_SHARE:g} % of {rate:g} Hz (a figure of '
+                        'the machine)', _percent(c['rate'] / rate), '')
     for servers in figures:
-        c, b, rate = servers['controller'], servers['bare'], servers['setting']
-        ratio = c['cpu_per_command'] / b['cpu_per_command']
-        if rate == CPU_PER_COMMAND_AT:
-            targets.check(
-                f'CPU per command at {rate:g} Hz: controller / bare <= {CPU_PER_COMMAND_RATIO}',
-                f'{ratio:.3f}', ratio <= CPU_PER_COMMAND_RATIO)
+        rate, c, b = (servers[k] for k in ('setting', 'controller', 'bare'))
+        per_command = c['cpu_per_command'] / b['cpu_per_command']
+        name = f'CPU per command at {rate:g} Hz: controller / bare'
+        if rate == CPU_PER_COMMAND_RATE:
+            targets.check(f'{name} <= {CPU_PER_COMMAND_OVER_BARE_TIMER}', f'{per_command:.3f}',
+                          per_command <= CPU_PER_COMMAND_OVER_BARE_TIMER)
         else:
-            targets.add(f'CPU per command at {rate:g} Hz: controller / bare', f'{ratio:.3f}',
-                        '')
-        if rate == 2000.0:
-            targets.check(f'CPU at 2000 Hz: at most {_percent(CPU_AT_2KHZ)} of one core',
-                          _percent(c['cpu']), c['cpu'] <= CPU_AT_2KHZ)
+            targets.add(name, f'{per_command:.3f}', '')
+        if rate == CPU_SHARE_RATE:
+            targets.check(f'CPU at {rate:g} Hz: at most {_percent(CPU_SHARE_OF_ONE_CORE)} of '
+                          'one core', _percent(c['cpu']), c['cpu'] <= CPU_SHARE_OF_ONE_CORE)
     targets.add(f'rate: lowest rate at which the controller is below '
-                f'{100.0 * ACHIEVED_FRACTION:g} %', 'none' if stops is None else f'{stops:g} Hz',
-                '')
+                f'{100.0 * ACHIEVED_RATE_SHARE:g} %', f'{below[0]:g} Hz' if below else 'none', '')
     return table
 
 
@@ -201,7 +199,8 @@ def memory_table(figures, targets):
               f'{figures["slope"] * 60.0 / 1024.0:+.1f} KiB/min')
     table.add('achieved rate', f'{figures["rate"]:.1f} Hz')
     targets.check('memory: growth after warm-up < 1 MiB',
-                  f'{figures["growth"] / 1024.0:+.0f} KiB', figures['growth'] < MEMORY_GROWTH)
+                  f'{figures["growth"] / 1024.0:+.0f} KiB',
+                  figures['growth'] < MEMORY_GROWTH_AFTER_WARM_UP)
     return table
 
 
@@ -218,55 +217,31 @@ def lockstep_table(figures, targets):
     return table
 
 
-METHOD = """\
-How the figures are taken (benchmarks/*.py). Every ratio is of two figures from this run,
-interleaved in ABBA order, because the machine is shared and its load drifts; the absolute
-figures are only as good as the load averages above. The bare nodes are rclpy nodes as
-anyone would write them, with rclpy's default QoS-event handlers; the controller has none on
-its own topics (see controller_node.py), so it can come out below its floor.
-
-- Kernel: in one process, timeit repetitions of the four calls round-robin; the median per
-  call of each. Inputs: two orientations 1 rad apart, K = diag(2, 3, 4), a norm limit, w_d.
-- Latency: the installed `orientation_controller` (shipped parameter file,
-  `-p control_rate:=0.0 -p pose_timeout:=0.0`) and `benchmarks/bare_nodes.py relay` (same
-  types and QoS, republishes a constant Twist for each pose) run at the same time on their
-  own namespaces. One probe publishes a PoseStamped (best effort) to one of them and times
-  the Twist that comes back with `time.perf_counter_ns()`: one message in flight, 2 ms
-  between samples so that each pose finds the server waiting, the two alternating sample by
-  sample in ABBA order, 2000 each after a warm-up of 200 each.
-- Rate and CPU: the installed controller (`-p stamped_command:=true`) and
-  `bare_nodes.py timer` (a timer that publishes a constant TwistStamped stamped with the
-  clock, and subscribes to the same actual_pose stream without reading it) both run
-  throughout. For each rate the probe sets one of them to it through its parameter service
-  (`control_rate`, as `ros2 param set` would), feeds it actual_pose at 200 Hz and
-  desired_pose at 10 Hz, warms up 1 s, and over 5 s records the commands and the CPU time of
-  the process (utime + stime, all threads); then idles it and does the other. ABBA, 10 s per
-  node and rate. Achieved rate = (commands - 1) / (last stamp - first stamp); jitter = p99
-  of abs(period - 1 / rate) from the same stamps; CPU in % of one core, and per command
-  received (which a node that skips ticks cannot make look cheaper). The plain loop is
-  `benchmarks/plain_loop.py`, Python without ROS that sleeps to its deadlines and skips the
-  ticks it is a period late for, as an rcl timer does, run for 5 s in the same ABBA order:
-  the share of ticks the machine's scheduler leaves to any periodic task at that rate.
-- Memory: a fresh controller at 1 kHz, fed the same way, RSS (psutil) once a second for
-  60 s; growth = RSS at the end - RSS after the 10 s warm-up.
-- Lockstep: `Harness(sim_time=True)` with a step to 1 rad, `advance(10.0)`, timed with
-  `time.perf_counter()` and `time.process_time()` around it, at the default rates and with
-  controller and plant at 1 kHz."""
+def executor_note(controller_executor):
+    """Return the sentence of the report that says which executor spun the controller."""
+    shipped = parameters.EXECUTOR.default
+    chosen = controller_executor or shipped
+    how = ('--controller-executor' if controller_executor
+           else 'the shipped parameter file')
+    return (f'The controller ran on `executor: {chosen}` (from {how}). The shipped default is '
+            f'`{shipped}`: the EventsExecutor on the wall clock, as in these benchmarks, and '
+            'the SingleThreadedExecutor with use_sim_time.')
 
 
-def write_report(path, tables, info, smoke, seconds, command):
-    """Write results.md: how it was produced, the machine, the method and the tables."""
+def write_report(path, tables, info, smoke, seconds, command, controller_executor):
+    """Write results.md: how it was produced, the machine, the executor and the tables."""
     lines = ['# Benchmarks', '']
     if smoke:
         lines += ['**Smoke run: tiny sample counts, the figures mean nothing.**', '']
-    lines += [
-        f'Produced by `{command}` on '
+    lines += [textwrap.fill(
+        f'Generated by `{command}` (make bench) on '
         f'{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC in '
-        f'{seconds:.0f} s.', '',
+        f'{seconds:.0f} s; do not edit. How the figures are taken, what the targets mean '
+        'and the earlier runs: [README.md](README.md).', 91), '',
+        textwrap.fill(executor_note(controller_executor), 91), '',
     ]
     info = info + [('load average at the end', ', '.join(f'{x:.2f}' for x in os.getloadavg()))]
     lines += [f'- {name}: {value}' for name, value in info]
-    lines += ['', METHOD]
     for table in tables:
         lines += ['', table.markdown()]
     Path(path).write_text('\n'.join(lines) + '\n')
@@ -328,7 +303,7 @@ def main(argv=None):
     parser.add_argument('--section', choices=list(SECTIONS),
                         help='run only this section and write its figures as JSON to --output')
     parser.add_argument('--log-dir', help='where the servers of a --section run write logs')
-    parser.add_argument('--controller-executor', choices=['auto', 'events', 'single_threaded'],
+    parser.add_argument('--controller-executor', choices=parameters.EXECUTOR_NAMES,
                         help="the controller's executor parameter (default: the shipped file's)")
     args = parser.parse_args(argv)
     common.ros_environment()
@@ -353,7 +328,8 @@ def main(argv=None):
                           for name, (_, table) in SECTIONS.items()]
     command = ' '.join(['.venv/bin/python benchmarks/run.py']
                        + (argv if argv is not None else sys.argv[1:]))
-    write_report(args.output, tables, info, args.smoke, time.monotonic() - start, command)
+    write_report(args.output, tables, info, args.smoke, time.monotonic() - start, command,
+                 args.controller_executor)
     for table in tables:
         print(table.markdown(), end='\n\n')
     print(f'written to {args.output}')
