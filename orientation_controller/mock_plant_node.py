@@ -158,7 +158,10 @@ class MockPlant(Node):
     def _check(values):
         for name, value in values.items():
             check_value(name, value)
-        so3.check_quaternion(list(values['initial_orientation']))
+        try:
+            so3.check_quaternion(list(values['initial_orientation']))
+        except ValueError as error:
+            raise ValueError(f'initial_orientation: {error}') from None
         check_choice('executor', values['executor'], parameters.EXECUTOR_NAMES)
         check_choice('command_frame', values['command_frame'], ('world', 'body'))
         conversions.check_orientation_type(values['actual_pose_type'])
