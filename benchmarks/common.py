@@ -150,6 +150,7 @@ def probe_and_servers(probe_name, commands, side, log_dir):
     probe spins, so that it acknowledges the controller's last (zero) command at once; on
     an error they are killed.
     """
+    Path(log_dir).mkdir(parents=True, exist_ok=True)
     with Probe(probe_name) as probe, Executables(dict(os.environ), log_dir) as executables:
         processes = [executables.run(command, name) for name, _, command in commands]
         sides = [side(probe, namespace) for _, namespace, _ in commands]
