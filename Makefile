@@ -45,8 +45,9 @@ test: venv
 lint: venv
 	$(PYTEST) test/test_flake8.py test/test_pep257.py -q
 
+# The plot goes to build/demo.png; the README shows doc/demo.png, committed.
 demo: venv
-	$(VPY) -m orientation_controller.demo
+	$(VPY) -m orientation_controller.demo --plot build/demo.png
 
 bench: venv
 	$(VPY) benchmarks/run.py

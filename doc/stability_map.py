@@ -11,8 +11,8 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from orientation_controller import control_law, so3
-from orientation_controller.sampled_loop import sampled_error_model
+from orientation_controller import so3
+from orientation_controller.sampled_loop import loop_behaviour, sampled_error_model
 from orientation_controller.testing import Harness
 
 RATE = 100.0
@@ -38,8 +38,11 @@ def main(argv=None):
         'stability_map.png'))
     parser.add_argument('--duration', type=float, default=0.6,
                         help='simulated seconds per case')
+    parser.add_argument('--products', type=float, nargs='+',
+                        help='the k T to draw in both panels (default: those of CASES)')
     args = parser.parse_args(argv)
-    # Imported here, as in the demo, so that the backend is chosen before pyplot loads.
+    # Imported here, as in the demo: only the plot needs matplotlib, and the backend must be
+    # chosen before pyplot loads.
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -48,11 +51,11 @@ def main(argv=None):
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, (delay, (pose_first, products)) in zip(axes, CASES.items()):
         tau = 0.0 if pose_first else period
-        for kt in products:
+        for kt in args.products or products:
             k = kt / period
             y = measured(k, pose_first, args.duration) / ALPHA0
             model = np.array(sampled_error_model(1.0, k, period, tau, len(y)))
-            verdict = sampled_loop.loop_behaviour(k, period, tau)
+            verdict = loop_behaviour(k, period, tau).value
             line, = ax.plot(model, lw=1.0, label=f'k T = {kt:g}: {verdict}')
             ax.plot(y, '.', ms=3, color=line.get_color())
             print(f'{delay:10s} k T = {kt:4g}  {verdict:11s}  steps {len(y):3d}  '

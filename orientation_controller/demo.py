@@ -4,21 +4,25 @@ The closed-loop demo behind ``make demo``.
 It starts ``mock_plant`` and ``orientation_controller`` as separate processes with the
 shipped YAML files (plus a higher gain and plant rate on the command line, as ``ros2 run``
 would take them), commands three phases, prints the error against the theory of eq. (22),
-and plots it to demo.png. It exits 0 only when every phase converged.
+and plots it (``make demo`` writes build/demo.png). It exits 0 only when every phase
+converged and both nodes exited 0 on SIGINT. matplotlib is imported only to plot: no
+executable of the package needs it.
 """
 
 import argparse
 import math
 import os
+from pathlib import Path
 import random
-import signal
-import subprocess
 import sys
+import tempfile
 import time
 
-from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from orientation_controller import so3
-from orientation_controller.installation import config_path, executable_path
+from orientation_controller.testing.processes import Executables, stop
+from orientation_controller.testing.spin import spin_until
+from orientation_controller.testing.target import TargetPublisher
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -74,38 +78,24 @@ PHASES = (
 )
 
 
-def start(executable, config, *overrides):
-    """Start an installed executable with its YAML and -p overrides, as ros2 run would."""
-    path = executable_path(executable)
-    if not path.is_file():
-        sys.exit(f'{path} is not installed: run make venv, or colcon build')
-    args = [str(path), '--ros-args', '--params-file', str(config_path(config))]
-    for override in overrides:
-        args += ['-p', override]
-    return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-
-
 class Demo:
-    """The demo's own node: publishes the target, records ~/error and the actual pose."""
+    """The demo's own nodes: the target publisher, and a recorder of ~/error and actual_pose."""
 
     def __init__(self):
-        """Create the node on a private context."""
+        """Create the nodes on a private context."""
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('demo', context=self.context)
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.pose_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.twist_pub = self.node.create_publisher(TwistStamped, 'desired_twist', reliable)
+        self.target = TargetPublisher(rate=TARGET_RATE, context=self.context)
         self.node.create_subscription(
             Vector3Stamped, 'orientation_controller/error', self.on_error, 100)
-        self.node.create_subscription(PoseStamped, 'actual_pose', self.on_pose, best_effort)
+        self.node.create_subscription(PoseStamped, 'actual_pose', self.on_pose, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.executor.add_node(self.target)
         self.actual = None
         self.phase = None
-        self.target = None
-        self.t_phase = None
 
     def on_error(self, msg):
         """Record the error angle of the current phase, from its step on."""
@@ -125,50 +115,20 @@ class Demo:
         o = msg.pose.orientation
         self.actual = (o.x, o.y, o.z, o.w)
 
-    def now(self):
-        """Return the node clock in seconds."""
-        return self.node.get_clock().now().nanoseconds * 1e-9
-
-    def publish_target(self):
-        """Publish the current phase's target (advanced by its rotation, if any)."""
-        if self.target is None:
-            return
-        q, w = self.target, self.phase.angular_velocity
-        msg = PoseStamped()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.header.frame_id = 'world'
-        if w is not None:
-            dt = self.now() - self.t_phase
-            step = so3.quaternion_from_rotation_vector(*(c * dt for c in w))
-            q = so3.unit_quaternion_from_floats(*so3.quaternion_multiply(step, q))
-            twist = TwistStamped()
-            twist.header = msg.header
-            twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = w
-            self.twist_pub.publish(twist)
-        o = msg.pose.orientation
-        o.x, o.y, o.z, o.w = q
-        self.pose_pub.publish(msg)
-
-    def spin_for(self, seconds, until=None):
-        """Spin, publishing the target at TARGET_RATE, for seconds or until until()."""
-        deadline = time.monotonic() + seconds
-        next_publish = time.monotonic()
-        while time.monotonic() < deadline and not (until and until()):
-            if time.monotonic() >= next_publish:
-                self.publish_target()
-                next_publish += 1.0 / TARGET_RATE
-            self.executor.spin_once(timeout_sec=max(0.0, next_publish - time.monotonic()))
+    def spin_until(self, condition, timeout):
+        """Spin the nodes until condition() holds or timeout s pass; return condition()."""
+        return spin_until([self.executor], condition, timeout)
 
     def run_phase(self, phase):
         """Step the target, then print the error against the theory as it decays."""
-        self.phase, self.target = phase, phase.target_from(self.actual)
-        self.t_phase = self.now()
+        self.phase = phase
+        self.target.set_target(phase.target_from(self.actual), phase.angular_velocity)
         print(f'\n{phase.name}: k = {GAIN:g} 1/s')
         print(f'{"t [s]":>7} {"error [rad]":>12} {"theory [rad]":>13}')
         printed = 0.0
         end = time.monotonic() + phase.duration
         while time.monotonic() < end:
-            self.spin_for(0.05)
+            self.spin_until(lambda: False, min(0.05, end - time.monotonic()))
             if phase.times and phase.times[-1] - phase.times[0] >= printed:
                 t = phase.times[-1] - phase.times[0]
                 print(f'{t:7.2f} {phase.angles[-1]:12.3e} {phase.theory(t):13.3e}')
@@ -178,8 +138,9 @@ class Demo:
               f'(median of the last 0.5 s; threshold {CONVERGED:g} rad)')
 
     def close(self):
-        """Destroy the node and shut the context down."""
+        """Destroy the nodes and shut the context down."""
         self.executor.shutdown()
+        self.target.destroy_node()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 
@@ -206,55 +167,50 @@ def plot(phases, path):
     fig.savefig(path, dpi=110)
 
 
-def stop(processes):
-    """SIGINT the processes; return the names of those that did not exit with status 0."""
-    failed = []
-    for name, process in processes.items():
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    for name, process in processes.items():
+def run(log_dir):
+    """Run the nodes and the phases; return the names of what failed (phases, exits)."""
+    with Executables(dict(os.environ), log_dir) as executables:
+        processes = [executables.start('mock_plant', '-p', 'rate:=1000.0'),
+                     executables.start('orientation_controller',
+                                       '-p', f'gains:=[{GAIN}, {GAIN}, {GAIN}]')]
+        demo = Demo()
         try:
-            _, errors = process.communicate(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            _, errors = process.communicate()
-        if process.returncode != 0:
-            failed.append(name)
-            print(f'{name} exited with status {process.returncode}:\n{errors}')
-    return failed
+            if not demo.spin_until(lambda: demo.actual is not None and (
+                    demo.target.pose_publisher.get_subscription_count() > 0), 30.0):
+                return ['mock_plant published no pose within 30 s']
+            print(f'mock_plant and orientation_controller are up (ROS_DOMAIN_ID='
+                  f'{os.environ["ROS_DOMAIN_ID"]})')
+            for phase in PHASES:
+                demo.run_phase(phase)
+        finally:
+            demo.close()
+            try:
+                stop(*processes)
+                failed = []
+            except AssertionError as error:
+                print(f'a node did not exit 0 on SIGINT: {error}')
+                failed = ['exit on SIGINT']
+    return [phase.name for phase in PHASES if not phase.converged] + failed
 
 
 def main(argv=None):
     """Run the demo; return 0 when every phase converged and both nodes exited cleanly."""
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument('--plot', default='demo.png', help='where to write the plot')
+    parser.add_argument('--plot', type=Path, default=Path('demo.png'),
+                        help='where to write the plot (default: demo.png)')
     args = parser.parse_args(argv)
     # Like the tests, keep to this machine and to a domain of its own.
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 101)))
-    processes = {
-        'mock_plant': start('mock_plant', 'mock_plant.yaml', 'rate:=1000.0'),
-        'orientation_controller': start(
-            'orientation_controller', 'orientation_controller.yaml',
-            f'gains:=[{GAIN}, {GAIN}, {GAIN}]'),
-    }
-    demo = Demo()
     try:
-        demo.spin_for(30.0, until=lambda: demo.actual is not None and (
-            demo.pose_pub.get_subscription_count() > 0))
-        if demo.actual is None:
-            print('mock_plant published no pose within 30 s')
-            return 1
-        print(f'mock_plant and orientation_controller are up (ROS_DOMAIN_ID='
-              f'{os.environ["ROS_DOMAIN_ID"]})')
-        for phase in PHASES:
-            demo.run_phase(phase)
-    finally:
-        demo.close()
-        failed_exit = stop(processes)
+        with tempfile.TemporaryDirectory(prefix='orientation_controller_demo_') as log_dir:
+            failed = run(log_dir)
+    except FileNotFoundError as error:
+        print(error)
+        return 1
+    args.plot.parent.mkdir(parents=True, exist_ok=True)
     plot(PHASES, args.plot)
     print(f'\nplot written to {args.plot}')
-    failed = [phase.name for phase in PHASES if not phase.converged] + failed_exit
     if failed:
         print('FAILED: ' + ', '.join(failed))
         return 1
