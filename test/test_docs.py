@@ -16,6 +16,7 @@ from orientation_controller.managed_controller_node import ManagedOrientationCon
 from orientation_controller.mock_plant_node import MockPlant
 from orientation_controller.ros_parameters import descriptor_from_spec
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / 'README.md').read_text()
@@ -47,6 +48,17 @@ def test_yaml_file_is_the_one_generated_from_the_specs(node):
     text = (ROOT / 'config' / f'{node}.yaml').read_text()
     assert text == parameters.yaml_text(node, parameters.TABLES[node]), (
         f'config/{node}.yaml differs from parameters.py; {REGENERATE}')
+
+
+@pytest.mark.parametrize('node', sorted(parameters.TABLES))
+def test_yaml_file_sets_every_parameter_to_its_default_with_its_type(node):
+    """Read as a params file, config/<node>.yaml gives each spec's default, typed."""
+    text = (ROOT / 'config' / f'{node}.yaml').read_text()
+    values = yaml.safe_load(text)['/**']['ros__parameters']
+    defaults = {spec.name: spec.default for spec in parameters.TABLES[node]}
+    assert values == defaults
+    assert {name: repr(value) for name, value in values.items()} == {
+        name: repr(value) for name, value in defaults.items()}
 
 
 def test_generator_makes_the_readme_from_any_table_text():
