@@ -70,3 +70,31 @@ def make_context():
 def make_module_context():
     """Return a factory of initialised rclpy Contexts, all shut down after the module."""
     yield from _contexts()
+
+
+def _rigs(make):
+    # Imported here: helpers imports the package, which must come from where the sys.path
+    # above says.
+    from helpers import Rig
+    rigs = []
+
+    def make_rig(values=None, **options):
+        rig = Rig(make(), make(), values, **options)
+        rigs.append(rig)
+        return rig
+
+    yield make_rig
+    for rig in reversed(rigs):
+        rig.destroy()
+
+
+@pytest.fixture
+def make_rig(make_context):
+    """Return a factory of helpers.Rig (parameter values, options), destroyed after the test."""
+    yield from _rigs(make_context)
+
+
+@pytest.fixture(scope='module')
+def make_module_rig(make_module_context):
+    """Return a factory of helpers.Rig, destroyed after the module."""
+    yield from _rigs(make_module_context)

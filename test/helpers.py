@@ -1,36 +1,32 @@
 """
-Helpers shared by the node tests: messages, the expected command, and an in-process rig.
+The tests' scaffold: messages, one probe of a controller's interface, and one rig.
 
-A Rig is an OrientationController and a Probe (the other side of the node's interface:
-publishers of the inputs, subscribers of the outputs, clients of the parameter services,
-and a /clock publisher on simulated time), each on an rclpy Context of its own (two DDS
-participants), spun alternately by spin_until in bounded loops. With sim_time=True the
-node runs on the probe's /clock, which stands still until set_clock moves it: timeouts
-then expire exactly when a test says so, and never because the machine stalled.
-
-Every wait here waits for the event itself; its timeout only bounds a failure.
+A Rig is a controller node (OrientationController, or ManagedOrientationController) and a
+Probe (publishers of the inputs and of /clock, subscribers of the outputs, clients of the
+parameter services), each on an rclpy Context of its own (two DDS participants), spun
+alternately by spin_until in bounded loops. The node runs on the probe's /clock, which
+stands still until set_clock moves it: timeouts expire exactly when a test says so, and
+never because the machine stalled. Every wait waits for the event; its timeout only bounds
+a failure. The tests read the node through its topics, its services and its public
+``node.controller``.
 """
 
 import math
 from pathlib import Path
-import signal
-import subprocess
-import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import numpy as np
-from orientation_controller import control_law, parameters
-from orientation_controller.controller_node import OrientationController
-from orientation_controller.core import INPUT_TOPICS
+from orientation_controller.controller_node import NODE_NAME, OrientationController
+from orientation_controller.core import ZERO
 from orientation_controller.runtime import executor_name_for, make_executor
 from orientation_controller.testing.processes import (  # noqa: F401
     CONFIG_FILES, Executables, EXIT_WAIT, stop)
 from orientation_controller.testing.spin import (  # noqa: F401
-    FEED_PERIOD, spin_until, SPIN_TIMEOUT, WAIT)
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+    FEED_PERIOD, SPIN_TIMEOUT, spin_until, WAIT)
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
@@ -39,18 +35,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 import yaml
 
-NODE_NAME = 'orientation_controller'
-ZERO = (0.0, 0.0, 0.0)
-
 # s between two copies of the same /clock message: /clock is best effort, so one can be lost.
 CLOCK_REPEAT = 0.05
-
-LAW_PARAMETERS = ('gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis',
-                  'command_frame', 'desired_twist_frame')
-NODE_DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
-
-
-# Numbers ------------------------------------------------------------------------------
 
 
 def unit(q):
@@ -66,16 +52,9 @@ def quaternion_about(axis, angle):
     return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
 
 
-def settings_of(values=None, **more):
-    """Return the ControlSettings of node parameter values (dict, keywords); the rest default."""
-    values = {**NODE_DEFAULTS, **(values or {}), **more}
-    return control_law.ControlSettings(**{name: values[name] for name in LAW_PARAMETERS})
-
-
-def expected_command(q_actual, q_desired, w_desired=ZERO, axis=None, **values):
-    """Return control_step of the node's parameter values on the normalised inputs."""
-    return control_law.control_step(
-        settings_of(values), unit(q_actual), unit(q_desired), tuple(w_desired), axis)
+def ms(milliseconds):
+    """Return a time given in whole milliseconds in ns, without rounding."""
+    return milliseconds * 1_000_000
 
 
 def stamp_of(ns):
@@ -189,18 +168,11 @@ def python_value(value):
     return list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
 
 
-# Spinning ---------------------------------------------------------------------------
-
-
-# Processes --------------------------------------------------------------------------
+# Nodes ------------------------------------------------------------------------------
 
 
 class ProbeNode:
-    """
-    A test's node on a Context of its own, with its executor: what every probe shares.
-
-    What it publishes and records is the test's; spin_until spins it (see spin_until).
-    """
+    """A test's node on a Context of its own, with its executor: what every probe shares."""
 
     def __init__(self, context, name, namespace='/', start_parameter_services=False):
         """Create the node in namespace on context, and its executor."""
@@ -223,34 +195,31 @@ class ProbeNode:
 
 class Probe(ProbeNode):
     """
-    The other side of a controller's interface, on a Context of its own.
+    The other side of a controller's interface: its inputs, /clock, outputs and parameters.
 
-    namespace: the controller's; stamped: cmd_vel as TwistStamped; actual_reliability and
-    actual_pose_type: of the actual_pose publisher; sim_time: a /clock publisher too.
-    Records cmd_vel, ~/error and the controller's /diagnostics statuses as
-    (header stamp in ns, status).
+    stamped: read cmd_vel as TwistStamped; actual_pose_type and actual_reliability: of the
+    actual_pose publisher. Records cmd_vel, ~/error and the controller's /diagnostics
+    statuses as (header stamp in ns, status).
     """
 
-    def __init__(self, context, namespace='', stamped=False,
-                 actual_reliability=ReliabilityPolicy.BEST_EFFORT,
-                 actual_pose_type='pose_stamped', sim_time=False, controller=NODE_NAME,
+    def __init__(self, context, stamped=False, actual_pose_type='pose_stamped',
+                 actual_reliability=ReliabilityPolicy.BEST_EFFORT, controller=NODE_NAME,
                  name='controller_test_probe'):
         """Create the publishers, subscribers and parameter clients, and an executor."""
-        super().__init__(context, name, namespace or '/')
+        super().__init__(context, name)
         node = self.node
-        self.controller = f"{namespace.rstrip('/')}/{controller}"
+        self.controller = f'/{controller}'
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
-        self.actual_pub = node.create_publisher(
-            actual_type, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability))
-        self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.twist_pub = node.create_publisher(TwistStamped, 'desired_twist', reliable)
-        self.publishers = dict(zip(INPUT_TOPICS,
-                                   (self.actual_pub, self.desired_pub, self.twist_pub)))
-        self.clock_pub = node.create_publisher(Clock, '/clock', 10) if sim_time else None
-        self.commands = []
-        self.errors = []
-        self.diagnostics = []
+        self.publishers = {
+            'actual_pose': node.create_publisher(
+                actual_type, 'actual_pose', QoSProfile(depth=1, reliability=actual_reliability)),
+            'desired_pose': node.create_publisher(PoseStamped, 'desired_pose', reliable),
+            'desired_twist': node.create_publisher(TwistStamped, 'desired_twist', reliable)}
+        self.actual_pub = self.publishers['actual_pose']
+        self.desired_pub = self.publishers['desired_pose']
+        self.clock_pub = node.create_publisher(Clock, '/clock', 10)
+        self.commands, self.errors, self.diagnostics = [], [], []
         # Deep queues: nothing is lost while the test is busy elsewhere.
         self._outputs = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.command_sub = None
@@ -259,12 +228,8 @@ class Probe(ProbeNode):
             Vector3Stamped, f'{self.controller}/error', self.errors.append, self._outputs)
         self.diagnostics_sub = node.create_subscription(
             DiagnosticArray, '/diagnostics', self._on_diagnostics, self._outputs)
-        self.set_client = node.create_client(
-            SetParameters, f'{self.controller}/set_parameters')
-        self.get_client = node.create_client(
-            GetParameters, f'{self.controller}/get_parameters')
-        self.describe_client = node.create_client(
-            DescribeParameters, f'{self.controller}/describe_parameters')
+        self.set_client = node.create_client(SetParameters, f'{self.controller}/set_parameters')
+        self.get_client = node.create_client(GetParameters, f'{self.controller}/get_parameters')
 
     def subscribe_commands(self, stamped):
         """Subscribe to cmd_vel as TwistStamped or Twist, replacing the subscription."""
@@ -280,48 +245,51 @@ class Probe(ProbeNode):
 
     def connected(self):
         """Return whether every topic and service of the controller is matched from here."""
-        publishers = [self.actual_pub, self.desired_pub, self.twist_pub]
-        if self.clock_pub is not None:
-            publishers.append(self.clock_pub)
-        return (all(pub.get_subscription_count() >= 1 for pub in publishers)
+        return (all(pub.get_subscription_count() >= 1 for pub in self.publishers.values())
                 and all(sub.get_publisher_count() >= 1
                         for sub in (self.command_sub, self.error_sub, self.diagnostics_sub))
-                and all(client.service_is_ready() for client in (
-                    self.set_client, self.get_client, self.describe_client)))
+                and self.set_client.service_is_ready() and self.get_client.service_is_ready())
 
     def publish_clock(self, t_ns):
         """Publish /clock = t_ns."""
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
+    def call(self, client, request):
+        """Call a service of the controller and return the response."""
+        assert self.spin_until(client.service_is_ready), f'no service {client.srv_name}'
+        future = client.call_async(request)
+        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
+        return future.result()
+
 
 class Rig:
     """
-    An OrientationController and a Probe on two Contexts, spun alternately.
+    A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock.
 
     values: the node's parameter overrides; stamped: the probe reads cmd_vel as
-    TwistStamped (by default when stamped_command is set); sim_time: the node runs on the
-    probe's /clock, which reads 0 until set_clock; executor: the node's executor, by default
-    the one its executor parameter chooses, as the executable does.
+    TwistStamped (by default when stamped_command is set); node_class: OrientationController
+    or ManagedOrientationController (whose endpoints come with configure: wait_connected
+    then). The clock reads 0 until set_clock.
     """
 
-    def __init__(self, node_context, probe_context, values=None, namespace='', stamped=None,
-                 actual_reliability=ReliabilityPolicy.BEST_EFFORT, sim_time=False,
-                 executor=None):
-        """Create the node and the probe, and wait until they have discovered each other."""
+    def __init__(self, node_context, probe_context, values=None, stamped=None,
+                 actual_reliability=ReliabilityPolicy.BEST_EFFORT,
+                 node_class=OrientationController):
+        """Create the node and the probe; wait for discovery once the endpoints exist."""
         self.values = dict(values or {})
-        self.sim_time = sim_time
         overrides = [Parameter(k, value=v) for k, v in self.values.items()]
-        if sim_time:
-            overrides.append(Parameter('use_sim_time', value=True))
-        self.node = OrientationController(
-            context=node_context, namespace=namespace or '/', parameter_overrides=overrides)
-        self.executor = make_executor(executor or executor_name_for(self.node), node_context)
+        self.node = node_class(context=node_context, parameter_overrides=[
+            *overrides, Parameter('use_sim_time', value=True)])
+        self.controller = self.node.controller
+        self.executor = make_executor(executor_name_for(self.node), node_context)
         self.executor.add_node(self.node)
         if stamped is None:
             stamped = self.values.get('stamped_command', False)
-        self.probe = Probe(probe_context, namespace, stamped, actual_reliability,
-                           self.values.get('actual_pose_type', 'pose_stamped'), sim_time)
-        self.wait_connected()
+        self.probe = Probe(probe_context, stamped,
+                           self.values.get('actual_pose_type', 'pose_stamped'),
+                           actual_reliability)
+        if self.controller.endpoints.created:
+            self.wait_connected()
 
     @property
     def commands(self):
@@ -339,13 +307,6 @@ class Rig:
         self.executor.shutdown()
         self.node.destroy_node()
 
-    # Spinning ---------------------------------------------------------------------------
-
-    def spin_once(self, timeout=SPIN_TIMEOUT):
-        """Give each executor one turn."""
-        self.executor.spin_once(timeout_sec=timeout)
-        self.probe.executor.spin_once(timeout_sec=timeout)
-
     def spin_until(self, condition, timeout=WAIT, feed=None, feed_period=FEED_PERIOD):
         """Spin node and probe until condition() holds (see spin_until); return condition()."""
         return spin_until([self.executor, self.probe.executor], condition, timeout, feed,
@@ -353,14 +314,12 @@ class Rig:
 
     def wait_connected(self):
         """Wait until every topic between node and probe is matched on both sides."""
-        node = self.node
+        endpoints = self.controller.endpoints
 
         def node_side():
-            subs = [s for s in node.subscriptions if s.topic_name in (
-                f'{node.get_namespace().rstrip("/")}/{topic}' for topic in INPUT_TOPICS)]
-            return (len(subs) == 3 and all(s.get_publisher_count() >= 1 for s in subs)
-                    and all(p.get_subscription_count() >= 1 for p in node.publishers
-                            if p.topic_name != '/parameter_events'))
+            return (all(sub.get_publisher_count() >= 1 for sub in endpoints.inputs.values())
+                    and all(pub.get_subscription_count() >= 1 for pub in (
+                        endpoints.command_publisher, endpoints.error_publisher)))
 
         assert self.spin_until(lambda: self.probe.connected() and node_side()), \
             'node and probe did not discover each other'
@@ -373,13 +332,12 @@ class Rig:
 
     def set_clock(self, t_ns):
         """
-        Publish /clock = t_ns (sim_time) until the node's clock reads it and its timers ran.
+        Publish /clock = t_ns until the node's clock reads it and its due timers have run.
 
         It returns once no timer of the node is due any more: every timer callback that the
         new time made due has run (once, however many periods it skipped), so what is sent
         afterwards reaches the node after them.
         """
-        assert self.sim_time, 'set_clock needs a Rig with sim_time=True'
         t_ns = int(t_ns)
 
         def reached():
@@ -393,43 +351,35 @@ class Rig:
     # Diagnostics ------------------------------------------------------------------------
 
     def status_values(self):
-        """Return the key/values of node.diagnostic_status()."""
-        return key_values(self.node.diagnostic_status())
+        """Return the key/values of the node's current DiagnosticStatus."""
+        return key_values(self.controller.diagnostic_status())
 
     def counters(self):
-        """Return the rejected/... counters and commands_published of the node, as ints."""
+        """Return the rejected/... counters and commands_published of diagnostics, as ints."""
         return {k: int(v) for k, v in self.status_values().items()
                 if k.startswith('rejected/') or k == 'commands_published'}
 
-    def rejections(self):
-        """Return only the rejected/... counters of the node."""
-        return {k: v for k, v in self.counters().items() if k.startswith('rejected/')}
-
-    def rejected(self, topic, reason):
-        """Return the node's rejected/<topic>/<reason> count."""
-        return self.counters()[f'rejected/{topic}/{reason}']
-
     def state(self):
-        """Return the node's state key of diagnostics."""
+        """Return the state key of the node's diagnostics."""
         return self.status_values()['state']
 
-    def diagnostics_after(self, stamp_ns, feed=None, condition=lambda status: True,
-                          timeout=WAIT):
-        """Return the first /diagnostics status stamped after stamp_ns that meets condition."""
-        def found():
-            return next((s for t, s in self.probe.diagnostics
-                         if t > stamp_ns and condition(s)), None)
+    def diagnostics_at(self, t_ns):
+        """Move the clock to t_ns, a whole second; return the /diagnostics status stamped so."""
+        self.set_clock(t_ns)
 
-        assert self.spin_until(lambda: found() is not None, timeout, feed), \
-            f'no /diagnostics status stamped after {stamp_ns} ns'
+        def found():
+            return next((s for t, s in self.probe.diagnostics if t == t_ns), None)
+
+        assert self.spin_until(lambda: found() is not None), f'no /diagnostics at {t_ns} ns'
         return found()
 
     # Inputs -----------------------------------------------------------------------------
 
     def _accepted(self, topic):
-        """Return the receive time and the value of the latest message the node took on topic."""
-        value = {'actual_pose': '_actual', 'desired_pose': '_desired', 'desired_twist': '_twist'}
-        return self.node._received[topic], getattr(self.node, value[topic])
+        inputs = self.controller.core.inputs
+        value = {'actual_pose': inputs.actual, 'desired_pose': inputs.desired,
+                 'desired_twist': inputs.twist}[topic]
+        return inputs.received[topic], value
 
     def send(self, topic, msg):
         """Publish msg on an input topic and spin until the node has accepted it."""
@@ -452,32 +402,33 @@ class Rig:
         """Publish desired_twist and spin until the node has accepted it."""
         self.send('desired_twist', twist_msg(w, **fields))
 
-    def send_actual(self, q, expect_error=True, **fields):
+    def send_actual(self, q, **fields):
         """
-        Publish actual_pose to an event-driven node; return the cmd_vel and ~/error it caused.
+        Publish actual_pose to an event-driven node; return the one cmd_vel it caused.
 
-        The node must publish exactly one command for it; with expect_error False (a halt)
-        the error is None and not waited for.
+        The ~/error that comes with a command is waited for too (errors[-1]).
         """
         commands, errors = len(self.commands), len(self.errors)
-        published = self.counters()['commands_published']
+        published = self.controller.commands_published
         self.probe.actual_pub.publish(self.probe.actual_msg(q, **fields))
         assert self.spin_until(
-            lambda: len(self.commands) > commands
-            and (len(self.errors) > errors or not expect_error)), 'no command for actual_pose'
-        assert self.counters()['commands_published'] == published + 1
+            lambda: self.controller.commands_published > published
+            and len(self.commands) > commands
+            and (len(self.errors) > errors or self.controller.core.state.value != 'active')
+        ), 'no command for actual_pose'
+        assert self.controller.commands_published == published + 1
         assert len(self.commands) == commands + 1
-        return self.commands[-1], self.errors[-1] if expect_error else None
+        return self.commands[-1]
 
     def send_rejected(self, topic, msg, reason):
         """
-        Publish a message that an event-driven node must reject; assert it counts it once.
+        Publish a message the node must reject; assert that only its counter rises, by one.
 
-        Exactly the counter rejected/<topic>/<reason> rises, by one, and no command is
-        published.
+        The counter is diagnostics' rejected/<topic>/<reason>; no command is published.
         """
         before = self.counters()
         key = f'rejected/{topic}/{reason}'
+        assert key in before, f'diagnostics have no {key}'
         self.probe.publishers[topic].publish(msg)
         assert self.spin_until(lambda: self.counters()[key] > before[key]), \
             f'{topic} message not counted as {reason}'
@@ -486,23 +437,20 @@ class Rig:
     # Parameters -------------------------------------------------------------------------
 
     def call(self, client, request):
-        """Call a service of the node and return the response."""
+        """Call a service of the node, spinning both sides; return the response."""
         assert self.spin_until(client.service_is_ready), f'no service {client.srv_name}'
         future = client.call_async(request)
         assert self.spin_until(future.done), f'no answer from {client.srv_name}'
         return future.result()
 
-    def set_parameters_raw(self, parameters):
-        """Send rcl_interfaces/Parameter messages to set_parameters; return the results."""
-        return self.call(self.probe.set_client,
-                         SetParameters.Request(parameters=parameters)).results
-
     def set_parameters(self, **values):
         """Set parameters through the node's set_parameters service; return the results."""
-        return self.set_parameters_raw([parameter_msg(k, v) for k, v in values.items()])
+        request = SetParameters.Request(
+            parameters=[parameter_msg(k, v) for k, v in values.items()])
+        return self.call(self.probe.set_client, request).results
 
     def assert_set(self, **values):
-        """Set parameters through the service, assert that each was taken, remember them."""
+        """Set parameters through the service and assert that each was taken."""
         results = self.set_parameters(**values)
         assert [r.successful for r in results] == [True] * len(values), results
         self.values.update(values)
@@ -513,12 +461,3 @@ class Rig:
         response = self.call(self.probe.get_client, GetParameters.Request(names=names))
         return {name: python_value(parameter_value_to_python(value))
                 for name, value in zip(names, response.values)}
-
-    def get_parameter(self, name):
-        """Return one parameter's value read through the get_parameters service."""
-        return self.get_parameters([name])[name]
-
-    def describe_parameters(self, names):
-        """Return the ParameterDescriptors of names from the describe_parameters service."""
-        return self.call(self.probe.describe_client,
-                         DescribeParameters.Request(names=list(names))).descriptors
