@@ -14,7 +14,7 @@ import time
 import uuid
 
 from geometry_msgs.msg import Twist, TwistStamped
-from helpers import ProbeNode, spin_until, stamp_of, stamp_ns, twist_msg, unit
+from helpers import ProbeNode, spin_until, stamp_ns, stamp_of, twist_msg, unit
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions
@@ -477,7 +477,8 @@ def test_a_refused_startup_value_makes_construction_raise_naming_it(contexts, na
 LIVE_REFUSALS = [
     ('command_frame', 'sideways'), ('command_timeout', -1.0), ('command_timeout', math.nan),
     ('max_angular_velocity', math.nan), ('orientation_noise', math.nan),
-    ('initial_orientation', [0.0, 0.0, 0.0, 0.0]), ('initial_orientation', [0.0, math.inf, 0.0, 1.0]),
+    ('initial_orientation', [0.0, 0.0, 0.0, 0.0]),
+    ('initial_orientation', [0.0, math.inf, 0.0, 1.0]),
     ('max_angular_velocity', 'fast'), ('orientation_noise', False),
     ('rate', 100.0), ('seed', 3), ('stamped_command', True), ('actual_pose_type', 'imu'),
     ('executor', 'events')]
