@@ -1,0 +1,193 @@
+"""
+Tests of the message conversions: every rejection reason, per input type, and fuzzing.
+
+Each documented rejection has a case that names the field whose check it needs; hypothesis
+then feeds messages of any floats (NaN, inf, subnormal, huge) and accepts only the
+documented outcomes.
+"""
+
+from fractions import Fraction
+import math
+
+from geometry_msgs.msg import Pose, PoseStamped, Twist
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
+import numpy as np
+from orientation_controller import conversions, so3
+from orientation_controller.conversions import (
+    FRAME_MISMATCH, NO_ORIENTATION, NON_FINITE, RejectedMessage, ZERO_NORM_QUATERNION)
+import pytest
+from sensor_msgs.msg import Imu
+
+NAN, INF = math.nan, math.inf
+FUZZ = settings(deadline=None, max_examples=300, derandomize=True)
+
+
+def _set(vector, values):
+    for name, value in zip('xyzw', values):
+        setattr(vector, name, float(value))
+
+
+def _pose_stamped(q=(0.0, 0.0, 0.0, 1.0), position=(0.0, 0.0, 0.0), frame='world'):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    _set(msg.pose.orientation, q)
+    _set(msg.pose.position, position)
+    return msg
+
+
+def _odometry(q=(0.0, 0.0, 0.0, 1.0), position=(0.0, 0.0, 0.0)):
+    msg = Odometry(child_frame_id='chassis')
+    msg.header.frame_id = 'odom'
+    msg.pose.pose = _pose_stamped(q, position).pose
+    return msg
+
+
+def _imu(q=(0.0, 0.0, 0.0, 1.0), covariance0=0.0):
+    msg = Imu()
+    msg.header.frame_id = 'imu_link'
+    _set(msg.orientation, q)
+    msg.orientation_covariance[0] = covariance0
+    return msg
+
+
+def _twist(angular=(0.0, 0.0, 0.0), linear=(0.0, 0.0, 0.0)):
+    msg = Twist()
+    _set(msg.angular, angular)
+    _set(msg.linear, linear)
+    return msg
+
+
+def _reason(function, msg):
+    with pytest.raises(RejectedMessage) as caught:
+        function(msg)
+    return caught.value.reason
+
+
+@pytest.mark.parametrize('make', [_pose_stamped, _odometry, _imu])
+def test_orientations_are_normalised_with_their_frames(make):
+    """A quaternion of norm 2 is halved; the frames are (reference, body) as REP-145 says."""
+    q, frame, body = conversions.orientation_from_msg(make((0.0, 0.0, 1.2, 1.6)))
+    assert q == pytest.approx((0.0, 0.0, 0.6, 0.8), abs=1e-16)
+    assert (frame, body) == {_pose_stamped: ('world', ''), _odometry: ('odom', 'chassis'),
+                             _imu: ('', 'imu_link')}[make]
+
+
+@pytest.mark.parametrize('make', [_pose_stamped, _odometry, _imu])
+@pytest.mark.parametrize('q, reason', [
+    ((NAN, 0.0, 0.0, 1.0), NON_FINITE), ((0.0, 0.0, 0.0, -INF), NON_FINITE),
+    ((0.0, 0.0, 0.0, 0.0), ZERO_NORM_QUATERNION), ((5e-7, 0.0, 0.0, 5e-7), ZERO_NORM_QUATERNION)])
+def test_a_bad_quaternion_is_rejected_for_its_reason_in_every_type(make, q, reason):
+    """A NaN or inf in the orientation is non_finite; a norm below 1e-6 zero_norm_quaternion."""
+    assert _reason(conversions.orientation_from_msg, make(q)) == reason
+
+
+@pytest.mark.parametrize('make', [_pose_stamped, _odometry])
+@pytest.mark.parametrize('position', [(NAN, 0.0, 0.0), (0.0, 0.0, INF)])
+def test_a_non_finite_position_rejects_a_pose(make, position):
+    """The position is not used, but a NaN or inf in it says the message is broken."""
+    assert _reason(conversions.orientation_from_msg, make(position=position)) == NON_FINITE
+
+
+def test_an_imu_without_orientation_is_rejected_by_the_rep_145_flag():
+    """orientation_covariance[0] = -1 is no_orientation; NaN there is non_finite."""
+    assert _reason(conversions.orientation_from_msg, _imu(covariance0=-1.0)) == NO_ORIENTATION
+    assert _reason(conversions.orientation_from_msg, _imu(covariance0=NAN)) == NON_FINITE
+    conversions.orientation_from_msg(_imu(covariance0=-0.5))
+    unused = _imu()
+    unused.angular_velocity.x = NAN
+    conversions.orientation_from_msg(unused)
+
+
+@pytest.mark.parametrize('field', ['angular', 'linear'])
+def test_a_non_finite_twist_is_rejected_in_its_angular_and_its_linear_part(field):
+    """A NaN or inf anywhere in a twist, the unused linear part included, is non_finite."""
+    for value in (NAN, INF, -INF):
+        msg = _twist(**{field: (0.0, value, 0.0)})
+        assert _reason(conversions.angular_velocity_from_twist_msg, msg) == NON_FINITE
+    assert conversions.angular_velocity_from_twist_msg(
+        _twist((1.0, -2.0, 3.0), (4.0, 5.0, 6.0))) == (1.0, -2.0, 3.0)
+
+
+def test_a_frame_mismatch_needs_two_different_frames_and_names_the_source():
+    """Both frames set and different: frame_mismatch, quoting both and the source."""
+    with pytest.raises(RejectedMessage) as caught:
+        conversions.check_frame_id('map', 'world', 'the frame of actual_pose')
+    assert caught.value.reason == FRAME_MISMATCH
+    assert str(caught.value) == "frame_id 'map' is not 'world' (the frame of actual_pose)"
+    for frame, expected in (('', 'world'), ('map', ''), ('world', 'world')):
+        conversions.check_frame_id(frame, expected, 'anything')
+    with pytest.raises(RejectedMessage, match=r"^frame_id 'a' is not 'b'$"):
+        conversions.check_frame_id('a', 'b')
+
+
+# Fuzzing ------------------------------------------------------------------------------------
+
+SPECIAL_FLOATS = (0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e-300, 1e-7, 1e-6, 1.0, -1.0,
+                  1e300, -1.7976931348623157e308, NAN, INF, -INF)
+any_floats = st.one_of(st.floats(), st.floats(width=32), st.sampled_from(SPECIAL_FLOATS),
+                       st.floats(-1.0, 1.0))
+scaled_quaternions = st.builds(
+    lambda q, exponent: tuple(c * 10.0 ** exponent for c in q),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: max(map(abs, q)) >= 0.5),
+    st.integers(-320, 307))
+quaternions = st.one_of(st.tuples(*[any_floats] * 4), scaled_quaternions)
+vectors = st.tuples(any_floats, any_floats, any_floats)
+
+
+def _squared_norm(values):
+    return sum(Fraction(v) ** 2 for v in values)
+
+
+@FUZZ
+@given(vectors, quaternions)
+def test_any_pose_gives_a_unit_quaternion_or_a_documented_rejection(position, q):
+    """It is q / |q| to 1e-12, or non_finite exactly for NaN or inf, or a norm below 1e-6."""
+    msg = Pose()
+    _set(msg.position, position)
+    _set(msg.orientation, q)
+    fields = tuple(position) + tuple(q)
+    try:
+        unit = conversions.quaternion_from_pose_msg(msg)
+    except RejectedMessage as error:
+        if not all(map(math.isfinite, fields)):
+            assert error.reason == NON_FINITE
+        else:
+            assert error.reason == ZERO_NORM_QUATERNION
+            assert _squared_norm(q) < Fraction(so3.QUATERNION_MIN_NORM * (1 + 1e-12)) ** 2
+        return
+    assert all(map(math.isfinite, fields))
+    assert _squared_norm(q) > Fraction(so3.QUATERNION_MIN_NORM * (1 - 1e-12)) ** 2
+    scaled = np.divide(q, max(map(abs, q)))
+    np.testing.assert_allclose(unit, scaled / np.linalg.norm(scaled), rtol=0, atol=1e-12)
+
+
+@FUZZ
+@given(vectors, vectors)
+def test_any_twist_gives_its_angular_part_bit_for_bit_or_non_finite(linear, angular):
+    """The angular floats come back unchanged, or any NaN or inf is non_finite."""
+    values = tuple(linear) + tuple(angular)
+    try:
+        w = conversions.angular_velocity_from_twist_msg(_twist(angular, linear))
+    except RejectedMessage as error:
+        assert error.reason == NON_FINITE and not all(map(math.isfinite, values))
+        return
+    assert all(map(math.isfinite, values))
+    assert [c.hex() for c in w] == [float(c).hex() for c in angular]
+
+
+@FUZZ
+@given(st.one_of(st.text(), st.text(min_size=65, max_size=300)),
+       st.one_of(st.text(max_size=100), st.sampled_from(['', 'world'])))
+def test_any_frame_pair_is_checked_and_a_long_frame_is_shortened(frame_id, expected):
+    """frame_mismatch exactly when both are set and differ; a frame is quoted to 64 chars."""
+    try:
+        conversions.check_frame_id(frame_id, expected)
+    except RejectedMessage as error:
+        assert error.reason == FRAME_MISMATCH and frame_id and expected
+        assert frame_id != expected
+        if len(frame_id) > 64:
+            assert frame_id not in str(error) and f"'{frame_id[:61]}...'" in str(error)
+        return
+    assert not (frame_id and expected and frame_id != expected)

@@ -1,0 +1,227 @@
+"""
+Tests of the ROS-free controller core: its config, its inputs and its state machine.
+
+No DDS and no node: ControllerCore and InputTracker are driven with times in ns, as the
+nodes drive them from their clocks.
+"""
+
+import math
+
+from orientation_controller import control_law, conversions, parameters, so3
+from orientation_controller.core import (
+    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker, is_fault,
+    POSE_INTERVAL_WEIGHT)
+import pytest
+
+S = 1_000_000_000  # ns per s
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
+TARGET = so3.quaternion_from_rotation_vector(0.0, 0.0, 0.5)
+
+
+def _core(**values):
+    """Return a ControllerCore of the default parameters with values changed."""
+    values = {**DEFAULTS, 'command_frame': 'world', **values}
+    return ControllerCore(ControllerConfig.from_values(values))
+
+
+def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
+    """Return a core that received both poses at now."""
+    core = _core(**values)
+    core.inputs.accept_actual_pose(q_actual, 'world', '', now)
+    core.inputs.accept_desired_pose(q_desired, 'world', now)
+    return core
+
+
+# The config ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name, value, message', [
+    ('pose_timeout', -0.1, 'pose_timeout must be >= 0'),
+    ('control_rate', parameters.MAX_CONTROL_RATE * 2, 'control_rate must be <='),
+    ('gains', None, 'gains has no value'),
+    ('twist_timeout', math.nan, 'twist_timeout must be finite'),
+    ('executor', 'fast', 'executor'),
+    ('actual_pose_type', 'tf', 'actual_pose_type must be one of'),
+    ('pi_hysteresis', 0.6, 'pi_hysteresis must be <='),
+])
+def test_config_refuses_invalid_values_with_the_reason(name, value, message):
+    """from_values raises ValueError naming what is wrong, law settings included."""
+    with pytest.raises(ValueError, match=message):
+        ControllerConfig.from_values({**DEFAULTS, name: value})
+
+
+# The state machine --------------------------------------------------------------------------
+
+def test_waiting_until_both_poses_then_active_with_the_law_command():
+    """WAITING names the missing poses and asks no zero command; then step gives the law's."""
+    core = _core()
+    assert core.step(0) == Halt(ControllerState.WAITING,
+                                'waiting for actual_pose, desired_pose', False)
+    core.inputs.accept_desired_pose(TARGET, 'world', 0)
+    assert core.step(0) == Halt(ControllerState.WAITING, 'waiting for actual_pose', False)
+    core.inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
+    command = core.step(0)
+    assert command == control_law.control_step(core.config.control, IDENTITY, TARGET)
+    assert (core.state, core.detail, core.last_command) == (
+        ControllerState.ACTIVE, 'active', command)
+
+
+@pytest.mark.parametrize('topic, name', [('actual_pose', 'pose_timeout'),
+                                         ('desired_pose', 'desired_pose_timeout')])
+def test_a_pose_older_than_its_timeout_is_stale_once_with_one_zero_command(topic, name):
+    """Past the timeout the step halts STALE; only the step that left ACTIVE asks a zero."""
+    core = _fed(**{'pose_timeout': 0.0, name: 0.5})
+    assert isinstance(core.step(S // 2), control_law.Command)
+    halt = core.step(S // 2 + 1)
+    assert halt == Halt(ControllerState.STALE, f'stale: {topic} (0.5 s old)', True)
+    assert core.step(S) == Halt(ControllerState.STALE, f'stale: {topic} (1 s old)', False)
+    assert core.check_inputs(S).zero_command is False
+    getattr(core.inputs, f'accept_{topic}')(*{
+        'actual_pose': (IDENTITY, 'world', '', S), 'desired_pose': (TARGET, 'world', S)}[topic])
+    assert isinstance(core.step(S), control_law.Command)
+
+
+def test_a_timeout_of_zero_never_goes_stale_and_both_stale_poses_are_named():
+    """Timeouts of 0 (desired_pose_timeout's default) hold a pose; the detail names both."""
+    core = _fed(pose_timeout=0.0)
+    assert isinstance(core.step(10 ** 6 * S), control_law.Command)
+    assert core.check_inputs(10 ** 6 * S) is None
+    core = _fed(desired_pose_timeout=0.5)
+    assert core.step(2 * S).detail == 'stale: actual_pose (2 s old), desired_pose (2 s old)'
+
+
+@pytest.mark.parametrize('twist_timeout', [0.5, 0.0])
+def test_the_feed_forward_is_used_while_fresh_and_zero_after_twist_timeout(twist_timeout):
+    """w_d goes into the command until twist_timeout, then zero; 0 holds it for ever."""
+    core = _fed(twist_timeout=twist_timeout, pose_timeout=0.0)
+    core.inputs.accept_desired_twist((0.0, 1.0, 0.0), 0)
+    law = core.config.control
+    fresh = control_law.control_step(law, IDENTITY, TARGET, (0.0, 1.0, 0.0))
+    assert core.step(S // 2) == fresh
+    expected = fresh if twist_timeout == 0.0 else control_law.control_step(law, IDENTITY, TARGET)
+    assert core.step(S // 2 + 1) == expected
+
+
+def test_a_halt_from_active_asks_one_zero_command_and_from_other_states_none():
+    """halt() gives zero_command only when it leaves ACTIVE."""
+    core = _fed()
+    core.step(0)
+    assert core.halt(ControllerState.INACTIVE, 'deactivated') == Halt(
+        ControllerState.INACTIVE, 'deactivated', True)
+    for state in (ControllerState.INACTIVE, ControllerState.STALE, ControllerState.WAITING):
+        core.set_state(state)
+        assert core.halt(ControllerState.INACTIVE, 'again').zero_command is False
+    assert (core.state, core.detail) == (ControllerState.INACTIVE, 'again')
+
+
+def test_a_command_that_is_not_finite_is_a_fault_that_recovers():
+    """An overflowing command halts FAULT (with a zero command from ACTIVE); it then recovers."""
+    core = _fed()
+    core.step(0)
+    core.inputs.accept_desired_twist((1.3e308, 1.3e308, 0.0), 0)
+    halt = core.step(0)
+    assert halt == Halt(ControllerState.FAULT, 'command is not finite', True)
+    again = core.step(0)
+    assert is_fault(halt) and is_fault(again) and again.zero_command is False
+    core.inputs.accept_desired_twist((0.0, 0.0, 0.1), 0)
+    assert isinstance(core.step(0), control_law.Command)
+    assert core.state is ControllerState.ACTIVE
+
+
+def test_the_held_pi_side_goes_into_the_next_step_and_is_forgotten_on_a_halt():
+    """Near pi the step's axis is held for the next; a halt or a set_state forgets it."""
+    a = (0.0, 0.0, 1.0)
+    core = _fed(q_desired=so3.quaternion_from_rotation_vector(0.0, 0.0, math.pi - 0.01))
+    assert core.step(0).axis == pytest.approx(a)
+    assert core.held_pi_axis == pytest.approx(a)
+    # The target crosses pi: the held side keeps the command turning about +z.
+    core.inputs.accept_desired_pose(
+        so3.quaternion_from_rotation_vector(0.0, 0.0, -(math.pi - 0.01)), 'world', 0)
+    assert core.step(0).angular_velocity[2] > 0.0
+    core.step(S)  # stale: the halt forgets the side
+    assert core.held_pi_axis is None
+    core.inputs.accept_actual_pose(IDENTITY, 'world', '', S)
+    assert core.step(S).angular_velocity[2] < 0.0
+    core.set_state(ControllerState.INACTIVE)
+    assert core.held_pi_axis is None and core.detail == 'inactive'
+
+
+def test_a_clock_that_steps_back_counts_the_input_as_received_at_the_jump():
+    """After a jump back to t, a pose goes stale pose_timeout after t, not never."""
+    core = _fed(now=10 * S)
+    assert isinstance(core.step(2 * S), control_law.Command)
+    assert core.inputs.received['actual_pose'] == 2 * S
+    assert isinstance(core.step(2 * S + S // 2), control_law.Command)
+    assert core.step(2 * S + S // 2 + 1).state is ControllerState.STALE
+
+
+def test_reset_forgets_inputs_side_and_command():
+    """reset() goes back to WAITING with no input, side or last command."""
+    core = _fed()
+    core.step(0)
+    core.reset()
+    assert (core.state, core.last_command, core.held_pi_axis) == (
+        ControllerState.WAITING, None, None)
+    assert core.inputs.received == dict.fromkeys(('actual_pose', 'desired_pose',
+                                                  'desired_twist'))
+
+
+# The inputs ---------------------------------------------------------------------------------
+
+def test_the_pose_interval_is_a_running_mean_of_the_actual_pose_intervals():
+    """The first interval sets it; each next moves it by POSE_INTERVAL_WEIGHT; no step back."""
+    inputs = InputTracker()
+    inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
+    assert inputs.pose_interval is None
+    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 100)
+    assert inputs.pose_interval == pytest.approx(0.01)
+    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 100 + S // 50)
+    assert inputs.pose_interval == pytest.approx(0.01 + POSE_INTERVAL_WEIGHT * 0.01)
+    before = inputs.pose_interval
+    inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
+    assert inputs.pose_interval == before
+    inputs.accept_desired_pose(TARGET, 'world', S)
+    assert inputs.pose_interval == before
+
+
+@pytest.mark.parametrize('topic, frame_id, other, frame, source', [
+    ('desired_pose', 'world', '', 'map', 'the frame_id parameter'),
+    ('actual_pose', 'world', '', 'map', 'the frame_id parameter'),
+    ('desired_twist', 'world', '', 'map', 'the frame_id parameter'),
+    ('desired_pose', '', 'world', 'map', 'the frame of actual_pose'),
+    ('actual_pose', '', 'world', 'map', 'the frame of desired_pose'),
+])
+def test_a_frame_mismatch_names_where_the_expected_frame_came_from(
+        topic, frame_id, other, frame, source):
+    """The frame_id parameter wins; without it, the other pose's frame; the source is named."""
+    inputs = InputTracker()
+    inputs.accept_actual_pose(IDENTITY, other if topic == 'desired_pose' else '', '', 0)
+    inputs.accept_desired_pose(TARGET, other if topic == 'actual_pose' else '', 0)
+    with pytest.raises(conversions.RejectedMessage) as caught:
+        inputs.check_frame(topic, frame, frame_id)
+    assert caught.value.reason == conversions.FRAME_MISMATCH
+    assert str(caught.value) == f"frame_id 'map' is not 'world' ({source})"
+    inputs.check_frame(topic, 'world', frame_id)
+    inputs.check_frame(topic, '', frame_id)
+
+
+def test_without_a_frame_id_or_an_other_frame_any_frame_is_taken():
+    """No frame_id parameter and no frame on the other pose: nothing to disagree with."""
+    inputs = InputTracker()
+    for topic in ('actual_pose', 'desired_pose', 'desired_twist'):
+        inputs.check_frame(topic, 'map', '')
+
+
+@pytest.mark.parametrize('command_frame, frame_id, body, expected', [
+    ('body', '', 'imu_link', 'imu_link'), ('body', '', '', 'base_link'),
+    ('world', 'world', 'imu_link', 'world'), ('world', '', '', 'odom'),
+])
+def test_command_and_world_frame_ids(command_frame, frame_id, body, expected):
+    """Body: the measurement's body frame, else body_frame_id; world: frame_id, else the poses'."""
+    core = _core(command_frame=command_frame, frame_id=frame_id)
+    core.inputs.accept_actual_pose(IDENTITY, 'odom' if frame_id == '' else 'world', body, 0)
+    assert core.command_frame_id() == expected
+    assert core.world_frame_id() == (frame_id or 'odom')
+    desired_only = _core()
+    desired_only.inputs.accept_desired_pose(TARGET, 'map', 0)
+    assert desired_only.world_frame_id() == 'map'

@@ -1,0 +1,178 @@
+"""
+Tests of the controller's DiagnosticStatus and of the StatusReporter's log lines, without DDS.
+
+The status is built from a ControllerCore, InputCounters and GraphCounts made here; the
+reporter logs into a fake logger that records its calls.
+"""
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from orientation_controller import control_law, parameters, sampled_loop
+from orientation_controller.core import ControllerConfig, ControllerCore, ControllerState
+from orientation_controller.diagnostics import (
+    controller_status, GraphCounts, InputCounters, NON_FINITE_COMMAND, StatusReporter)
+import pytest
+
+DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
+NO_GRAPH = GraphCounts('/cmd_vel', 1, 0, {})
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def _core(state=ControllerState.ACTIVE, **values):
+    core = ControllerCore(ControllerConfig.from_values({**DEFAULTS, **values}))
+    if state is not ControllerState.WAITING:
+        core.set_state(state)
+    return core
+
+
+def _status(core=None, counters=None, hint=None, graph=NO_GRAPH):
+    return controller_status('orientation_controller', '/orientation_controller',
+                             core or _core(), counters or InputCounters(), hint, graph, 7)
+
+
+def _values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+@pytest.mark.parametrize('state, level', [
+    (ControllerState.ACTIVE, OK), (ControllerState.INACTIVE, OK),
+    (ControllerState.WAITING, WARN), (ControllerState.STALE, ERROR),
+    (ControllerState.FAULT, ERROR)])
+def test_the_level_follows_the_state_and_the_message_is_its_detail(state, level):
+    """ERROR while stale or in fault, WARN while waiting, else OK; the message is the detail."""
+    status = _status(_core(state))
+    assert (status.level, status.message) == (level, _core(state).detail)
+    assert status.name == 'orientation_controller: orientation control'
+    assert _values(status)['state'] == state.value
+
+
+def test_rejections_since_the_last_report_warn_in_the_singular_and_the_plural():
+    """'1 input rejected', '2 inputs rejected'; marked reported, they warn no more."""
+    counters = InputCounters()
+    assert counters.reject('actual_pose', 'non_finite') == 1
+    status = _status(counters=counters)
+    assert (status.level, status.message) == (WARN, 'active; 1 input rejected')
+    counters.reject('desired_pose', 'frame_mismatch')
+    assert _status(counters=counters).message == 'active; 2 inputs rejected'
+    counters.mark_reported()
+    status = _status(counters=counters)
+    assert (status.level, status.message) == (OK, 'active')
+    assert _values(status)['rejected/actual_pose/non_finite'] == '1'
+    assert _values(status)['rejected/desired_pose/frame_mismatch'] == '1'
+
+
+@pytest.mark.parametrize('actual_pose_type', ['pose_stamped', 'odometry', 'imu'])
+def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
+    """No twist no_orientation, no incompatible/*/type; actual no_orientation only for imu."""
+    keys = set(_values(_status(_core(actual_pose_type=actual_pose_type))))
+    imu = actual_pose_type == 'imu'
+    assert ('rejected/actual_pose/no_orientation' in keys) is imu
+    assert ('rejected/actual_pose/frame_mismatch' in keys) is not imu
+    assert 'rejected/desired_pose/no_orientation' not in keys
+    assert {'rejected/desired_twist/no_orientation',
+            'rejected/desired_twist/zero_norm_quaternion'}.isdisjoint(keys)
+    assert not [key for key in keys if key.startswith('incompatible/')]
+    rejected = {key for key in keys if key.startswith('rejected/')}
+    assert rejected == {
+        'rejected/actual_pose/non_finite', 'rejected/actual_pose/zero_norm_quaternion',
+        'rejected/actual_pose/' + ('no_orientation' if imu else 'frame_mismatch'),
+        'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
+        'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
+        'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'}
+
+
+def test_the_values_report_the_last_command_the_settings_and_the_pose_interval():
+    """error_angle, saturated, gains, control_rate, pose_interval and the counts."""
+    core = _core(ControllerState.WAITING, max_angular_velocity=0.1, gains=[1.0, 2.0, 3.0])
+    values = _values(_status(core))
+    assert (values['error_angle'], values['saturated'], values['pose_interval']) == (
+        'none', 'False', 'none')
+    core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 0)
+    core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 20_000_000)
+    core.inputs.accept_desired_pose((0.0, 0.0, 0.6, 0.8), 'world', 20_000_000)
+    core.step(20_000_000)
+    values = _values(_status(core))
+    assert values['error_angle'] == f'{core.last_command.error_angle:.6g}'
+    assert (values['saturated'], values['pose_interval']) == ('True', '0.02')
+    assert values['gains'] == '1, 0, 0, 0, 2, 0, 0, 0, 3'
+    assert (values['control_rate'], values['commands_published']) == ('100', '7')
+    assert (values['command_frame'], values['actual_pose_type']) == ('body', 'pose_stamped')
+    assert values['stability_hint'] == 'ok'
+
+
+def test_graph_problems_warn_and_are_in_the_message():
+    """Two publishers, a cmd_vel subscriber of the other type, unmatched publishers warn."""
+    graph = GraphCounts('/cmd_vel', 2, 1, {'actual_pose': 3, 'desired_pose': 0})
+    counters = InputCounters()
+    counters.count_incompatible_qos('desired_twist')
+    status = _status(graph=graph, counters=counters)
+    assert status.level == WARN
+    assert status.message == (
+        'active; 2 publishers on /cmd_vel; 1 subscriber of /cmd_vel expect another message '
+        'type (stamped_command); 3 incompatible publishers on actual_pose')
+    values = _values(status)
+    assert (values['cmd_vel_publishers'], values['cmd_vel_subscribers_of_other_type']) == (
+        '2', '1')
+    assert (values['unmatched_publishers/actual_pose'],
+            values['unmatched_publishers/desired_twist']) == ('3', '0')
+    assert values['incompatible_qos/desired_twist'] == '1'
+    other_type_only = _status(graph=GraphCounts('/cmd_vel', 1, 2, {}))
+    assert other_type_only.level == WARN
+    assert '2 subscribers of /cmd_vel expect another message type' in other_type_only.message
+
+
+def test_a_stability_hint_warns_and_is_reported_in_full():
+    """A hint raises OK to WARN (ERROR stays ERROR); its message is the stability_hint value."""
+    hint = sampled_loop.StabilityHint(sampled_loop.LoopBehaviour.UNSTABLE, 'the loop is bad')
+    status = _status(hint=hint)
+    assert (status.level, _values(status)['stability_hint']) == (WARN, 'the loop is bad')
+    assert status.message == 'active; gains too high for the sampled loop (see stability_hint)'
+    assert _status(_core(ControllerState.FAULT), hint=hint).level == ERROR
+
+
+class FakeLogger:
+    """A logger that records (level, message, keywords) of every call."""
+
+    def __init__(self):
+        self.calls = []
+
+    def warning(self, message, **keywords):
+        self.calls.append(('warning', message, keywords))
+
+    def info(self, message, **keywords):
+        self.calls.append(('info', message, keywords))
+
+
+def test_the_reporter_logs_a_hint_on_a_settings_change_or_a_new_verdict_and_its_clearing():
+    """A hint is logged when new, on a settings change and on a new verdict; cleared once."""
+    logger = FakeLogger()
+    reporter = StatusReporter(logger)
+    high = control_law.ControlSettings(gains=(150.0,) * 3)
+    reporter.update_hint(high, 250.0, 0.02, settings_changed=True)
+    assert reporter.hint.verdict is sampled_loop.LoopBehaviour.UNSTABLE
+    assert logger.calls == [('warning', reporter.hint.message, {})]
+    reporter.update_hint(high, 250.0, 0.0201, settings_changed=False)
+    assert len(logger.calls) == 1
+    reporter.update_hint(high, 250.0, 0.0201, settings_changed=True)
+    assert len(logger.calls) == 2
+    reporter.update_hint(high, 250.0, 0.004, settings_changed=False)
+    assert reporter.hint.verdict is sampled_loop.LoopBehaviour.OSCILLATORY
+    assert logger.calls[-1] == ('warning', reporter.hint.message, {})
+    low = control_law.ControlSettings(gains=(1.0,) * 3)
+    reporter.update_hint(low, 250.0, 0.004, settings_changed=True)
+    reporter.update_hint(low, 250.0, 0.004, settings_changed=False)
+    assert reporter.hint is None
+    assert logger.calls[3:] == [
+        ('info', 'stability hint cleared: the sampled loop is monotone', {})]
+
+
+def test_the_reporter_warns_about_unmatched_publishers_and_readers_of_the_other_type():
+    """Each graph problem is one throttled warning naming the topic and the count."""
+    logger = FakeLogger()
+    StatusReporter(logger, throttle=2.0).warn_about(
+        GraphCounts('/ns/cmd_vel', 1, 1, {'actual_pose': 2, 'desired_pose': 0}))
+    assert [(level, keywords) for level, _, keywords in logger.calls] == [
+        ('warning', {'throttle_duration_sec': 2.0})] * 2
+    assert logger.calls[0][1].startswith('2 publishers on actual_pose not connected')
+    assert logger.calls[1][1].startswith('1 subscriber of /ns/cmd_vel expect another message')
+    StatusReporter(logger).warn_about(NO_GRAPH)
+    assert len(logger.calls) == 2

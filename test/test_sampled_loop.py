@@ -1,0 +1,202 @@
+"""
+Tests of the sampled loop: the law in closed loop is the exact model, and its verdicts.
+
+The closed loop of control_law.control_step with a zero-order hold of period T and a pose
+tau old is checked once against sampled_loop.sampled_error_model, to rounding; the roots,
+the gain limits, loop_behaviour and stability_hint are then checked against that model.
+"""
+
+import math
+
+import numpy as np
+from orientation_controller import control_law, so3
+from orientation_controller.sampled_loop import (
+    largest_monotone_gain, largest_stable_gain, loop_behaviour, LoopBehaviour,
+    sampled_error_model, sampled_loop_roots, stability_hint, StabilityHint)
+import pytest
+
+MONOTONE, OSCILLATORY = LoopBehaviour.MONOTONE, LoopBehaviour.OSCILLATORY
+MARGINAL, UNSTABLE = LoopBehaviour.MARGINAL, LoopBehaviour.UNSTABLE
+
+
+def _gains(k):
+    return control_law.ControlSettings(gains=(k, k, k))
+
+
+def _closed_loop_errors(k, period, pose_age, steps, y0=0.8, drift=0.0):
+    """
+    Return eps . a of each control_step of a body turned by its held commands.
+
+    The target, y0 about a from the start, moves drift per period; the step at t_n sees the
+    pose of t_n - tau, its command acts from t_n, the previous one for the tau before.
+    """
+    a = np.array([0.48, -0.6, 0.64])
+    start = so3.quaternion_from_rotation_vector(0.3, 1.2, -0.7)
+    settings = _gains(k)
+    body, previous, errors = start, (0.0, 0.0, 0.0), []
+    for n in range(steps):
+        target = so3.quaternion_multiply(
+            so3.quaternion_from_rotation_vector(*((y0 + n * drift) * a)), start)
+        command = control_law.control_step(settings, body, target).angular_velocity
+        errors.append(float(np.dot(control_law.error_vector_from_quaternions(target, body), a)))
+        for w, duration in ((previous, pose_age), (command, period - pose_age)):
+            turn = so3.quaternion_from_rotation_vector(*(np.multiply(w, duration)))
+            body = so3.quaternion_multiply(turn, body)
+        previous = command
+    return np.array(errors)
+
+
+@pytest.mark.parametrize('drift', [0.0, 1e-3])
+@pytest.mark.parametrize('kt, ratio', [(0.2, 0.0), (0.9, 0.25), (0.7, 1.0), (1.5, 0.0)])
+def test_the_law_in_closed_loop_is_the_exact_sampled_model(kt, ratio, drift):
+    """control_step with a held command and a pose tau old follows sampled_error_model."""
+    period = 0.01
+    k, pose_age = kt / period, ratio * period
+    errors = _closed_loop_errors(k, period, pose_age, 60, drift=drift)
+    model = sampled_error_model(0.8, k, period, pose_age, 60, drift)
+    np.testing.assert_allclose(errors, model, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize('kt, expected', [
+    (0.1, MONOTONE), (0.25, MONOTONE), (0.25 * (1.0 + 1e-4), OSCILLATORY), (0.9, OSCILLATORY),
+    (1.0, MARGINAL), (1.0 + 1e-4, UNSTABLE)])
+def test_loop_behaviour_with_one_period_of_delay(kt, expected):
+    """With tau = T: monotone to k T = 1/4 (a double root), oscillatory to 1, then marginal."""
+    assert loop_behaviour(kt / 0.01, 0.01, 0.01) is expected
+
+
+@pytest.mark.parametrize('kt, expected', [
+    (0.5, MONOTONE), (1.0, MONOTONE), (1.0 + 1e-4, OSCILLATORY), (2.0 - 1e-4, OSCILLATORY),
+    (2.0, MARGINAL), (2.0 + 1e-4, UNSTABLE)])
+def test_loop_behaviour_without_delay(kt, expected):
+    """With tau = 0: monotone to k T = 1 (dead-beat), alternating to 2, marginal at 2."""
+    assert loop_behaviour(kt / 0.01, 0.01, 0.0) is expected
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.1, 0.25, 0.3, 1.0])
+@pytest.mark.parametrize('period', [1e-3, 5.0])
+def test_gain_limits_are_where_the_verdict_changes(period, ratio):
+    """largest_monotone_gain and largest_stable_gain are the boundaries of loop_behaviour."""
+    pose_age = ratio * period
+    monotone, stable = largest_monotone_gain(period, pose_age), largest_stable_gain(
+        period, pose_age)
+    assert monotone == pytest.approx(1.0 / (math.sqrt(period) + math.sqrt(pose_age)) ** 2)
+    for k, expected in ((monotone, MONOTONE), (monotone * (1.0 + 1e-4), OSCILLATORY),
+                        (stable * (1.0 - 1e-4), OSCILLATORY), (stable, MARGINAL),
+                        (stable * (1.0 + 1e-4), UNSTABLE)):
+        assert loop_behaviour(k, period, pose_age) is expected, (k, expected)
+    assert abs(sampled_loop_roots(stable, period, pose_age)[0]) == pytest.approx(1.0, abs=1e-7)
+
+
+def test_gain_limits_closed_forms_at_the_ends():
+    """1 / (4 T) and 1 / T with tau = T; 1 / T and 2 / T with tau = 0; 4 / T at tau = T / 4."""
+    period = 0.02
+    assert largest_monotone_gain(period, period) == pytest.approx(12.5, rel=1e-15)
+    assert largest_stable_gain(period, period) == pytest.approx(50.0, rel=1e-15)
+    assert largest_monotone_gain(period, 0.0) == pytest.approx(50.0, rel=1e-15)
+    assert largest_stable_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
+    assert largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
+
+
+@pytest.mark.parametrize('ratio', [0.0, 0.25, 1.0])
+def test_the_verdict_only_worsens_with_the_gain_and_the_model_shows_it(ratio):
+    """Along k the severity never falls; the model decays, overshoots or grows as it says."""
+    period = 0.01
+    pose_age = ratio * period
+    verdicts = [loop_behaviour(k, period, pose_age) for k in np.linspace(1.0, 600.0, 600)]
+    severities = [verdict.severity for verdict in verdicts]
+    assert min(np.diff(severities)) >= 0 and severities[0] == 0 and severities[-1] == 3
+    for k, verdict in zip(np.linspace(1.0, 600.0, 600)[::7], verdicts[::7]):
+        y = np.array(sampled_error_model(1.0, k, period, pose_age, 400))
+        if verdict is MONOTONE:
+            assert y.min() >= 0.0 and np.diff(y).max() <= 1e-15, k
+        elif verdict is OSCILLATORY:
+            assert y.min() < 0.0 and abs(y[-1]) < 1.0, k
+        elif verdict is UNSTABLE:
+            assert abs(y[-1]) > 1.0, k
+
+
+@pytest.mark.parametrize('args', [
+    (-1.0, 0.01, 0.0), (math.nan, 0.01, 0.0), (1.0, 0.0, 0.0), (1.0, math.inf, 0.0),
+    (1.0, 0.01, -1e-9), (1.0, 0.01, 0.02), (1.0, 0.01, math.nan)])
+def test_loop_functions_refuse_invalid_arguments(args):
+    """A negative or non-finite gain, a period <= 0 and a pose age outside [0, T] raise."""
+    for function in (sampled_loop_roots, loop_behaviour):
+        with pytest.raises(ValueError, match='must be'):
+            function(*args)
+    if args[0] == 1.0:
+        for function in (largest_monotone_gain, largest_stable_gain):
+            with pytest.raises(ValueError, match='must be'):
+                function(*args[1:])
+    # A k T beyond the float range is UNSTABLE; the roots refuse it.
+    assert loop_behaviour(1e308, 10.0, 5.0) is UNSTABLE
+    with pytest.raises(ValueError, match='overflows'):
+        sampled_loop_roots(1e308, 10.0, 5.0)
+
+
+# The stability hint -------------------------------------------------------------------------
+
+@pytest.mark.parametrize('k, control_rate, pose_interval, verdict, worst_age, phrases', [
+    # A pose at 50 Hz, control at 1 kHz: k T_eff = 2.4 > 2 + 2 k tau near tau = 0.
+    (120.0, 1000.0, 0.02, UNSTABLE, 0.0,
+     ('T_eff = 20 ms (the pose interval)', 'tau 0 to 1 ms', 'stable below 100',
+      'the pose rate limits it, a higher control_rate cannot help')),
+    # A pose at 200 Hz, control at 100 Hz: k tau < 1 and k T < 2, with overshoot.
+    (190.0, 100.0, 0.005, OSCILLATORY, 0.005,
+     ('T_eff = 10 ms (the control period)', 'tau 0 to 5 ms', 'stable below 200')),
+    # Event-driven at 200 Hz: tau = 0 and k T = 2.25 > 2.
+    (450.0, 0.0, 0.005, UNSTABLE, 0.0,
+     ('event-driven', 'tau = 0', 'the pose rate limits it')),
+    # Control 250 Hz, pose 50 Hz: oscillatory at tau = 4 ms, unstable near 0; the worse wins.
+    (150.0, 250.0, 0.02, UNSTABLE, 0.0, ('tau 0 to 4 ms',)),
+])
+def test_the_hint_gives_the_worst_verdict_over_the_pose_age_and_says_why(
+        k, control_rate, pose_interval, verdict, worst_age, phrases):
+    """The verdict is the model's at the worse end of tau; the message names the numbers."""
+    hint = stability_hint(_gains(k), control_rate, pose_interval)
+    assert isinstance(hint, StabilityHint) and hint.verdict is verdict
+    assert f'the sampled loop is {verdict.value}' in hint.message
+    for phrase in phrases:
+        assert phrase in hint.message
+    period = max(pose_interval, 1.0 / control_rate if control_rate else 0.0)
+    y = np.array(sampled_error_model(1e-3, k, period, worst_age, 500))
+    if verdict is UNSTABLE:
+        assert abs(y[-1]) > 1.0
+    else:
+        assert y.min() < 0.0 and abs(y[-1]) < 1e-6
+
+
+def test_the_hint_without_a_pose_interval_assumes_one_period_of_delay():
+    """Two arguments: none to lambda_max T = 1/4, then oscillatory, marginal, unstable."""
+    settings = control_law.ControlSettings(gains=(2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 1.0))
+    lambda_max = settings.lambda_max
+    assert stability_hint(settings, 4.0 * lambda_max) is None
+    hint = stability_hint(settings, 2.0 * lambda_max)
+    assert hint.verdict is OSCILLATORY
+    assert 'lambda_max(K) = 3 1/s' in hint.message
+    assert f'raise control_rate to {4.0 * lambda_max:.3g} Hz' in hint.message
+    assert 'tau = T_eff (pose interval not measured)' in hint.message
+    assert stability_hint(settings, lambda_max).verdict is MARGINAL
+    assert stability_hint(settings, 0.5 * lambda_max).verdict is UNSTABLE
+    # The largest eigenvalue (3.0 here) counts, not the largest diagonal entry (2.0).
+    assert stability_hint(control_law.ControlSettings(gains=(2.0, 2.0, 1.0)), 10.0) is None
+    assert stability_hint(settings, 10.0) is not None
+
+
+@pytest.mark.parametrize('k, pose_interval', [(30.0, 0.02), (190.0, 0.005)])
+def test_the_control_rate_the_hint_names_makes_the_loop_monotone(k, pose_interval):
+    """At the control_rate the hint names, the hint is gone; 1 % below, it is not."""
+    hint = stability_hint(_gains(k), 10.0, pose_interval)
+    needed = (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
+    assert f'raise control_rate to {needed:.3g} Hz' in hint.message
+    assert stability_hint(_gains(k), needed * (1.0 + 1e-9), pose_interval) is None
+    assert stability_hint(_gains(k), needed * 0.99, pose_interval) is not None
+
+
+@pytest.mark.parametrize('pose_interval', [0.0, -0.01, math.nan, math.inf])
+def test_the_hint_refuses_an_invalid_pose_interval_and_needs_a_rate_or_an_interval(
+        pose_interval):
+    """A pose_interval not finite and > 0 raises; event-driven with none gives no hint."""
+    with pytest.raises(ValueError, match='pose_interval must be finite and > 0'):
+        stability_hint(_gains(1.0), 100.0, pose_interval)
+    assert stability_hint(_gains(1e6), 0.0) is None
