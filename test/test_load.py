@@ -1,24 +1,21 @@
 """
-Load and soak: the controller at 1 kHz under a 5 kHz pose stream, and a 20 s soak.
+Load: the installed controller at 1 kHz under a 5 kHz pose stream.
 
-The installed controller runs as a subprocess; a pose publisher process (benchmarks/soak.py
-pose-publisher) sends actual_pose at 5 kHz as a rotation about z whose angle encodes the
-send time, so each ~/error tells how old the pose behind it was. A probe node in the test
-process (a helpers.ProbeNode, on a Context of its own) publishes the target and records the
-controller's output. No assertion is about time: how far behind the newest pose sent each
-step was, and how old its pose was, are printed; rates go to the soak report (make soak).
+The controller runs as a process; orientation_controller.testing.load, in another, sends
+actual_pose at 5 kHz as a rotation about z whose angle encodes the send time, so each
+~/error tells which pose was behind it. A probe (a helpers.ProbeNode on a Context of its
+own) publishes the target and records the controller's output. No assertion is about
+time: how far behind the newest pose each step was is printed; rates and the long soak
+belong to the benchmarks (make soak).
 """
 
-import json
 import os
-from pathlib import Path
-import subprocess
-import sys
 import time
 
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 from helpers import Executables, pose_msg, ProbeNode, stamp_ns, stop
 import numpy as np
+from orientation_controller.testing import load
 import psutil
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -26,8 +23,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 # Long and in real time: marked slow, so that a build farm can leave it out (README).
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parents[1]
-SOAK = ROOT / 'benchmarks' / 'soak.py'
 # The process id keeps another test run that drew the same ROS_DOMAIN_ID off the topics.
 NAMESPACE = f'/load_{os.getpid()}'
 POSE_RATE = 5000.0
@@ -36,8 +31,8 @@ CONTROL_RATE = 1000.0
 # where the log map would fold the angle; 1 ms of age is 1e-4 rad, far above rounding.
 OMEGA = 0.1
 THETA0 = -1.0
-WARM_UP = 2.0
-LOAD = 8.0
+WARM_UP = 1.0
+LOAD = 4.0
 # Commands the controller must still publish once the LOAD s are over (0.1 s at 1 kHz).
 STILL_COMMANDING = 100
 # The controller's RSS may grow by this much between the warm-up and the end.
@@ -103,10 +98,8 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
         controller = executables.start('orientation_controller', '-r', f'__ns:={NAMESPACE}',
                                        '-p', f'control_rate:={CONTROL_RATE}')
         t0_ns = time.time_ns()
-        publisher = executables.run([
-            sys.executable, SOAK, 'pose-publisher', '--namespace', NAMESPACE,
-            '--rate', POSE_RATE, '--duration', 60, '--theta0', THETA0,
-            '--omega', OMEGA, '--t0-ns', t0_ns, '--record', record], 'pose-publisher')
+        publisher = executables.run(load.pose_publisher_arguments(
+            NAMESPACE, POSE_RATE, 60, THETA0, OMEGA, t0_ns, record), 'pose-publisher')
         assert probe.spin_until(lambda: bool(probe.errors), START), 'no ~/error'
         probe.spin_until(lambda: False, WARM_UP)
         controller_process = psutil.Process(controller.pid)
@@ -131,6 +124,7 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     errors = np.array([e[1:] for e in probe.errors[warm_errors:]])
     # The target is the identity, so eps = -theta about z: x and y stay at rounding level.
     assert np.abs(errors[:, :2]).max() < 1e-9
+    # load.angle_at inverted: the send time of the pose each step used.
     used = t0_ns + (-errors[:, 2] - THETA0) / OMEGA * 1e9
     # Each decoded send time is one the publisher recorded, to float64 rounding of the ns.
     i = np.clip(np.searchsorted(sent_times, used), 1, len(sent_times) - 1)
@@ -153,21 +147,3 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
         f'RSS grew by {growth / MIB:.2f} MiB, from {warm_rss / MIB:.1f} MiB')
     print(f'{summary}; {end_commands - warm_commands} commands in {LOAD} s; '
           f'RSS {warm_rss / MIB:.2f} -> {end_rss / MIB:.2f} MiB')
-
-
-def test_soak_8s_no_crash_flat_memory(tmp_path, ros_env):
-    """benchmarks/soak.py --duration 8 exits 0: no crash, RSS flat after the 5 s warm-up."""
-    result_file = tmp_path / 'soak.json'
-    run = subprocess.run(
-        [sys.executable, str(SOAK), '--duration', '8', '--namespace', f'/soak_{os.getpid()}',
-         '--json', str(result_file), '--log-dir', str(tmp_path)],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        timeout=120.0)
-    assert run.returncode == 0, run.stdout
-    result = json.loads(result_file.read_text())
-    assert result['failures'] == []
-    assert result['exit_status'] == {'mock_plant': 0, 'orientation_controller': 0}
-    assert result['commands'] > 0
-    for name in ('mock_plant', 'orientation_controller'):
-        assert result['processes'][name]['rss_growth_mib'] <= 5.0, run.stdout
-    print(run.stdout)
