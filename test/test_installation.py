@@ -1,5 +1,11 @@
-"""The tests exercise the installed package: from the ament index when it is there."""
+"""
+The tests exercise the installed package: from the ament index when it is there.
 
+Under make colcon-test the package is in a colcon workspace's index, and these check what
+colcon installed there; in the virtualenv of make venv, the editable install.
+"""
+
+import ast
 from pathlib import Path
 import sys
 
@@ -8,22 +14,53 @@ from orientation_controller.installation import config_path, executable_path, pa
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXECUTABLES = ('orientation_controller', 'managed_orientation_controller', 'mock_plant')
 
 
-@pytest.mark.parametrize('name', EXECUTABLES)
-def test_executables_and_parameter_files_come_from_the_index_when_it_has_the_package(name):
-    """In a workspace, lib/ and share/ of the package's prefix; else the virtualenv's bin."""
+def declared_console_scripts():
+    """Return the console script names that setup.py declares."""
+    tree = ast.parse((ROOT / 'setup.py').read_text(), 'setup.py')
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, 'id', None) == 'setup':
+            for keyword in node.keywords:
+                if keyword.arg == 'entry_points':
+                    entry_points = ast.literal_eval(keyword.value)
+                    return [spec.split('=')[0].strip()
+                            for spec in entry_points['console_scripts']]
+    raise AssertionError('setup.py declares no entry_points')
+
+
+def test_setup_py_declares_the_three_executables():
+    """The executables the docs and the tests run are the ones setup.py declares."""
+    assert sorted(declared_console_scripts()) == [
+        'managed_orientation_controller', 'mock_plant', 'orientation_controller']
+
+
+@pytest.mark.parametrize('name', declared_console_scripts())
+def test_each_executable_comes_from_the_index_when_it_has_the_package(name):
+    """In a workspace, lib/ of the package's prefix; else the virtualenv's bin."""
     prefix = package_prefix()
     if prefix is None:
         assert executable_path(name) == Path(sys.executable).parent / name
-        assert config_path('mock_plant.yaml') == ROOT / 'config' / 'mock_plant.yaml'
     else:
         assert executable_path(name) == prefix / 'lib' / 'orientation_controller' / name
-        assert config_path('mock_plant.yaml') == (
-            prefix / 'share' / 'orientation_controller' / 'config' / 'mock_plant.yaml')
     assert executable_path(name).is_file(), f'{executable_path(name)} is not installed'
-    assert config_path('orientation_controller.yaml').is_file()
+
+
+def test_every_shipped_file_is_installed_where_the_package_finds_it():
+    """config/*.yaml, launch/*.launch.xml and package.xml: in share/ of a workspace."""
+    prefix = package_prefix()
+    configs = sorted(p.name for p in (ROOT / 'config').glob('*.yaml'))
+    assert configs, 'no config/*.yaml in the source'
+    for name in configs:
+        expected = (ROOT / 'config' if prefix is None
+                    else prefix / 'share' / 'orientation_controller' / 'config') / name
+        assert config_path(name) == expected
+        assert expected.is_file(), expected
+    if prefix is not None:
+        share = prefix / 'share' / 'orientation_controller'
+        assert (share / 'package.xml').is_file()
+        launch_files = sorted(p.name for p in (ROOT / 'launch').glob('*.launch.xml'))
+        assert sorted(p.name for p in (share / 'launch').glob('*.launch.xml')) == launch_files
 
 
 def test_the_imported_package_is_the_installed_one():
