@@ -72,13 +72,16 @@ def make_module_context():
     yield from _contexts()
 
 
-def _rigs(make):
+def _rigs(make, namespaced=False):
     # Imported here: helpers imports the package, which must come from where the sys.path
     # above says.
     from helpers import Rig
     rigs = []
 
     def make_rig(values=None, **options):
+        if namespaced:
+            # The rigs of a module live side by side: each in a namespace of its own.
+            options.setdefault('namespace', f'/rig_{len(rigs)}')
         rig = Rig(make(), make(), values, **options)
         rigs.append(rig)
         return rig
@@ -96,5 +99,5 @@ def make_rig(make_context):
 
 @pytest.fixture(scope='module')
 def make_module_rig(make_module_context):
-    """Return a factory of helpers.Rig, destroyed after the module."""
-    yield from _rigs(make_module_context)
+    """Return a factory of helpers.Rig, each in a namespace of its own, for the module."""
+    yield from _rigs(make_module_context, namespaced=True)

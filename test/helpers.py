@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from orientation_controller import control_law, parameters
 from orientation_controller.controller_node import NODE_NAME, OrientationController
 from orientation_controller.core import ZERO
 from orientation_controller.runtime import executor_name_for, make_executor
@@ -50,6 +51,14 @@ def quaternion_about(axis, angle):
     """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
     s = math.sin(0.5 * angle)
     return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
+
+
+def control_settings(**values):
+    """Return the ControlSettings of the controller's default parameters changed by values."""
+    merged = {**{spec.name: spec.default for spec in parameters.CONTROLLER}, **values}
+    return control_law.ControlSettings(**{name: merged[name] for name in (
+        'gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis', 'command_frame',
+        'desired_twist_frame')})
 
 
 def ms(milliseconds):
@@ -197,18 +206,18 @@ class Probe(ProbeNode):
     """
     The other side of a controller's interface: its inputs, /clock, outputs and parameters.
 
-    stamped: read cmd_vel as TwistStamped; actual_pose_type and actual_reliability: of the
-    actual_pose publisher. Records cmd_vel, ~/error and the controller's /diagnostics
+    namespace: the controller's; stamped: read cmd_vel as TwistStamped; actual_pose_type and
+    actual_reliability: of the actual_pose publisher. Records cmd_vel, ~/error and the controller's /diagnostics
     statuses as (header stamp in ns, status).
     """
 
-    def __init__(self, context, stamped=False, actual_pose_type='pose_stamped',
+    def __init__(self, context, namespace='', stamped=False, actual_pose_type='pose_stamped',
                  actual_reliability=ReliabilityPolicy.BEST_EFFORT, controller=NODE_NAME,
                  name='controller_test_probe'):
         """Create the publishers, subscribers and parameter clients, and an executor."""
-        super().__init__(context, name)
+        super().__init__(context, name, namespace or '/')
         node = self.node
-        self.controller = f'/{controller}'
+        self.controller = f"{namespace.rstrip('/')}/{controller}"
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         actual_type, self.actual_msg = ACTUAL_MESSAGES[actual_pose_type]
         self.publishers = {
@@ -266,26 +275,27 @@ class Rig:
     """
     A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock.
 
-    values: the node's parameter overrides; stamped: the probe reads cmd_vel as
-    TwistStamped (by default when stamped_command is set); node_class: OrientationController
-    or ManagedOrientationController (whose endpoints come with configure: wait_connected
-    then). The clock reads 0 until set_clock.
+    values: the node's parameter overrides; namespace: the node's and the probe's; stamped:
+    the probe reads cmd_vel as TwistStamped (by default when stamped_command is set);
+    node_class: OrientationController or ManagedOrientationController (whose endpoints come
+    with configure: wait_connected then). The clock reads 0 until set_clock.
     """
 
-    def __init__(self, node_context, probe_context, values=None, stamped=None,
+    def __init__(self, node_context, probe_context, values=None, namespace='', stamped=None,
                  actual_reliability=ReliabilityPolicy.BEST_EFFORT,
                  node_class=OrientationController):
         """Create the node and the probe; wait for discovery once the endpoints exist."""
         self.values = dict(values or {})
         overrides = [Parameter(k, value=v) for k, v in self.values.items()]
-        self.node = node_class(context=node_context, parameter_overrides=[
-            *overrides, Parameter('use_sim_time', value=True)])
+        self.node = node_class(context=node_context, namespace=namespace or '/',
+                               parameter_overrides=[
+                                   *overrides, Parameter('use_sim_time', value=True)])
         self.controller = self.node.controller
         self.executor = make_executor(executor_name_for(self.node), node_context)
         self.executor.add_node(self.node)
         if stamped is None:
             stamped = self.values.get('stamped_command', False)
-        self.probe = Probe(probe_context, stamped,
+        self.probe = Probe(probe_context, namespace, stamped,
                            self.values.get('actual_pose_type', 'pose_stamped'),
                            actual_reliability)
         if self.controller.endpoints.created:

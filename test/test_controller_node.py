@@ -11,8 +11,8 @@ import math
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
 from helpers import (
-    angular, key_values, linear, ms, pose_msg, quaternion_about, stamp_ns, stamp_of,
-    write_parameters)
+    angular, control_settings, key_values, linear, ms, pose_msg, quaternion_about, stamp_ns,
+    stamp_of, write_parameters)
 from orientation_controller import control_law, parameters, sampled_loop
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.core import ZERO
@@ -29,18 +29,9 @@ W_D = (0.1, 0.2, -0.3)
 EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0}
 
 
-def settings(**values):
-    """Return the ControlSettings of the node's defaults changed by values."""
-    defaults = {spec.name: spec.default for spec in parameters.CONTROLLER}
-    merged = {**defaults, **values}
-    return control_law.ControlSettings(**{name: merged[name] for name in (
-        'gains', 'max_angular_velocity', 'error_deadband', 'pi_hysteresis', 'command_frame',
-        'desired_twist_frame')})
-
-
 def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=ZERO, **values):
     """Return control_step's Command of the node's settings changed by values."""
-    return control_law.control_step(settings(**values), q_actual, q_desired, w_desired)
+    return control_law.control_step(control_settings(**values), q_actual, q_desired, w_desired)
 
 
 def assert_close(actual, expected, tolerance=1e-12):
@@ -262,7 +253,7 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
     of one control period of delay, k T above 0.25 at 100 Hz.
     """
     def hint(k):
-        return sampled_loop.stability_hint(settings(gains=[k] * 3), 100.0)
+        return sampled_loop.stability_hint(control_settings(gains=[k] * 3), 100.0)
 
     assert hint(30.0) and hint(40.0) and hint(2.0) is None
     rig = make_rig({'control_rate': 100.0, 'pose_timeout': 0.0, 'gains': [30.0] * 3})
@@ -304,7 +295,7 @@ def test_parameter_file_gives_every_parameter_its_value_and_type(make_context, t
             value = node.get_parameter(spec.name).value
             assert value != spec.default and type(value) is type(spec.default), spec.name
             assert value == values[spec.name], spec.name
-        assert node.controller.core.config.control.gains == settings(gains=[2.0, 3.0, 4.0]).gains
+        assert node.controller.core.config.control == control_settings(**values)
     finally:
         node.destroy_node()
 
