@@ -207,8 +207,8 @@ class Probe(ProbeNode):
     The other side of a controller's interface: its inputs, /clock, outputs and parameters.
 
     namespace: the controller's; stamped: read cmd_vel as TwistStamped; actual_pose_type and
-    actual_reliability: of the actual_pose publisher. Records cmd_vel, ~/error and the controller's /diagnostics
-    statuses as (header stamp in ns, status).
+    actual_reliability: of the actual_pose publisher. Records cmd_vel, ~/error and the
+    controller's /diagnostics statuses as (header stamp in ns, status).
     """
 
     def __init__(self, context, namespace='', stamped=False, actual_pose_type='pose_stamped',

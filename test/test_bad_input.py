@@ -93,7 +93,7 @@ def assert_close(actual, expected):
 
 @pytest.fixture(scope='module')
 def rig_of(make_module_rig):
-    """Return rig_of(actual_pose_type): a node of the module, inputs reset, targets sent."""
+    """Return a function of actual_pose_type: a node of the module, reset, targets sent."""
     made = {}
 
     def rig_of(actual_pose_type='pose_stamped'):
