@@ -18,8 +18,9 @@ from geometry_msgs.msg import PoseStamped, Twist
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 # One sample waits at most this long for its command; a pose that the best-effort link
-# lost is then counted and the sample taken again.
-SAMPLE_TIMEOUT = 1.0
+# lost is then counted and the sample taken again. The first pose after discovery is often
+# lost (the server's reader matches after the probe's writer): the smoke run waits less.
+SAMPLE_TIMEOUT = {'full': 1.0, 'smoke': 0.1}
 
 # Between samples the probe sleeps this long, so that each pose finds the server idle in
 # its wait: back-to-back samples would also time the server's work after its publish (its
@@ -61,11 +62,11 @@ class _Target:
         self.arrival = time.perf_counter_ns()
 
 
-def _sample(probe, target, msg):
+def _sample(probe, target, msg, timeout):
     """Publish msg to target, spin until its command arrives; return ns, or None if lost."""
     target.arrival = None
     executor = probe.executor
-    deadline = time.monotonic() + SAMPLE_TIMEOUT
+    deadline = time.monotonic() + timeout
     start = time.perf_counter_ns()
     target.actual_pub.publish(msg)
     while target.arrival is None:
@@ -73,11 +74,11 @@ def _sample(probe, target, msg):
             target.lost += 1
             probe.spin_for(DRAIN_TIME)
             return None
-        executor.spin_once(timeout_sec=SAMPLE_TIMEOUT)
+        executor.spin_once(timeout_sec=timeout)
     return target.arrival - start
 
 
-def _take(probe, targets, count, record, processes):
+def _take(probe, targets, count, record, processes, timeout):
     """
     Take count samples from each target, alternating ABBA sample by sample.
 
@@ -96,7 +97,8 @@ def _take(probe, targets, count, record, processes):
         for target in (targets if i % 2 == 0 else targets[::-1]):
             while True:
                 time.sleep(SAMPLE_GAP)
-                latency = _sample(probe, target, common.pose_msg(1.0 + 0.001 * (i % 1000)))
+                latency = _sample(probe, target, common.pose_msg(1.0 + 0.001 * (i % 1000)),
+                                  timeout)
                 if latency is not None:
                     break
             if record:
@@ -116,12 +118,12 @@ def run(log_dir, smoke=False):
     with common.probe_and_servers('latency_probe', commands, _Target, log_dir) as (
             probe, processes, targets):
         controller, relay = targets
-        _take(probe, targets, WARM_UP[mode], False, processes)
+        _take(probe, targets, WARM_UP[mode], False, processes, SAMPLE_TIMEOUT[mode])
         # The probe's own collections would add pauses to either target's figures.
         gc.collect()
         gc.disable()
         try:
-            _take(probe, targets, SAMPLES[mode], True, processes)
+            _take(probe, targets, SAMPLES[mode], True, processes, SAMPLE_TIMEOUT[mode])
         finally:
             gc.enable()
         return {'controller': controller.samples, 'relay': relay.samples,

@@ -48,9 +48,9 @@ POSE_RATE = 200.0
 TARGET_RATE = 10.0
 
 # Seconds per block, blocks per server and rate, and warm-up after each rate change.
-BLOCK_TIME = {'full': 5.0, 'smoke': 0.15}
+BLOCK_TIME = {'full': 5.0, 'smoke': 0.1}
 BLOCKS = {'full': 2, 'smoke': 1}
-WARM_UP = {'full': 1.0, 'smoke': 0.1}
+WARM_UP = {'full': 1.0, 'smoke': 0.05}
 
 # The body turns at this rate about a fixed axis, so that the error sweeps all angles,
 # through the hysteresis band at pi included.

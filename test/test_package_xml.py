@@ -1,58 +1,89 @@
-"""package.xml names, by rosdep key, every package that the code, tests and benchmarks import."""
+"""package.xml declares every import by rosdep key; what ros2 run starts needs no matplotlib."""
 
 import ast
 from pathlib import Path
+import re
 import sys
 import xml.etree.ElementTree as ET
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'orientation_controller'
-# rosdep keys of the Python packages imported here, by import name; a ROS package's key is
-# its own name.
-PYTHON_KEYS = {
-    'hypothesis': 'python3-hypothesis', 'matplotlib': 'python3-matplotlib',
-    'numpy': 'python3-numpy', 'psutil': 'python3-psutil', 'pytest': 'python3-pytest',
-    'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-}
-# Modules of this repository that the benchmarks and tests import by file (their folders are
-# on sys.path).
-LOCAL = {PACKAGE} | {path.stem for folder in ('benchmarks', 'test')
-                     for path in (ROOT / folder).glob('*.py')}
+LOCAL = {PACKAGE} | {path.stem for path in ROOT.glob('[bt]*/*.py')}  # imported by file
+FOLDERS = (PACKAGE, 'test', 'benchmarks', 'doc')
 
 
-def _imports(folder):
-    """Return the top-level module names that the Python files under folder import."""
+def imported(path, top_level_only=False):
+    """Return the full names of the modules (and of the names in them) a file imports."""
+    tree = ast.parse(path.read_text(), str(path))
     names = set()
-    for path in (ROOT / folder).rglob('*.py'):
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            if isinstance(node, ast.Import):
-                names.update(alias.name.split('.')[0] for alias in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.level == 0:
-                names.add(node.module.split('.')[0])
+    for node in tree.body if top_level_only else ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            names.update([node.module] + [f'{node.module}.{a.name}' for a in node.names])
+    return names
+
+
+def third_party(*paths, top_level_only=False):
+    """Return the top-level names, neither stdlib nor local, that the files import."""
+    names = {n.split('.')[0] for path in paths for n in imported(path, top_level_only)}
     return names - set(sys.stdlib_module_names) - LOCAL
 
 
-def _keys(*tags):
+def all_files():
+    """Return the Python files of the package, the tests, the benchmarks and the doc scripts."""
+    return [path for folder in FOLDERS for path in (ROOT / folder).rglob('*.py')]
+
+
+def keys(*tags):
     """Return the dependency keys of package.xml under the given tags."""
     root = ET.parse(ROOT / 'package.xml').getroot()
     return {element.text.strip() for tag in tags for element in root.iter(tag)}
 
 
-def test_every_import_of_the_package_is_an_exec_depend():
-    """What an installed node imports is an exec_depend, so that rosdep brings it."""
-    missing = {PYTHON_KEYS.get(name, name) for name in _imports(PACKAGE)} - _keys(
-        'exec_depend', 'depend')
-    assert not missing, f'not an exec_depend of package.xml: {sorted(missing)}'
+def undeclared(names, *tags):
+    """Return the names whose rosdep key (a ROS package's own, or python3-NAME) is not there."""
+    declared = keys(*tags)
+    return sorted(n for n in names if n not in declared and f'python3-{n}' not in declared)
 
 
-def test_every_import_of_the_tests_and_benchmarks_is_a_dependency():
-    """What colcon test and the benchmarks import is an exec_depend or a test_depend."""
-    imported = _imports('test') | _imports('benchmarks') | _imports('doc')
-    missing = {PYTHON_KEYS.get(name, name) for name in imported} - _keys(
-        'exec_depend', 'depend', 'test_depend')
-    assert not missing, f'not a dependency in package.xml: {sorted(missing)}'
+def run_modules():
+    """Return the files of every package module that a console_scripts entry point reaches."""
+    todo = re.findall(rf'({PACKAGE}[\w.]*):main', (ROOT / 'setup.py').read_text())
+    files = set()
+    while todo:
+        parts = todo.pop().split('.')
+        # Importing a module runs the __init__ of every package above it too.
+        for n in range(1, len(parts) + 1):
+            path = ROOT.joinpath(*parts[:n])
+            for candidate in (path.with_suffix('.py'), path / '__init__.py'):
+                if candidate.is_file() and candidate not in files:
+                    files.add(candidate)
+                    todo.extend(m for m in imported(candidate) if m.startswith(PACKAGE))
+    return files
 
 
-def test_colcon_is_a_test_depend_for_the_nested_build():
-    """test_colcon_build.py runs colcon, which is not imported: its key is named."""
-    assert 'python3-colcon-common-extensions' in _keys('test_depend')
+def test_what_ros2_run_starts_needs_only_exec_depends_and_matplotlib_only_the_plots():
+    """No module the executables reach imports matplotlib, a test_depend for the two plots."""
+    files = run_modules()
+    assert ROOT / PACKAGE / 'runtime.py' in files and ROOT / PACKAGE / 'demo.py' not in files
+    assert 'matplotlib' not in third_party(*files)
+    assert not undeclared(third_party(*files), 'exec_depend', 'depend')
+    assert 'python3-matplotlib' in keys('test_depend') - keys('exec_depend', 'depend')
+    # The demo and the stability map import it in the function that plots, never at the top.
+    for path in (ROOT / PACKAGE / 'demo.py', ROOT / 'doc' / 'stability_map.py'):
+        assert 'matplotlib' in third_party(path), path
+        assert 'matplotlib' not in third_party(path, top_level_only=True), path
+
+
+def test_every_import_of_the_code_tests_and_benchmarks_is_a_dependency():
+    """What colcon test, the benchmarks and the doc scripts import is declared in package.xml."""
+    assert not undeclared(third_party(*all_files()), 'exec_depend', 'depend', 'test_depend')
+
+
+def test_the_tools_the_code_runs_but_never_imports_are_declared():
+    """ros2launch for launch/*.launch.xml, colcon for test_colcon_build.py; no import of launch."""
+    assert list((ROOT / 'launch').glob('*.launch.xml'))
+    assert 'ros2launch' in keys('exec_depend')
+    assert not third_party(*all_files()) & {'launch', 'launch_ros', 'ros2launch'}
+    assert 'python3-colcon-common-extensions' in keys('test_depend')
