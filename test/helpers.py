@@ -370,8 +370,8 @@ class Rig:
                 if k.startswith('rejected/') or k == 'commands_published'}
 
     def state(self):
-        """Return the state key of the node's diagnostics."""
-        return self.status_values()['state']
+        """Return the node's state as its diagnostics name it."""
+        return self.controller.core.state.value
 
     def diagnostics_at(self, t_ns):
         """Move the clock to t_ns, a whole second; return the /diagnostics status stamped so."""
