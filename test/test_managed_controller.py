@@ -103,7 +103,7 @@ def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_
      'control_rate (start-up value refused: control_rate: start-up value 1000000000.0 '
      'refused: outside its range 0.0 to 5000.0)'),
     ({'executor': 'multi_threaded'}, None,
-     "executor (start-up value refused: executor must be one of auto, events, "
+     'executor (start-up value refused: executor must be one of auto, events, '
      "single_threaded, got 'multi_threaded')"),
 ], ids=['negative_gain', 'control_rate_out_of_range', 'unknown_read_only_executor'])
 def test_an_invalid_start_up_value_fails_configure_until_it_is_set(
