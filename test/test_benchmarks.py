@@ -1,5 +1,6 @@
-"""The benchmarks run (run.py --smoke), and results.md is what run.py generates."""
+"""The benchmarks run (run.py --smoke, a short soak), and results.md is what run.py wrote."""
 
+import json
 from pathlib import Path
 import re
 import subprocess
@@ -11,6 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / 'benchmarks' / 'run.py'
 RESULTS = ROOT / 'benchmarks' / 'results.md'
+SOAK = ROOT / 'benchmarks' / 'soak.py'
 
 
 def tables_of(report):
@@ -38,8 +40,11 @@ def test_results_md_is_generated_and_names_the_shipped_executor_default():
 
 
 @pytest.mark.slow
-def test_smoke_run_writes_every_table_and_row_of_results_md(tmp_path, ros_env):
-    """A smoke run exits 0 and writes the machine and the tables and rows of results.md."""
+def test_smoke_run_writes_the_rows_of_results_md_and_a_short_soak_passes(tmp_path, ros_env):
+    """run.py --smoke writes the tables and rows of results.md; a 1 s soak.py exits 0."""
+    soak = subprocess.Popen(
+        [sys.executable, str(SOAK), '--duration', '1', '--json', str(tmp_path / 'soak.json'),
+         '--log-dir', str(tmp_path)], env=ros_env, stdout=subprocess.PIPE, text=True)
     output = tmp_path / 'results.md'
     result = subprocess.run(
         [sys.executable, str(RUN), '--smoke', '--output', str(output)], cwd=ROOT,
@@ -51,3 +56,7 @@ def test_smoke_run_writes_every_table_and_row_of_results_md(tmp_path, ros_env):
     assert len(row_names(report)) == 6
     for rows in tables_of(report).values():
         assert all(len(row) == len(rows[0]) and row[1] for row in rows), rows
+    assert soak.wait(timeout=120.0) == 0, soak.stdout.read()
+    soaked = json.loads((tmp_path / 'soak.json').read_text())
+    assert soaked['exit_status'] == {'mock_plant': 0, 'orientation_controller': 0}
+    assert soaked['commands'] > 0 and 'rss_growth_mib' in soaked['processes']['mock_plant']

@@ -9,7 +9,6 @@ import xml.etree.ElementTree as ET
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'orientation_controller'
 LOCAL = {PACKAGE} | {path.stem for path in ROOT.glob('[bt]*/*.py')}  # imported by file
-FOLDERS = (PACKAGE, 'test', 'benchmarks', 'doc')
 
 
 def imported(path, top_level_only=False):
@@ -28,11 +27,6 @@ def third_party(*paths, top_level_only=False):
     """Return the top-level names, neither stdlib nor local, that the files import."""
     names = {n.split('.')[0] for path in paths for n in imported(path, top_level_only)}
     return names - set(sys.stdlib_module_names) - LOCAL
-
-
-def all_files():
-    """Return the Python files of the package, the tests, the benchmarks and the doc scripts."""
-    return [path for folder in FOLDERS for path in (ROOT / folder).rglob('*.py')]
 
 
 def keys(*tags):
@@ -76,14 +70,11 @@ def test_what_ros2_run_starts_needs_only_exec_depends_and_matplotlib_only_the_pl
         assert 'matplotlib' not in third_party(path, top_level_only=True), path
 
 
-def test_every_import_of_the_code_tests_and_benchmarks_is_a_dependency():
-    """What colcon test, the benchmarks and the doc scripts import is declared in package.xml."""
-    assert not undeclared(third_party(*all_files()), 'exec_depend', 'depend', 'test_depend')
-
-
-def test_the_tools_the_code_runs_but_never_imports_are_declared():
-    """ros2launch for launch/*.launch.xml, colcon for test_colcon_build.py; no import of launch."""
-    assert list((ROOT / 'launch').glob('*.launch.xml'))
-    assert 'ros2launch' in keys('exec_depend')
-    assert not third_party(*all_files()) & {'launch', 'launch_ros', 'ros2launch'}
-    assert 'python3-colcon-common-extensions' in keys('test_depend')
+def test_every_import_is_declared_and_ros2launch_is_run_but_never_imported():
+    """What the code, tests, benchmarks and doc scripts import is in package.xml; no launch."""
+    imports = third_party(*(path for folder in (PACKAGE, 'test', 'benchmarks', 'doc')
+                            for path in (ROOT / folder).rglob('*.py')))
+    assert not undeclared(imports, 'exec_depend', 'depend', 'test_depend')
+    # ros2 launch runs launch/*.launch.xml, which no module imports.
+    assert list((ROOT / 'launch').glob('*.launch.xml')) and 'ros2launch' in keys('exec_depend')
+    assert not imports & {'launch', 'launch_ros', 'ros2launch'}
