@@ -38,8 +38,6 @@
   <!-- The plots of make demo and make stability-map, and their tests; no executable that
        ros2 run starts imports it. -->
   <test_depend>python3-matplotlib</test_depend>
-  <!-- test_colcon_build.py builds the package in a nested workspace. -->
-  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
