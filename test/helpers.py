@@ -13,6 +13,7 @@ a failure. The tests read the node through its topics, its services and its publ
 
 import math
 from pathlib import Path
+import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
@@ -38,6 +39,7 @@ import yaml
 
 # s between two copies of the same /clock message: /clock is best effort, so one can be lost.
 CLOCK_REPEAT = 0.05
+FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable service call before another
 
 
 def unit(q):
@@ -196,6 +198,24 @@ class ProbeNode:
         """Spin the node until condition() holds (see spin_until); return condition()."""
         return spin_until([self.executor], condition, timeout, feed, feed_period, check)
 
+    def call(self, client, request, feed=None, repeat=False):
+        """
+        Call a service (once it is there), spinning with feed; return the response.
+
+        repeat: send the request again every FIRST_ANSWER_WAIT s until one is answered. The
+        reply to a first call can be lost while the server's reply writer has not matched
+        this client's reader yet; only a request that changes nothing when repeated may be.
+        """
+        assert self.spin_until(client.service_is_ready, feed=feed), \
+            f'no service {client.srv_name}'
+        deadline = time.monotonic() + WAIT
+        while True:
+            future = client.call_async(request)
+            if self.spin_until(future.done, FIRST_ANSWER_WAIT if repeat else WAIT, feed):
+                return future.result()
+            client.remove_pending_request(future)
+            assert repeat and time.monotonic() < deadline, f'no answer from {client.srv_name}'
+
     def destroy(self):
         """Stop the executor and destroy the node."""
         self.executor.shutdown()
@@ -263,12 +283,6 @@ class Probe(ProbeNode):
         """Publish /clock = t_ns."""
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
-    def call(self, client, request):
-        """Call a service of the controller and return the response."""
-        assert self.spin_until(client.service_is_ready), f'no service {client.srv_name}'
-        future = client.call_async(request)
-        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
-        return future.result()
 
 
 class Rig:

@@ -27,8 +27,6 @@ Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
 Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
 Q_NEAR_PI = quaternion_about((0.0, 0.0, 1.0), math.pi - 0.01)
 EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0}
-FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable first call before another
-REPEATS = 30
 
 
 def command_of(q_actual=Q_ACTUAL):
@@ -152,21 +150,8 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
         desired.publish(pose_msg(Q_DESIRED))
         actual.publish(pose_msg(Q_ACTUAL))
 
-    def call(client, request):
-        future = client.call_async(request)
-        assert probe.spin_until(future.done, feed=feed), f'{client.srv_name} did not answer'
-        return future.result()
-
-    def first_answer(client, harmless):
-        # A server that reads requests can still lose the reply of a first call while its
-        # writer has not matched this client's reader: only a harmless request is repeated.
-        assert probe.spin_until(client.service_is_ready), f'no {client.srv_name}'
-        for _ in range(REPEATS):
-            future = client.call_async(harmless)
-            if probe.spin_until(future.done, FIRST_ANSWER_WAIT):
-                return future.result()
-            client.remove_pending_request(future)
-        raise AssertionError(f'{client.srv_name} never answered')
+    def call(client, request, repeat=False):
+        return probe.call(client, request, feed, repeat)
 
     def transition(transition_id):
         assert call(change, ChangeState.Request(transition=Transition(id=transition_id))).success
@@ -176,11 +161,11 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
         process = executables.start('managed_orientation_controller', '-p',
                                     'stamped_command:=true', '-p', 'pose_timeout:=0.0')
         try:
-            state = first_answer(get_state, GetState.Request()).current_state
+            state = call(get_state, GetState.Request(), repeat=True).current_state
             assert state.label == 'unconfigured'
             # A label that names no transition is refused and changes nothing.
-            assert not first_answer(change, ChangeState.Request(
-                transition=Transition(label='no_such_transition'))).success
+            assert not call(change, ChangeState.Request(
+                transition=Transition(label='no_such_transition')), repeat=True).success
             assert transition(Transition.TRANSITION_CONFIGURE) == 'inactive'
             activated = time.time_ns()
             assert transition(Transition.TRANSITION_ACTIVATE) == 'active'

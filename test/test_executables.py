@@ -1,0 +1,131 @@
+"""
+The installed executables as ros2 run starts them: start, signals, exit status, the graph.
+
+Each runs as a process (testing.processes.Executables) beside a probe node in this process.
+"""
+
+import signal
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Twist
+from helpers import (
+    angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop)
+from lifecycle_msgs.srv import GetState
+from orientation_controller.core import ZERO
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+SIGNALS = {'/sigint': signal.SIGINT, '/sigterm': signal.SIGTERM}
+Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
+Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
+BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+@pytest.mark.parametrize('name', [
+    'orientation_controller', 'managed_orientation_controller', 'mock_plant'])
+def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
+        make_context, ros_env, tmp_path, name):
+    """
+    Two processes, in namespaces of their own: one gets SIGINT, the other SIGTERM.
+
+    Each starts (the controller commands, the managed one offers its lifecycle services,
+    the plant publishes its pose) and exits 0 on its signal. The controller's last command is
+    its one zero command after the signal; the unconfigured managed one commands nothing.
+    """
+    probe = ProbeNode(make_context(), 'signal_probe')
+    node = probe.node
+    commands = {ns: [] for ns in SIGNALS}
+    poses = {ns: [] for ns in SIGNALS}
+    inputs = []
+    for ns in SIGNALS:
+        node.create_subscription(Twist, f'{ns}/cmd_vel', commands[ns].append, 100)
+        if name == 'mock_plant':
+            node.create_subscription(PoseStamped, f'{ns}/actual_pose', poses[ns].append,
+                                     BEST_EFFORT)
+        else:
+            inputs.append((node.create_publisher(
+                PoseStamped, f'{ns}/actual_pose', BEST_EFFORT), Q_ACTUAL))
+            inputs.append((node.create_publisher(PoseStamped, f'{ns}/desired_pose', 10),
+                           Q_DESIRED))
+    lifecycle = {ns: node.create_client(GetState, f'{ns}/orientation_controller/get_state')
+                 for ns in SIGNALS}
+
+    def feed():
+        for publisher, q in inputs:
+            publisher.publish(pose_msg(q))
+
+    def started(ns):
+        if name == 'orientation_controller':
+            return len(commands[ns]) >= 3
+        if name == 'mock_plant':
+            return bool(poses[ns])
+        return lifecycle[ns].service_is_ready()
+
+    with Executables(ros_env, tmp_path) as executables:
+        processes = {ns: executables.start(name, '-r', f'__ns:={ns}') for ns in SIGNALS}
+
+        def alive():
+            for process in processes.values():
+                assert process.poll() is None, f'exited early:\n{process.log()}'
+
+        try:
+            assert probe.spin_until(lambda: all(map(started, SIGNALS)), feed=feed, check=alive)
+            for ns, signum in SIGNALS.items():
+                before = len(commands[ns])
+                stop(processes[ns], signum=signum,
+                     wait=lambda condition, timeout: probe.spin_until(condition, timeout, feed))
+                if name == 'orientation_controller':
+                    # The zero command was acknowledged before the exit: it is queued here.
+                    assert probe.spin_until(lambda: angular(commands[ns][-1]) == ZERO)
+                    after = [angular(c) for c in commands[ns][before:]]
+                    assert after.count(ZERO) == 1, after
+                    assert [angular(c) for c in commands[ns]].count(ZERO) == 1
+                elif name == 'managed_orientation_controller':
+                    assert commands[ns] == []
+        finally:
+            probe.destroy()
+
+
+def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_other_type(
+        make_context, ros_env, tmp_path):
+    """
+    After stamped_command true, a Twist reader of cmd_vel hears nothing: it is warned about.
+
+    Diagnostics count it (cmd_vel_subscribers_of_other_type, WARN, the message names it) and
+    the log says so. Fast DDS refuses two types of one topic in one process, hence the
+    controller is the installed executable.
+    """
+    probe = ProbeNode(make_context(), 'twist_reader')
+    node = probe.node
+    command_sub = node.create_subscription(Twist, 'cmd_vel', lambda msg: None, 10)
+    statuses = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == '/orientation_controller'), 10)
+    set_client = node.create_client(SetParameters, '/orientation_controller/set_parameters')
+
+    def warned():
+        return any(key_values(s)['cmd_vel_subscribers_of_other_type'] == '1' for s in statuses)
+
+    with Executables(ros_env, tmp_path) as executables:
+        process = executables.start('orientation_controller')
+        try:
+            assert probe.spin_until(lambda: command_sub.get_publisher_count() == 1 and statuses)
+            assert key_values(statuses[-1])['cmd_vel_subscribers_of_other_type'] == '0'
+            request = SetParameters.Request(
+                parameters=[Parameter('stamped_command', value=True).to_parameter_msg()])
+            # Setting the same value again changes nothing: the call may be repeated.
+            [result] = probe.call(set_client, request, repeat=True).results
+            assert result.successful, result.reason
+            assert probe.spin_until(warned), [s.message for s in statuses[-3:]]
+            status = next(s for s in statuses if key_values(s)[
+                'cmd_vel_subscribers_of_other_type'] == '1')
+            assert status.level == DiagnosticStatus.WARN
+            assert ('1 subscriber of /cmd_vel expect another message type (stamped_command)'
+                    in status.message), status.message
+            assert probe.spin_until(lambda: 'expect another message type than this node '
+                                    'publishes (see stamped_command)' in process.log())
+            stop(process, wait=probe.spin_until)
+        finally:
+            probe.destroy()
