@@ -284,7 +284,6 @@ class Probe(ProbeNode):
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
 
-
 class Rig:
     """
     A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock.

@@ -1,9 +1,13 @@
-"""runtime.run_node: the process ends within its deadline of a signal, whatever hangs."""
+"""
+runtime.run_node: start-up errors end the executable without a traceback, and the process
+ends within its deadline of a signal, whatever hangs.
+"""
 
 import signal
 import subprocess
 import sys
 
+from orientation_controller.installation import executable_path
 import pytest
 
 # A node spun by run_node on an executor that never returns from spin_once (the main thread
@@ -72,3 +76,29 @@ def test_a_hang_after_the_signal_ends_the_process_with_a_stack_dump(
             proc.kill()
             proc.wait()
         proc.stdout.close()
+
+
+@pytest.mark.parametrize('arguments, message', [
+    (['-p', 'gains:=[3.0,', '3.0,', '3.0]'],
+     '[orientation_controller]: cannot parse the command line: '),
+    (['-p', 'control_rate:=1e9'],
+     '[orientation_controller]: invalid parameters: control_rate: start-up value '
+     '1000000000.0 refused: outside its range 0.0 to 5000.0'),
+], ids=['unquoted_list', 'out_of_range'])
+def test_a_start_up_error_exits_1_under_the_node_name_without_a_traceback(
+        ros_env, arguments, message):
+    """
+    An unparsable command line says what to quote; a refused value names value and range.
+
+    Both are logged as fatal under the node's name, with no traceback, and exit 1.
+    """
+    result = subprocess.run(
+        [str(executable_path('orientation_controller')), '--ros-args', *arguments],
+        env=ros_env, stdin=subprocess.DEVNULL, capture_output=True, text=True,
+        timeout=EXIT_WAIT)
+    output = result.stdout + result.stderr
+    assert result.returncode == 1, output
+    assert message in output, output
+    assert 'Traceback' not in output and '[startup]' not in output, output
+    if arguments[1].startswith('gains'):
+        assert "quoted whole, e.g. -p 'gains:=[3.0, 3.0, 3.0]'" in output, output
