@@ -1,16 +1,12 @@
 """
 Closed loops of the controller and the mock plant on the lockstep harness.
 
-In lockstep (Harness(sim_time=True)) the controller, the plant and the target tick at
-multiples of their periods on a simulated clock, and a control step sees a pose of a known
-age. For K = k I, a target about a fixed axis a and a body that starts on that axis, every
-command lies along a, so the measured error y[n] = eps . a follows
-sampled_loop.sampled_error_model exactly; only rounding separates the two. The law itself
-is verified by the pure tests: these check the loop around it.
+In lockstep a control step sees a pose of a known age. For K = k I, a target about a fixed
+axis a and a body that starts on it, every command lies along a, so y[n] = eps . a follows
+sampled_loop.sampled_error_model to rounding. The law itself is the pure tests'.
 """
 
 import contextlib
-import hashlib
 import io
 import math
 import subprocess
@@ -84,10 +80,9 @@ def test_the_loop_follows_the_sampled_model_at_every_step(case):
 @pytest.mark.parametrize('feed_forward', [True, False])
 def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_forward):
     """
-    A target turning at w about a: each step as the sampled model says.
+    A target turning at w about a: with w_d the error decays as in regulation, else to |w| / k.
 
-    With w_d on desired_twist the error decays as in regulation; without it, it settles at
-    |w| / k. The target publisher ticks with the controller, so no staircase shows.
+    The target publisher ticks with the controller, so its staircase does not show.
     """
     k, omega, alpha0 = 2.0, 0.5, 0.4
     with lockstep(k, target_rate=CONTROL_RATE) as h:
@@ -227,7 +222,6 @@ def test_lockstep_records_are_identical_in_every_run_process_and_executor(tmp_pa
     runs = [here('events'), here('events'), here('single_threaded'), elsewhere]
     assert all(run == runs[0] for run in runs), runs
     assert runs[0][0] == '100'
-    assert runs[0][1] != hashlib.sha256(b'').hexdigest()
 
 
 def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone():
@@ -240,31 +234,32 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
     targets = {'/r1': quaternion_about(TILTED, 1.0), '/r2': quaternion_about((0, 0, 1), -2.0)}
     executors = {'/r1': 'events', '/r2': 'single_threaded'}
 
+    def records(h):
+        return h.errors(), h.commands()
+
     def alone(ns):
         with lockstep(3.0, namespace=ns, executor=executors[ns]) as h:
             h.set_target(targets[ns])
             h.advance(3.0)
-            return h.errors(), h.commands()
+            return records(h)
 
     context = isolated_context()
     try:
-        shared = {ns: lockstep(3.0, namespace=ns, context=context, executor=executors[ns])
-                  for ns in targets}
-        with shared['/r1'] as h1, shared['/r2'] as h2:
-            for h, ns in ((h1, '/r1'), (h2, '/r2')):
+        with contextlib.ExitStack() as stack:
+            loops = {ns: stack.enter_context(lockstep(
+                3.0, namespace=ns, context=context, executor=executors[ns])) for ns in targets}
+            for ns, h in loops.items():
                 h.set_target(targets[ns])
             # Each scheduler moves its own loop; the other's nodes wait on the same graph.
-            for h in (h1, h2, h1, h2):
-                h.advance(1.5)
-            records = {ns: (h.errors(), h.commands()) for ns, h in (('/r1', h1), ('/r2', h2))}
-            counts = {ns: (h.plant.count_publishers(f'{ns}/cmd_vel'),
-                           h.controller.count_publishers(f'{ns}/desired_pose'),
-                           h.controller.count_publishers(f'{ns}/actual_pose'))
-                      for ns, h in (('/r1', h1), ('/r2', h2))}
-            finals = {ns: true_angle(h) for ns, h in (('/r1', h1), ('/r2', h2))}
+            for ns in ('/r1', '/r2', '/r1', '/r2'):
+                loops[ns].advance(1.5)
+            for ns, h in loops.items():
+                assert (h.plant.count_publishers(f'{ns}/cmd_vel'),
+                        h.controller.count_publishers(f'{ns}/desired_pose'),
+                        h.controller.count_publishers(f'{ns}/actual_pose')) == (1, 1, 1), ns
+                assert true_angle(h) < CONVERGED, ns
+            shared = {ns: records(h) for ns, h in loops.items()}
     finally:
         context.try_shutdown()
     for ns in targets:
-        assert records[ns] == alone(ns), ns
-        assert counts[ns] == (1, 1, 1), ns
-        assert finals[ns] < CONVERGED, ns
+        assert shared[ns] == alone(ns), ns

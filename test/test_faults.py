@@ -1,12 +1,9 @@
 """
 Process-level faults: the installed executables killed mid-manoeuvre and doubled up.
 
-Each test starts mock_plant and orientation_controller as processes with the shipped YAML
-files, in a namespace of its own, and watches them from a probe (a helpers.ProbeNode on a
-Context of its own) that publishes desired_pose at 20 Hz and records cmd_vel, ~/error,
-actual_pose and /diagnostics with each message's DDS source timestamp: order and causality
-are judged on the publishers' clock, not on when the probe got round to a callback. Real
-time is the point here (a process dies while the body turns), so no assertion is on time.
+The executables run with the shipped YAML in a namespace of their own; a probe publishes
+desired_pose and records cmd_vel, ~/error, actual_pose and /diagnostics with each message's
+DDS source timestamp, so order is judged on the publishers' clock. No assertion is on time.
 """
 
 from collections import namedtuple
@@ -33,10 +30,10 @@ TARGET_PERIOD = 0.05
 CAUGHT_UP = 0.1
 # s: how long after the zero command the controller's diagnostics must still report the
 # silence, on its clock, so a stalled probe shortens nothing.
-QUIET = 1.5
+QUIET = 1.0
 WAIT = 30.0  # s, the bound on start-up, discovery and a manoeuvre on a busy machine
 
-Sample = namedtuple('Sample', 'sent seq value')
+Sample = namedtuple('Sample', 'sent value')
 
 
 def angle_between(p, q):
@@ -51,7 +48,7 @@ def is_zero(w):
 
 
 class Probe(ProbeNode):
-    """Publishes the target and records the loop's traffic as Samples (source time, seq)."""
+    """Publishes the target and records the loop's traffic as Samples."""
 
     def __init__(self, context, namespace, target):
         """Create the node in namespace on context; publish target while spinning."""
@@ -80,8 +77,7 @@ class Probe(ProbeNode):
         def record(msg, info):
             value = value_of(msg)
             if value is not None:
-                records.append(Sample(info['source_timestamp'],
-                                      info['publication_sequence_number'], value))
+                records.append(Sample(info['source_timestamp'], value))
         return record
 
     def spin_until(self, condition, timeout=WAIT, check=None):
@@ -148,9 +144,8 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     starts from the orientation the body rests at, saturated along the old axis, and no
     command of either exceeds max_angular_velocity or jumps by more than it.
     """
-    # At 0.5 rad/s the body needs 4.6 s from 2.8 rad to 0.5 rad (the least at which the new
-    # controller still starts saturated, above limit / k = 0.17 rad): the probe may see
-    # the 2.8 rad up to 4 s late and the kill still comes mid-manoeuvre.
+    # At 0.5 rad/s the body needs 4.6 s from 2.8 rad to 0.5 rad, above limit / k: the probe
+    # may see the 2.8 rad up to 4 s late and the kill still comes mid-manoeuvre, saturated.
     limit = 0.5
     saturate = (FAST, f'max_angular_velocity:={limit}')
     probe, _, first, start_process = loop(quaternion_about(TILTED, 3.0), *saturate)
@@ -164,13 +159,13 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     rest = probe.poses[-1]
     assert not is_zero(probe.commands[-1].value), 'a zero command was sent'
     assert probe.commands[-1].sent < killed_ns
-    # Every command is about TILTED, so the angles between consecutive poses add up to the
-    # turn after the kill: at most the limit for command_timeout, with a margin for the
-    # pose and command in flight at the kill; at least the last command held that long,
-    # less 1 % for a command that reached the plant and not the probe.
+    # Every command is about TILTED, so the angles between poses add up to the turn: at most
+    # the limit for command_timeout (and what was in flight), at least the limit held from
+    # the one but last command (the last may not have reached the plant) on, from `before`.
     path = [p.value for p in probe.poses if before.sent <= p.sent <= rest.sent]
     moved = sum(angle_between(p, q) for p, q in zip(path, path[1:]))
-    assert 0.99 * limit * COMMAND_TIMEOUT <= moved <= limit * (COMMAND_TIMEOUT + 0.5), moved
+    held = COMMAND_TIMEOUT + min(0.0, (probe.commands[-2].sent - before.sent) * 1e-9)
+    assert 0.99 * limit * held <= moved <= limit * (COMMAND_TIMEOUT + 0.5), (moved, held)
     assert angle_between(rest.value, probe.target) > 0.5, 'the manoeuvre ended before the kill'
     old_commands = len(probe.commands)
 

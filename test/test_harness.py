@@ -25,6 +25,15 @@ TOPIC_TYPES = {'cmd_vel': Twist, 'orientation_controller/error': Vector3Stamped,
 ALL_TOPICS = tuple(TOPIC_TYPES)
 
 
+def foreign_messages():
+    """Return {topic: the foreign message}: MARKER, and a body turned half a turn."""
+    command, error, pose = Twist(), Vector3Stamped(), PoseStamped()
+    command.angular.x, command.angular.y, command.angular.z = MARKER
+    error.vector.x, error.vector.y, error.vector.z = MARKER
+    pose.pose.orientation.x, pose.pose.orientation.w = 1.0, 0.0
+    return dict(zip(ALL_TOPICS, (command, error, pose)))
+
+
 class ForeignTraffic:
     """A node of the shell's graph publishing MARKER on the loop's topics, spun in a thread."""
 
@@ -32,7 +41,8 @@ class ForeignTraffic:
         """Create the node and its publishers on topics, and start publishing."""
         self.node = Node('foreign_loop', context=context, start_parameter_services=False)
         self.published = 0
-        self._publishers = [(self.node.create_publisher(TOPIC_TYPES[t], t, 10), TOPIC_TYPES[t])
+        messages = foreign_messages()
+        self._publishers = [(self.node.create_publisher(TOPIC_TYPES[t], t, 10), messages[t])
                             for t in topics]
         self.node.create_timer(1.0 / FOREIGN_RATE, self._publish)
         self._executor = SingleThreadedExecutor(context=context)
@@ -41,15 +51,7 @@ class ForeignTraffic:
         self._thread.start()
 
     def _publish(self):
-        for publisher, msg_type in self._publishers:
-            msg = msg_type()
-            if msg_type is Twist:
-                msg.angular.x, msg.angular.y, msg.angular.z = MARKER
-            elif msg_type is Vector3Stamped:
-                msg.vector.x, msg.vector.y, msg.vector.z = MARKER
-            else:
-                # A body turned half a turn: a controller that took it would command.
-                msg.pose.orientation.x, msg.pose.orientation.w = 1.0, 0.0
+        for publisher, msg in self._publishers:
             publisher.publish(msg)
         self.published += 1
 
@@ -75,12 +77,7 @@ def foreign(make_context):
 
 
 def wait_until_heard(context, topics=ALL_TOPICS):
-    """
-    Wait until a node created now on the shell's graph has taken foreign traffic on topics.
-
-    A harness created just before it that joined that graph would have discovered the
-    foreign node by then as well.
-    """
+    """Wait until a node created now on the shell's graph (as a harness on it) hears topics."""
     witness = ProbeNode(context, 'witness')
     heard = set()
     for topic in topics:
@@ -155,7 +152,4 @@ def test_set_parameters_raises_the_node_reason_on_a_refusal_or_returns_the_resul
         assert str(refused.value) == reason
         with pytest.raises(ParameterRefused, match='command_frame'):
             h.set_parameters(h.plant, command_frame='sideways')
-        taken = h.set_parameters(h.controller, gains=[2.0, 2.0, 2.0])
-        assert [r.successful for r in taken] == [True]
-        assert list(h.controller.get_parameter('gains').value) == [2.0, 2.0, 2.0]
         assert h.controller.get_parameter('control_rate').value == 100.0

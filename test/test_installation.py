@@ -1,8 +1,7 @@
 """
 The tests exercise the installed package: from the ament index when it is there.
 
-Under make colcon-test the package is in a colcon workspace's index, and these check what
-colcon installed there; in the virtualenv of make venv, the editable install.
+Under make colcon-test these check what colcon installed; under make venv, the editable one.
 """
 
 import ast

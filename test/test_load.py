@@ -1,12 +1,9 @@
 """
 Load: the installed controller at 1 kHz under a 5 kHz pose stream.
 
-The controller runs as a process; orientation_controller.testing.load, in another, sends
-actual_pose at 5 kHz as a rotation about z whose angle encodes the send time, so each
-~/error tells which pose was behind it. A probe (a helpers.ProbeNode on a Context of its
-own) publishes the target and records the controller's output. No assertion is about
-time: how far behind the newest pose each step was is printed; rates and the long soak
-belong to the benchmarks (make soak).
+orientation_controller.testing.load sends actual_pose as a rotation about z whose angle
+encodes the send time, so each ~/error tells which pose was behind it. No assertion is on
+time: the lag is printed; rates and the long soak are the benchmarks' (make soak).
 """
 
 import os
@@ -75,15 +72,8 @@ class Probe(ProbeNode):
                                   feed_period=TARGET_PERIOD)
 
 
-@pytest.fixture
-def executables(ros_env, tmp_path):
-    """Return an Executables logging to tmp_path; what still runs at the end is killed."""
-    with Executables(ros_env, tmp_path) as executables:
-        yield executables
-
-
 def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with_flat_memory(
-        make_context, executables, tmp_path):
+        make_context, ros_env, tmp_path):
     """
     Under 5 kHz of actual_pose the controller keeps commanding on poses sent, and holds RSS.
 
@@ -94,7 +84,7 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     """
     record = tmp_path / 'sent.int64'
     probe = Probe(NAMESPACE, make_context())
-    try:
+    with Executables(ros_env, tmp_path) as executables:
         controller = executables.start('orientation_controller', '-r', f'__ns:={NAMESPACE}',
                                        '-p', f'control_rate:={CONTROL_RATE}')
         t0_ns = time.time_ns()
@@ -116,7 +106,6 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
         assert controller.poll() is None
         stop(publisher)
         published = publisher.log()
-    finally:
         probe.destroy()
     sent_times = np.fromfile(record, dtype=np.int64)
 

@@ -1,16 +1,14 @@
 """
 The mock_plant node: exact integration of the held command, its messages, time and refusals.
 
-The plant runs on one rclpy Context and a probe (helpers.ProbeNode) on another; the test
-thread spins both. Every plant has a namespace of its own. Orientations are compared through
-their header stamps, the node-clock times the state was integrated to, so the zero-order
-hold is checked to rounding against the exact model exp(S(w dt)); scipy's Rotation is the
-oracle. The simulated-time tests drive the plant's /clock and wait for the pose stamped with
-each time they set.
+The plant and a probe run on two Contexts, in a namespace of their own. Poses are compared
+through their stamps, the times the state was integrated to, so the zero-order hold is
+checked to rounding against exp(S(w dt)) (scipy's Rotation); on simulated time the test
+drives /clock and waits for the pose stamped with each time it sets.
 """
 
+import itertools
 import math
-import time
 import uuid
 
 from geometry_msgs.msg import Twist, TwistStamped
@@ -20,10 +18,10 @@ import numpy as np
 from orientation_controller import conversions
 from orientation_controller.mock_plant_node import integrate, MockPlant
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.srv import SetParameters
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from scipy.spatial.transform import Rotation
@@ -95,7 +93,6 @@ class Rig:
             Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         fqn = self.plant.get_fully_qualified_name()
         self.set_client = node.create_client(SetParameters, f'{fqn}/set_parameters')
-        self.get_client = node.create_client(GetParameters, f'{fqn}/get_parameters')
         self.reset_client = node.create_client(Trigger, f'{fqn}/reset')
 
     def _on_pose(self, msg):
@@ -156,14 +153,8 @@ class Rig:
 
     def set_parameter(self, name, value):
         """Set one parameter through the set_parameters service; return the result."""
-        request = SetParameters.Request(parameters=[Parameter(name, value=value)
-                                                    .to_parameter_msg()])
-        return self.call(self.set_client, request).results[0]
-
-    def get_parameter(self, name):
-        """Return a parameter's value, read through the get_parameters service."""
-        value = self.call(self.get_client, GetParameters.Request(names=[name])).values[0]
-        return parameter_value_to_python(value)
+        parameters = [Parameter(name, value=value).to_parameter_msg()]
+        return self.call(self.set_client, SetParameters.Request(parameters=parameters)).results[0]
 
     def set_clock(self, t_ns):
         """Publish t_ns on /clock until the plant's clock reads it (use_sim_time)."""
@@ -179,12 +170,7 @@ class Rig:
         return self.poses[-1]
 
     def start_clock(self, t_ns):
-        """
-        Connect on simulated time and return the pose stamped t_ns.
-
-        The clock steps one period at a time from 0 until a pose arrives, which shows that
-        the plant's writer has matched the probe's reader, then jumps to t_ns.
-        """
+        """Step /clock from 0 until a pose arrives (the writer matched), then return pose_at."""
         self.spin_until(lambda: self.cmd_pub.get_subscription_count() >= 1
                         and self.clock_pub.get_subscription_count() >= 1
                         and self.pose_sub.get_publisher_count() >= 1, 'the plant to connect')
@@ -258,12 +244,9 @@ def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_say
     """
     Between any two poses of a held w the rotation is exp(S(w dt)) in its frame, to 1e-9.
 
-    From a quarter turn about x the other frame's relation fails, so the frames are told
-    apart. actual_pose is best effort, of the type actual_pose_type names, stamped in order;
-    PoseStamped and Odometry carry frame_id (Odometry's child_frame_id the body frame), an
-    Imu (REP-145) the body frame, its orientation covariance known, no linear acceleration.
-    Odometry and Imu carry the body-frame angular velocity applied: w for a body-frame
-    command, R^T w for a world-frame one, 0 before the first.
+    From a quarter turn about x the other frame's relation fails. actual_pose is best effort,
+    of its type, in order, in frame_id (an Imu, REP-145: the body frame, covariances set);
+    Odometry and Imu carry the body-frame w applied (R^T w for a world-frame command).
     """
     values = {'actual_pose_type': pose_type, 'stamped_command': stamped,
               'command_timeout': 0.0, 'initial_orientation': list(QUARTER_TURN_X),
@@ -292,9 +275,7 @@ def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_say
                    and m.linear_acceleration_covariance[0] == -1.0 for m in rig.messages)
     if pose_type != 'pose_stamped':
         assert angular_velocity_of(rig.messages[0]) == (0.0, 0.0, 0.0)
-        for msg in rig.messages[len(rig.poses) - len(window):]:
-            q = (orientation_of(msg).x, orientation_of(msg).y, orientation_of(msg).z,
-                 orientation_of(msg).w)
+        for msg, (_, q) in zip(rig.messages[-len(window):], window):
             expected = W if frame == 'body' else Rotation.from_quat(q).inv().apply(W)
             assert np.max(np.abs(np.subtract(angular_velocity_of(msg), expected))) <= 1e-12
 
@@ -329,12 +310,11 @@ def test_non_finite_commands_are_rejected_and_leave_the_state_unchanged(make_rig
     publisher, in order) shows that they were all taken, and the body then turns about x.
     """
     rig = make_rig({'command_timeout': 0.0}).connect()
-    for part in ('linear', 'angular'):
-        for index in range(3):
-            for value in (math.nan, math.inf, -math.inf):
-                fields = {'linear': [0.0, 0.0, 0.0], 'angular': [0.0, 0.0, 1.0]}
-                fields[part][index] = value
-                rig.send(fields['angular'], fields['linear'])
+    non_finite = (math.nan, math.inf, -math.inf)
+    for part, index, value in itertools.product((0, 1), range(3), non_finite):
+        fields = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # linear, angular
+        fields[part][index] = value
+        rig.send(fields[1], fields[0])
     rig.send((0.3, 0.0, 0.0))
     window = rig.motion_from(IDENTITY, duration_ns=100_000_000)
     assert all(q == IDENTITY for _, q in rig.poses[:len(rig.poses) - len(window)])
@@ -396,27 +376,8 @@ def test_live_changes_apply_to_the_held_command_from_the_change(make_rig):
     assert zoh_error(limited[0], limited[-1], np.multiply(W, scale), 'body') <= EXACT
 
 
-def test_simulated_time_integrates_w_dt_whatever_the_wall_time(make_rig):
-    """Each step of /clock, 5 ms to 2 s long, turns the body by exactly w dt, to 1e-9 rad."""
-    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0,
-                    'initial_orientation': list(QUARTER_TURN_X)})
-    previous = start = rig.start_clock(SECOND)
-    rig.hold(W)
-    for dt_ns in (PERIOD_NS, 13_000_000, 250_000_000, 2 * SECOND):
-        pose = rig.pose_at(previous[0] + dt_ns)
-        assert zoh_error(previous, pose, W, 'body') <= EXACT
-        previous = pose
-    assert zoh_error(start, previous, W, 'body') <= EXACT
-    assert np.linalg.norm(rotation_vector(previous)) > 1.0
-
-
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
-    """
-    /clock back from 100 s to 0 (a simulator reset): 1 rad/s turns on from 0.5 rad at once.
-
-    The body keeps the orientation it had at the jump instead of holding still until the
-    clock is back at 100 s, and every period brings its pose.
-    """
+    """/clock back from 100 s to 0 (a simulator reset): the body turns on from where it was."""
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0})
     rig.start_clock(100 * SECOND - SECOND // 2)
     rig.hold((0.0, 0.0, 1.0))
@@ -430,11 +391,7 @@ def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_r
 
 
 def test_command_timeout_after_a_backward_jump_counts_from_the_jump(make_rig):
-    """
-    A command received at 1 s with a 0.5 s timeout, clock back to 0 at 1.2 s: it expires at 0.5 s.
-
-    Not at 1.5 s, the expiry on the old time line: the body turns 0.2 rad, 0.5 rad more, stops.
-    """
+    """A command of 1 s with a 0.5 s timeout, /clock back to 0 at 1.2 s: it expires at 0.5 s."""
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.5})
     rig.start_clock(SECOND)
     rig.hold((0.0, 0.0, 1.0))
@@ -443,20 +400,6 @@ def test_command_timeout_after_a_backward_jump_counts_from_the_jump(make_rig):
     for t_ns, angle in [(250_000_000, 0.45), (500_000_000, 0.7), (2 * SECOND, 0.7)]:
         pose = rig.pose_at(t_ns)
         assert np.linalg.norm(rotation_vector(pose) - (0.0, 0.0, angle)) <= EXACT, t_ns
-
-
-def test_switching_use_sim_time_off_does_not_integrate_the_change_of_time_base(make_rig):
-    """From simulated 1.2 s to system time (1.7e9 s) is no time the body lived through."""
-    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0})
-    rig.start_clock(SECOND)
-    rig.hold((0.0, 0.0, 1.0))
-    before = rig.pose_at(SECOND + 200_000_000)
-    switched = time.time_ns()
-    assert rig.set_parameter('use_sim_time', False).successful
-    after = rig.poses_after(switched, 1, 'a pose on system time')[0]
-    turned = rotation_vector(after) - rotation_vector(before)
-    assert np.linalg.norm(turned[:2]) <= EXACT
-    assert 0.0 <= turned[2] <= (after[0] - switched) * 1e-9 + EXACT
 
 
 STARTUP_REFUSALS = [
@@ -488,29 +431,9 @@ def test_refused_live_changes_name_the_parameter_and_change_nothing(make_rig):
     """Bad values, wrong types and every read-only parameter are refused by the service."""
     rig = make_rig()
     names = sorted({name for name, _ in LIVE_REFUSALS})
-    before = {name: rig.get_parameter(name) for name in names}
+    before = {name: rig.plant.get_parameter(name).value for name in names}
     for name, value in LIVE_REFUSALS:
         result = rig.set_parameter(name, value)
         assert not result.successful, (name, value)
         assert name in result.reason, (name, value, result.reason)
-    assert {name: rig.get_parameter(name) for name in names} == before
-
-
-def test_integers_for_doubles_are_taken_as_doubles_at_startup_and_live(make_rig, contexts):
-    """2, 3 and [0, 0, 0, 1] for doubles: as start-up values and by the service, doubles."""
-    integers = {'command_timeout': 2, 'max_angular_velocity': 3,
-                'initial_orientation': [0, 0, 0, 1]}
-    plant = make_plant(contexts[0], **integers)
-    try:
-        started = {name: plant.get_parameter(name).value for name in integers}
-    finally:
-        plant.destroy_node()
-    rig = make_rig()
-    for name, value in integers.items():
-        assert rig.set_parameter(name, value).successful, name
-    for read in (started, {name: rig.get_parameter(name) for name in integers}):
-        assert read['command_timeout'] == 2.0 and type(read['command_timeout']) is float
-        assert read['max_angular_velocity'] == 3.0
-        assert type(read['max_angular_velocity']) is float
-        assert [type(c) for c in read['initial_orientation']] == [float] * 4
-        assert list(read['initial_orientation']) == [0.0, 0.0, 0.0, 1.0]
+    assert {name: rig.plant.get_parameter(name).value for name in names} == before

@@ -1,18 +1,15 @@
 """
-The installed controller on simulated time: a /clock of the test's own drives it.
+The installed controller on a /clock of the test's own, its commands stamped with that clock.
 
-The test publishes rosgraph_msgs/Clock, actual_pose and desired_pose, and reads cmd_vel as
-TwistStamped, whose stamps are the controller's clock. Each step of the clock waits for
-the command that step must give, so no check depends on how fast the machine is.
+Each step of the clock waits for the command it must give: nothing depends on wall time.
 """
 
-import signal
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from helpers import (angular, CLOCK_REPEAT, Executables, pose_msg, ProbeNode,
-                     quaternion_about, stamp_ns, stamp_of, stop, WAIT, ZERO)
+                     quaternion_about, stamp_ns, stamp_of, WAIT, ZERO)
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -48,21 +45,18 @@ class ClockProbe(ProbeNode):
 
     def spin_until(self, condition, timeout=WAIT):
         """
-        Spin until condition() holds or timeout wall s pass; return condition().
+        Spin until condition() holds or timeout wall s pass, the process running.
 
-        /clock is best effort, and a message can be lost before the reader has matched
-        the writer, so the clock is published again CLOCK_REPEAT s after the last copy (the
-        same time again moves nothing); never sooner, which would make the EventsExecutor
-        run a timer twice on one clock message (runtime.executor_name_for).
+        /clock is best effort, so it is published again CLOCK_REPEAT s after the last copy
+        (the same time again moves nothing), never sooner: the EventsExecutor can run a
+        timer twice on one clock message (runtime.executor_name_for).
         """
         def repeat_clock():
             if self.now_ns and time.monotonic() - self._clock_sent >= CLOCK_REPEAT:
                 self.set_clock(self.now_ns)
 
         def running():
-            if self.process.poll() is not None:
-                raise AssertionError(f'exited with {self.process.returncode}:\n'
-                                     f'{self.process.log()}')
+            assert self.process.poll() is None, self.process.log()
 
         return super().spin_until(condition, timeout, feed=repeat_clock, feed_period=0.0,
                                   check=running)
@@ -75,12 +69,10 @@ class ClockProbe(ProbeNode):
 
     def settle(self, t_ns):
         """
-        Move the clock to t_ns, or on by whole seconds, until the node has run its timers.
+        Move the clock to t_ns until the node's diagnostics report at it; return that time.
 
-        The first clock message makes every timer due once, and the diagnostics one stamps
-        its report with the new time; that report can be lost while the node's writer has
-        not matched the probe (it is volatile), so after a second of wall time without it
-        the clock moves on by one diagnostics period. Returns the time it settled at.
+        That report can be lost while the node's writer has not matched the probe, so after
+        a second of wall time the clock moves on by one diagnostics period and tries again.
         """
         for _ in range(10):
             self.set_clock(t_ns)
@@ -98,41 +90,33 @@ class ClockProbe(ProbeNode):
 
         def found():
             return next((c for c in self.commands if stamp_ns(c.header.stamp) == t_ns), None)
-        if not self.spin_until(lambda: found() is not None):
-            last = [stamp_ns(c.header.stamp) for c in self.commands[-3:]]
-            raise AssertionError(f'no command stamped {t_ns} ns; the last were {last}')
+        assert self.spin_until(lambda: found() is not None), f'no command stamped {t_ns} ns'
         return angular(found())
 
 
 @pytest.fixture
 def probe(make_context, ros_env, tmp_path):
-    """Start the controller on simulated time (100 Hz, stamped) and its probe; stop both."""
+    """Start the controller on simulated time (100 Hz, stamped) and its probe."""
     with Executables(ros_env, tmp_path) as executables:
         process = executables.start(
             'orientation_controller', '-p', 'use_sim_time:=true', '-p', 'stamped_command:=true',
             '-p', f'pose_timeout:={POSE_TIMEOUT}', '-p', 'control_rate:=100.0')
         probe = ClockProbe(make_context(), process)
-        try:
-            assert probe.spin_until(lambda: all(
-                pub.get_subscription_count() >= 1
-                for pub in (probe.clock_pub, probe.actual_pub, probe.desired_pub)) and all(
-                sub.get_publisher_count() >= 1
-                for sub in (probe.command_sub, probe.diagnostics_sub))), 'not discovered'
-            yield probe
-        finally:
-            try:
-                stop(process, signum=signal.SIGTERM, timeout=WAIT)
-            finally:
-                probe.destroy()
+        assert probe.spin_until(lambda: all(
+            pub.get_subscription_count() >= 1
+            for pub in (probe.clock_pub, probe.actual_pub, probe.desired_pub)) and all(
+            sub.get_publisher_count() >= 1
+            for sub in (probe.command_sub, probe.diagnostics_sub))), 'not discovered'
+        yield probe
+        probe.destroy()
 
 
 def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
     """
     One command a step, stamped with the step's time; stale pose_timeout of /clock later.
 
-    desired_pose (sent once) and actual_pose come on two topics, so the first steps may see
-    only one of them and give no command: each waits half a second of wall time for it
-    before the clock moves on. A timer on the wall clock would give commands at other stamps.
+    The first steps may see one of the two poses only: each waits 0.5 s of wall time for a
+    command before the clock moves on. A wall-clock timer would give other stamps.
     """
     t = probe.settle(10 * 1_000_000_000)
     probe.desired_pub.publish(pose_msg(Q_DESIRED, stamp=stamp_of(t)))
