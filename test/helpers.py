@@ -1,14 +1,11 @@
 """
 The tests' scaffold: messages, one probe of a controller's interface, and one rig.
 
-A Rig is a controller node (OrientationController, or ManagedOrientationController) and a
-Probe (publishers of the inputs and of /clock, subscribers of the outputs, clients of the
-parameter services), each on an rclpy Context of its own (two DDS participants), spun
-alternately by spin_until in bounded loops. The node runs on the probe's /clock, which
-stands still until set_clock moves it: timeouts expire exactly when a test says so, and
-never because the machine stalled. Every wait waits for the event; its timeout only bounds
-a failure. The tests read the node through its topics, its services and its public
-``node.controller``.
+A Rig is a controller node and a Probe, each on an rclpy Context of its own, spun
+alternately in bounded loops, the node on the probe's /clock: that stands still until
+set_clock moves it, so timeouts expire exactly when a test says so. Every wait waits for
+the event; its timeout only bounds a failure. Tests read the node through its topics, its
+services and its public ``node.controller``.
 """
 
 import math
@@ -27,7 +24,7 @@ from orientation_controller.runtime import executor_name_for, make_executor
 from orientation_controller.testing.processes import (  # noqa: F401
     CONFIG_FILES, Executables, EXIT_WAIT, stop)
 from orientation_controller.testing.spin import (  # noqa: F401
-    FEED_PERIOD, SPIN_TIMEOUT, spin_until, WAIT)
+    FEED_PERIOD, spin_until, WAIT)
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node

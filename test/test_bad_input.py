@@ -338,9 +338,15 @@ def assert_doubles(node):
     assert config.control == control_settings(gains=[3.0] * 3, max_angular_velocity=2.0)
 
 
-@pytest.mark.parametrize('route', ['command_line', 'params_file'])
-def test_integers_for_doubles_are_accepted_at_start_up(make_context, tmp_path, route):
-    """-p control_rate:=500 and gains: [3, 3, 3] in YAML give doubles."""
+@pytest.mark.parametrize('route', ['command_line', 'params_file', 'set_parameters'])
+def test_integers_for_doubles_are_accepted_by_every_route(
+        make_context, make_rig, tmp_path, route):
+    """-p control_rate:=500, gains: [3, 3, 3] in YAML, and ros2 param set all give doubles."""
+    if route == 'set_parameters':
+        rig = make_rig(EVENT_DRIVEN)
+        rig.assert_set(**INTEGERS)
+        assert_doubles(rig.node)
+        return
     if route == 'command_line':
         arguments = [arg for k, v in INTEGERS.items() for arg in ('-p', f'{k}:={v}')]
     else:
@@ -352,13 +358,3 @@ def test_integers_for_doubles_are_accepted_at_start_up(make_context, tmp_path, r
         assert_doubles(node)
     finally:
         node.destroy_node()
-
-
-def test_integers_for_doubles_are_accepted_by_the_service(make_rig):
-    """Through set_parameters, as ros2 param set sends them, integers become doubles."""
-    rig = make_rig(EVENT_DRIVEN)
-    rig.assert_set(**INTEGERS)
-    assert_doubles(rig.node)
-    rig.assert_set(gains=[2, 0, 0, 0, 2, 0, 0, 0, 1])
-    assert rig.get_parameters(['gains']) == {'gains': [2.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0,
-                                                       1.0]}

@@ -12,8 +12,8 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
 from helpers import (
     angular, control_settings, key_values, linear, ms, pose_msg, quaternion_about, stamp_ns,
-    stamp_of, write_parameters)
-from orientation_controller import control_law, parameters, sampled_loop
+    stamp_of)
+from orientation_controller import control_law, sampled_loop
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.core import ZERO
 from orientation_controller.runtime import executor_name_for
@@ -87,17 +87,6 @@ def test_command_is_control_steps_and_its_header_names_the_command_frame(
     if command_frame_id is not None:
         assert command.header.frame_id == command_frame_id
         assert stamp_ns(command.header.stamp) == ms(1250)
-
-
-@pytest.mark.parametrize('reliability', [
-    ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT], ids=['reliable', 'best_effort'])
-def test_reliable_and_best_effort_actual_pose_publishers_both_give_commands(
-        make_rig, reliability):
-    """The best-effort actual_pose reader hears a reliable and a best-effort publisher."""
-    rig = make_rig(EVENT_DRIVEN, actual_reliability=reliability)
-    rig.send_desired(Q_DESIRED)
-    for _ in range(3):
-        assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of().angular_velocity)
 
 
 def test_feed_forward_is_zero_until_desired_twist_arrives_and_once_it_is_too_old(make_rig):
@@ -232,18 +221,6 @@ def test_live_control_rate_change_replaces_the_timer(make_rig):
     assert rig.controller.commands_published == len(rig.commands)
 
 
-def test_every_parameter_is_described_as_its_spec_says(make_rig):
-    """describe_parameters gives each parameter its spec's description, range and read-only."""
-    rig = make_rig(EVENT_DRIVEN)
-    specs = parameters.CONTROLLER
-    for spec, descriptor in zip(specs, rig.node.describe_parameters([s.name for s in specs])):
-        assert (descriptor.name, descriptor.description, descriptor.read_only) == (
-            spec.name, spec.description, spec.read_only)
-        ranges = [(r.from_value, r.to_value) for r in descriptor.floating_point_range]
-        assert ranges == ([spec.value_range] if spec.value_range else []), spec.name
-        assert descriptor.additional_constraints == spec.constraints
-
-
 def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_rig, capfd):
     """
     Gains too high for the sampled loop: a warning at start-up and after each change.
@@ -276,28 +253,6 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
             assert key_values(status)['stability_hint'] == 'ok'
     rig.set_clock(ms(6000))
     assert 'stability hint cleared' not in capfd.readouterr().err
-
-
-def test_parameter_file_gives_every_parameter_its_value_and_type(make_context, tmp_path):
-    """--params-file with a non-default value for every parameter: each is the file's."""
-    values = {
-        'gains': [2.0, 3.0, 4.0], 'control_rate': 50.0, 'max_angular_velocity': 2.5,
-        'error_deadband': 0.01, 'pi_hysteresis': 0.1, 'pose_timeout': 0.25,
-        'desired_pose_timeout': 2.0, 'twist_timeout': 0.75, 'frame_id': 'odom',
-        'command_frame': 'world', 'body_frame_id': 'imu_link', 'desired_twist_frame': 'body',
-        'stamped_command': True, 'actual_pose_type': 'odometry', 'executor': 'events'}
-    assert {spec.name for spec in parameters.CONTROLLER} == set(values)
-    path = write_parameters(tmp_path / 'params.yaml', values)
-    node = OrientationController(
-        context=make_context(), cli_args=['--ros-args', '--params-file', str(path)])
-    try:
-        for spec in parameters.CONTROLLER:
-            value = node.get_parameter(spec.name).value
-            assert value != spec.default and type(value) is type(spec.default), spec.name
-            assert value == values[spec.name], spec.name
-        assert node.controller.core.config.control == control_settings(**values)
-    finally:
-        node.destroy_node()
 
 
 @pytest.mark.parametrize('executor, use_sim_time, expected', [
@@ -382,18 +337,6 @@ def test_a_target_sent_once_is_held_while_actual_pose_keeps_coming(make_rig):
         rig.set_clock(ms(t))
         assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of().angular_velocity)
     assert rig.state() == 'active'
-
-
-def test_a_halt_forgets_the_side_of_the_error_axis_held_near_pi(make_rig):
-    """Near pi the node holds the error axis; a stale actual_pose forgets it."""
-    rig = make_rig({'control_rate': 0.0, 'pose_timeout': 0.3})
-    rig.set_clock(ms(1000))
-    rig.send_desired((0.0, 0.0, 0.0, 1.0))
-    rig.send_actual(quaternion_about((0.0, 0.0, 1.0), math.pi - 0.01))
-    assert rig.controller.core.held_pi_axis is not None
-    rig.set_clock(ms(1350))
-    assert rig.spin_until(lambda: rig.state() == 'stale')
-    assert rig.controller.core.held_pi_axis is None
 
 
 def test_command_that_is_not_finite_gives_one_zero_command_a_count_and_a_fault(

@@ -1,7 +1,4 @@
-"""
-runtime.run_node: start-up errors end the executable without a traceback, and the process
-ends within its deadline of a signal, whatever hangs.
-"""
+"""runtime.run_node: start-up errors exit 1 untraced; a signal ends the process in time."""
 
 import signal
 import subprocess
