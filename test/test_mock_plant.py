@@ -359,21 +359,23 @@ def test_orientation_noise_scatters_the_poses_but_not_the_state(make_rig):
     assert np.max(np.abs(np.subtract(rig.plant.orientation_at(rig.now()), initial))) <= 1e-15
 
 
-def test_live_changes_apply_to_the_held_command_from_the_change(make_rig):
-    """command_frame world to body, then max_angular_velocity 0.25: the held w follows each."""
-    rig = make_rig({'initial_orientation': list(QUARTER_TURN_X), 'command_frame': 'world',
-                    'command_timeout': 0.0}).connect()
-    rig.send(W)
-    window = rig.motion_from(QUARTER_TURN_X)
-    assert zoh_error(window[0], window[-1], W, 'world') <= EXACT
-    assert rig.set_parameter('command_frame', 'body').successful
-    later = rig.poses_after(rig.now(), 20)
-    assert zoh_error(later[0], later[-1], W, 'body') <= EXACT
-    assert zoh_error(later[0], later[-1], W, 'world') > 1e-4
-    assert rig.set_parameter('max_angular_velocity', 0.25).successful
-    limited = rig.poses_after(rig.now(), 20)
-    scale = 0.25 / np.linalg.norm(W)
-    assert zoh_error(limited[0], limited[-1], np.multiply(W, scale), 'body') <= EXACT
+def test_live_changes_apply_to_the_held_command_from_the_instant_of_the_change(make_rig):
+    """On /clock, command_frame to body, then a limit, mid-tick: old value up to it, new after."""
+    rig = make_rig({'use_sim_time': True, 'initial_orientation': list(QUARTER_TURN_X),
+                    'command_frame': 'world', 'command_timeout': 0.0})
+    rig.start_clock(SECOND)
+    rig.hold(W)
+    pose, half = rig.pose_at(SECOND + PERIOD_NS), PERIOD_NS // 2
+    expected = Rotation.from_quat(pose[1])
+    for name, value, after in (('command_frame', 'body', W), (
+            'max_angular_velocity', 0.25, np.multiply(W, 0.25 / np.linalg.norm(W)))):
+        rig.set_clock(pose[0] + half)
+        assert rig.set_parameter(name, value).successful
+        pose = rig.pose_at(pose[0] + PERIOD_NS)
+        first = Rotation.from_rotvec(np.multiply(W, half * 1e-9))
+        expected = (first * expected if name == 'command_frame' else expected * first) * (
+            Rotation.from_rotvec(np.multiply(after, half * 1e-9)))
+        assert (Rotation.from_quat(pose[1]) * expected.inv()).magnitude() <= EXACT, name
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
