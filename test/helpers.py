@@ -179,6 +179,24 @@ def python_value(value):
 # Nodes ------------------------------------------------------------------------------
 
 
+def call_service(spin_until, client, request, feed=None, repeat=False):
+    """
+    Call a service once it is there, waiting with spin_until(condition, timeout, feed).
+
+    repeat: send the request again every FIRST_ANSWER_WAIT s until one is answered. The
+    reply to a first call can be lost while the server's reply writer has not matched this
+    client's reader yet; only a request that changes nothing when repeated may be.
+    """
+    assert spin_until(client.service_is_ready, WAIT, feed), f'no service {client.srv_name}'
+    deadline = time.monotonic() + WAIT
+    while True:
+        future = client.call_async(request)
+        if spin_until(future.done, FIRST_ANSWER_WAIT if repeat else WAIT, feed):
+            return future.result()
+        client.remove_pending_request(future)
+        assert repeat and time.monotonic() < deadline, f'no answer from {client.srv_name}'
+
+
 class ProbeNode:
     """A test's node on a Context of its own, with its executor: what every probe shares."""
 
@@ -196,22 +214,8 @@ class ProbeNode:
         return spin_until([self.executor], condition, timeout, feed, feed_period, check)
 
     def call(self, client, request, feed=None, repeat=False):
-        """
-        Call a service (once it is there), spinning with feed; return the response.
-
-        repeat: send the request again every FIRST_ANSWER_WAIT s until one is answered. The
-        reply to a first call can be lost while the server's reply writer has not matched
-        this client's reader yet; only a request that changes nothing when repeated may be.
-        """
-        assert self.spin_until(client.service_is_ready, feed=feed), \
-            f'no service {client.srv_name}'
-        deadline = time.monotonic() + WAIT
-        while True:
-            future = client.call_async(request)
-            if self.spin_until(future.done, FIRST_ANSWER_WAIT if repeat else WAIT, feed):
-                return future.result()
-            client.remove_pending_request(future)
-            assert repeat and time.monotonic() < deadline, f'no answer from {client.srv_name}'
+        """Call a service, spinning with feed; return the response (see call_service)."""
+        return call_service(self.spin_until, client, request, feed, repeat)
 
     def destroy(self):
         """Stop the executor and destroy the node."""
@@ -457,11 +461,8 @@ class Rig:
     # Parameters -------------------------------------------------------------------------
 
     def call(self, client, request):
-        """Call a service of the node, spinning both sides; return the response."""
-        assert self.spin_until(client.service_is_ready), f'no service {client.srv_name}'
-        future = client.call_async(request)
-        assert self.spin_until(future.done), f'no answer from {client.srv_name}'
-        return future.result()
+        """Call a parameter service of the node (repeatable), spinning both sides."""
+        return call_service(self.spin_until, client, request, repeat=True)
 
     def set_parameters(self, **values):
         """Set parameters through the node's set_parameters service; return the results."""
