@@ -316,8 +316,7 @@ def test_bad_value_in_the_params_file_makes_construction_raise_naming_it(
         construction_context, tmp_path, name, value):
     """OrientationController() on a parameter file with a bad value raises, naming it."""
     path = write_parameters(tmp_path / 'bad.yaml', {name: value})
-    # A gain matrix's refusal says 'gain matrix'.
-    with pytest.raises(ValueError, match='gain' if name == 'gains' else name):
+    with pytest.raises(ValueError, match=name):
         OrientationController(
             context=construction_context, cli_args=['--ros-args', '--params-file', str(path)])
 
