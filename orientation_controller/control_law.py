@@ -54,7 +54,8 @@ def gain_matrix_from_values(values):
     K = np.array(k).reshape(3, 3)
     asymmetry = np.abs(K - K.T).max()
     if asymmetry > _SYMMETRY_TOLERANCE * np.abs(K).max():
-        raise ValueError(f'gains: the gain matrix is not symmetric: max |K - K^T| = {asymmetry:.3g}')
+        raise ValueError(
+            f'gains: the gain matrix is not symmetric: max |K - K^T| = {asymmetry:.3g}')
     K = 0.5 * (K + K.T)
     smallest = np.linalg.eigvalsh(K)[0]
     if smallest <= 0.0:

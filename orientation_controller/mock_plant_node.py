@@ -59,6 +59,20 @@ def _set_vector3(msg, v):
     msg.x, msg.y, msg.z = v
 
 
+def check_plant_values(values):
+    """Return the mock plant's {parameter: value}, or raise ValueError naming what is wrong."""
+    for name, value in values.items():
+        check_value(name, value)
+    try:
+        so3.check_quaternion(list(values['initial_orientation']))
+    except ValueError as error:
+        raise ValueError(f'initial_orientation: {error}') from None
+    check_choice('executor', values['executor'], parameters.EXECUTOR_NAMES)
+    check_choice('command_frame', values['command_frame'], ('world', 'body'))
+    conversions.check_orientation_type(values['actual_pose_type'])
+    return values
+
+
 NODE_NAME = 'mock_plant'
 
 
@@ -70,7 +84,7 @@ class MockPlant(Node):
         super().__init__(NODE_NAME, **kwargs)
         name_parameter_refusals(self)
         values = declare_from_specs(self, parameters.MOCK_PLANT)
-        self._check(values)
+        check_plant_values(values)
         self._values = values
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._rng = np.random.default_rng(values['seed'])
@@ -154,22 +168,10 @@ class MockPlant(Node):
                       self._values['command_frame'])
         return q, expired
 
-    @staticmethod
-    def _check(values):
-        for name, value in values.items():
-            check_value(name, value)
-        try:
-            so3.check_quaternion(list(values['initial_orientation']))
-        except ValueError as error:
-            raise ValueError(f'initial_orientation: {error}') from None
-        check_choice('executor', values['executor'], parameters.EXECUTOR_NAMES)
-        check_choice('command_frame', values['command_frame'], ('world', 'body'))
-        conversions.check_orientation_type(values['actual_pose_type'])
-
     def _validate_parameters(self, changes):
         try:
             values = values_with_changes(self, parameters.MOCK_PLANT, changes)
-            self._check(values)
+            check_plant_values(values)
         except (ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._advance(self.get_clock().now().nanoseconds)

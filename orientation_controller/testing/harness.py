@@ -38,13 +38,12 @@ import os
 import random
 import threading
 
-from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
-from orientation_controller import control_law
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.mock_plant_node import MockPlant
 from orientation_controller.runtime import check_executor, make_executor
 from orientation_controller.testing.lockstep import LockstepScheduler
-from orientation_controller.testing.spin import wait_until
+from orientation_controller.testing.recorder import LoopRecorder, TRUE_ERROR_RATE  # noqa: F401
+from orientation_controller.testing.spin import BackgroundSpinner, wait_until
 from orientation_controller.testing.target import TARGET_RATE, TargetPublisher
 from rcl_interfaces.srv import SetParameters
 import rclpy
@@ -53,15 +52,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-TRUE_ERROR_RATE = 100.0
-
 # The domains an isolated harness picks from: above the 0 that most ROS graphs use and the
 # 1 to 101 this package's tests pick from, and within the 0 to 232 that Fast DDS's port
-# mapping allows.
+# mapping allows. Two harnesses that run at once on one machine draw the same domain once
+# in 83 times, and then hear each other: pass domain_id to pin one apart.
 ISOLATED_DOMAINS = (150, 232)
-
-# How many random domains an isolated harness tries before it gives up.
-DOMAIN_DRAWS = 3
 
 _ENVIRONMENT_LOCK = threading.Lock()
 
@@ -111,19 +106,26 @@ def _publisher(node, topic):
     return next(pub for pub in node.publishers if pub.topic_name == name)
 
 
+def _call_set_parameters(client, values, spin_until, nodes):
+    """Call a set_parameters service with values; spin_until(condition, nodes) waits."""
+    if not spin_until(client.service_is_ready, nodes[-1:]):
+        raise TimeoutError('no parameter service')
+    request = SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    future = client.call_async(request)
+    if not spin_until(future.done, nodes):
+        raise TimeoutError('no answer from the parameter service')
+    return future.result().results
+
+
 class Harness:
     """
-    A controller, a mock plant and a target publisher, spinning in a background thread.
+    A controller, a mock plant and a target publisher, in real time or in lockstep.
 
-    controller, plant: {parameter: value} overrides for each node.
-    namespace: of all the nodes, so several harnesses can share one process (in lockstep
-    each then has its own clock topic, <namespace>/clock).
-    sim_time, pose_first: lockstep on simulated time, see the module docstring.
-    executor: 'events' or 'single_threaded', the executor the nodes are spun with, as the
-        executables' executor parameter chooses it.
-    isolated, domain_id, context: the ROS graph, see the module docstring.
-    The error (from the controller's ~/error) and the command (cmd_vel) are recorded with
-    their receive times on the harness clock; the methods read them from any thread.
+    controller, plant: {parameter: value} overrides for each node; namespace: of all the
+    nodes (in lockstep each harness then has its own <namespace>/clock); sim_time,
+    pose_first, isolated, domain_id, context: see the module docstring; executor: 'events'
+    or 'single_threaded'. A recorder.LoopRecorder keeps what the loop did.
     """
 
     def __init__(self, controller=None, plant=None, namespace='', frame_id='world',
@@ -133,49 +135,29 @@ class Harness:
         self._executor_name = check_executor(executor)
         self._controller_values = dict(controller or {})
         self._plant_values = dict(plant or {})
-        self._namespace = namespace
-        self._frame_id = frame_id
-        self._target_rate = target_rate
+        self._namespace, self._frame_id, self._target_rate = namespace, frame_id, target_rate
         self._shared_context = context
         self._isolated, self._domain_id = isolated, domain_id
         self.sim_time = sim_time
         self._pose_first = pose_first
-        self._lock = threading.Lock()
-        self._errors, self._true_errors, self._commands = [], [], []
-        self._thread = self.executor = self.lockstep = None
+        self.spinner = self.lockstep = None
         self.controller = self.plant = self.target = self._probe = None
 
     def __enter__(self):
         """Create the context and the nodes, and start spinning."""
-        # A random isolated domain may be one that another harness of this machine holds:
-        # its nodes would show on this harness's topics, so another domain is drawn.
-        for _ in range(DOMAIN_DRAWS):
-            if self._shared_context is not None:
-                self.context = self._shared_context
-            elif self._isolated:
-                self.context = isolated_context(self._domain_id)
-            else:
-                self.context = Context()
-                rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-            try:
-                self._start()
-                if not self._shares_its_graph():
-                    return self
-            except BaseException:
-                self._shutdown()
-                raise
+        if self._shared_context is not None:
+            self.context = self._shared_context
+        elif self._isolated:
+            self.context = isolated_context(self._domain_id)
+        else:
+            self.context = Context()
+            rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            self._start()
+        except BaseException:
             self._shutdown()
-            if not (self._isolated and self._domain_id is None
-                    and self._shared_context is None):
-                break
-        raise RuntimeError(
-            'the harness shares its ROS graph with other nodes on cmd_vel or actual_pose: '
-            'pass another domain_id, or isolated=True')
-
-    def _shares_its_graph(self):
-        """Whether nodes other than the harness's publish on its loop's topics."""
-        probe = self._probe
-        return probe.count_publishers('cmd_vel') > 1 or probe.count_publishers('actual_pose') > 1
+            raise
+        return self
 
     def _start(self):
         kwargs = {'context': self.context, 'namespace': self._namespace}
@@ -190,16 +172,12 @@ class Harness:
                                       parameter_overrides=_overrides({}, sim), **kwargs)
         self._probe = Node('harness_probe', start_parameter_services=False,
                            parameter_overrides=_overrides({}, sim), **kwargs)
-        stamped = self._controller_values.get('stamped_command', False)
-        self._probe.create_subscription(
-            TwistStamped if stamped else Twist, 'cmd_vel', self._on_command, 100)
-        self._probe.create_subscription(
-            Vector3Stamped, 'orientation_controller/error', self._on_error, 100)
+        self.recorder = LoopRecorder(self._probe, self.plant, self.target,
+                                     self._controller_values.get('stamped_command', False))
         self._parameter_clients = {
             node: self._probe.create_client(
                 SetParameters, f'{node.get_fully_qualified_name()}/set_parameters')
             for node in (self.controller, self.plant)}
-        self._probe.create_timer(1.0 / TRUE_ERROR_RATE, self._record_true_error)
         # As in runtime.run_node: the test process's objects are kept out of the collections
         # that would otherwise stall the loop's thread.
         gc.freeze()
@@ -211,12 +189,8 @@ class Harness:
             self.lockstep = LockstepScheduler(self.context, executors, clock_topic, self._order)
             self.lockstep.instrument()
         else:
-            self.executor = make_executor(self._executor_name, self.context)
-            for node in self.nodes:
-                self.executor.add_node(node)
-            self._running = True
-            self._thread = threading.Thread(target=self._spin, name='harness', daemon=True)
-            self._thread.start()
+            self.spinner = BackgroundSpinner(
+                make_executor(self._executor_name, self.context), self.nodes)
         self._wait_for_connections()
 
     def _order(self):
@@ -224,18 +198,15 @@ class Harness:
         return (p, t, c, self._probe) if self._pose_first else (c, p, t, self._probe)
 
     def _wait_for_connections(self, timeout=10.0):
-        """
-        Wait until every publisher of the loop has matched its subscribers.
-
-        Until discovery has matched them, DDS drops what is published, and the first
-        commands of a step would be lost.
-        """
+        """Wait until every publisher of the loop has matched its subscribers."""
         c, p, t = self.controller, self.plant, self.target
         links = [(_publisher(c, 'cmd_vel'), 2), (_publisher(c, '~/error'), 1),
                  (_publisher(p, 'actual_pose'), 1), (t.pose_publisher, 1),
                  (t.twist_publisher, 1)]
         if self.sim_time:
             links.append((self.lockstep.clock_publisher, len(self.nodes)))
+        # Until discovery has matched them, DDS drops what is published, and the first
+        # commands of a step would be lost.
         if not self._spin_until(
                 lambda: all(pub.get_subscription_count() >= n for pub, n in links), timeout):
             raise TimeoutError('the harness nodes did not discover each other')
@@ -263,17 +234,10 @@ class Harness:
         return [n for n in (self.controller, self.plant, self.target, self._probe)
                 if n is not None]
 
-    def _spin(self):
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
-
     def _shutdown(self):
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        if self.executor is not None:
-            self.executor.shutdown()
+        if self.spinner is not None:
+            self.spinner.stop()
+            self.spinner = None
         if self.lockstep is not None:
             self.lockstep.destroy()
             self.lockstep = None
@@ -287,27 +251,6 @@ class Harness:
         """Return the harness clock in seconds."""
         return self._probe.get_clock().now().nanoseconds * 1e-9
 
-    def _on_command(self, msg):
-        twist = msg.twist if isinstance(msg, TwistStamped) else msg
-        a = twist.angular
-        with self._lock:
-            self._commands.append((self.now(), (a.x, a.y, a.z)))
-
-    def _on_error(self, msg):
-        v = msg.vector
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        with self._lock:
-            self._errors.append((t, (v.x, v.y, v.z)))
-
-    def _record_true_error(self):
-        now = self._probe.get_clock().now().nanoseconds
-        q_d = self.target.desired_orientation(now)
-        if q_d is None:
-            return
-        eps = control_law.error_vector_from_quaternions(q_d, self.plant.orientation_at(now))
-        with self._lock:
-            self._true_errors.append((now * 1e-9, eps))
-
     def set_target(self, q, angular_velocity=None, feed_forward=True):
         """Command the target orientation q (x, y, z, w); see TargetPublisher.set_target."""
         self.target.set_target(q, angular_velocity, feed_forward)
@@ -316,21 +259,16 @@ class Harness:
 
     def clear(self):
         """Forget the recorded errors and commands."""
-        with self._lock:
-            self._errors.clear()
-            self._true_errors.clear()
-            self._commands.clear()
+        self.recorder.clear()
 
     def error_history(self):
         """Return (times, angles) of the recorded error: stamps in s and |eps| in rad."""
-        with self._lock:
-            errors = list(self._errors)
+        errors = self.recorder.errors()
         return [t for t, _ in errors], [math.hypot(*e) for _, e in errors]
 
     def errors(self):
         """Return the recorded [(stamp in s, eps)] of the controller's ~/error."""
-        with self._lock:
-            return list(self._errors)
+        return self.recorder.errors()
 
     def true_errors(self):
         """
@@ -340,18 +278,15 @@ class Harness:
         exact value at the same instant t: what the body really is off by, where ~/error
         is what the controller measured from sampled, possibly noisy, inputs.
         """
-        with self._lock:
-            return list(self._true_errors)
+        return self.recorder.true_errors()
 
     def commands(self):
         """Return the recorded [(receive time in s, w)] of cmd_vel."""
-        with self._lock:
-            return list(self._commands)
+        return self.recorder.commands()
 
     def error_angle(self):
         """Return the latest recorded error angle, or inf before the first."""
-        with self._lock:
-            return math.hypot(*self._errors[-1][1]) if self._errors else math.inf
+        return self.recorder.error_angle()
 
     def wait_for(self, condition, timeout):
         """
@@ -372,17 +307,12 @@ class Harness:
         when a value is refused; with check=False returns the list of SetParametersResult,
         one a parameter, instead. Raises TimeoutError without an answer.
         """
-        client = self._parameter_clients[node]
-        if not self._spin_until(client.service_is_ready, 5.0, [self._probe]):
-            raise TimeoutError('no parameter service')
-        request = SetParameters.Request(
-            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        future = client.call_async(request)
-        if not self._spin_until(future.done, timeout=5.0, nodes=[node, self._probe]):
-            raise TimeoutError('no answer from the parameter service')
+        results = _call_set_parameters(
+            self._parameter_clients[node], values,
+            lambda condition, nodes: self._spin_until(condition, 5.0, nodes),
+            [node, self._probe])
         if self.sim_time:
             self.lockstep.instrument()
-        results = future.result().results
         refused = [result.reason for result in results if not result.successful]
         if check and refused:
             raise ParameterRefused('; '.join(refused))

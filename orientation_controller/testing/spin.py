@@ -1,5 +1,6 @@
 """One way to wait while spinning: bounded turns of executors until a condition holds."""
 
+import threading
 import time
 
 # s: the bound on waiting for what takes milliseconds (discovery, a message, a service
@@ -41,3 +42,26 @@ def wait_until(condition, timeout, poll=SPIN_TIMEOUT):
         if value or time.monotonic() >= deadline:
             return value
         time.sleep(poll)
+
+
+class BackgroundSpinner:
+    """An executor that spins nodes in a daemon thread until stop()."""
+
+    def __init__(self, executor, nodes):
+        """Add the nodes to executor and start spinning them."""
+        self.executor = executor
+        for node in nodes:
+            executor.add_node(node)
+        self._running = True
+        self._thread = threading.Thread(target=self._spin, name='spinner', daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while self._running and self.executor.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def stop(self):
+        """End the thread and shut the executor down."""
+        self._running = False
+        self._thread.join(timeout=5.0)
+        self.executor.shutdown()
