@@ -184,7 +184,7 @@ class Controller:
             self._apply_halt(result)
             return
         self._publish(result.angular_velocity, now)
-        self.endpoints.publish_error(result.error, now, self.core.world_frame_id())
+        self.endpoints.publish_error(result.error, now, self.core.world_frame_id)
 
     def _apply_halt(self, halt):
         if halt is None:
@@ -197,7 +197,7 @@ class Controller:
             self._log.warning(f'halted: {halt.detail}')
 
     def _publish(self, w, now):
-        self.endpoints.publish_command(w, now, self.core.command_frame_id())
+        self.endpoints.publish_command(w, now, self.core.command_frame_id)
         self.commands_published += 1
 
     def _publish_zero(self):

@@ -135,21 +135,21 @@ class ControllerEndpoints:
             self._node.destroy_timer(self._control_timer)
             self._control_timer = None
 
-    def publish_command(self, w, now, frame_id=None):
-        """Publish the angular velocity w; a stamped command carries now and frame_id."""
+    def publish_command(self, w, now, frame_id_of):
+        """Publish the angular velocity w; a stamped one carries now and frame_id_of()."""
         twist = self._command_twist
         twist.angular.x, twist.angular.y, twist.angular.z = w
         if twist is not self._command_msg:
             _set_stamp(self._command_msg.header.stamp, now)
-            self._command_msg.header.frame_id = frame_id
+            self._command_msg.header.frame_id = frame_id_of()
         self.command_publisher.publish(self._command_msg)
 
-    def publish_error(self, error, now, frame_id):
-        """Publish eps on ~/error, only while someone listens: it is for plotting."""
+    def publish_error(self, error, now, frame_id_of):
+        """Publish eps on ~/error, in frame_id_of(), only while someone listens (plotting)."""
         if self.error_publisher.get_subscription_count():
             msg = self._error_msg
             _set_stamp(msg.header.stamp, now)
-            msg.header.frame_id = frame_id
+            msg.header.frame_id = frame_id_of()
             msg.vector.x, msg.vector.y, msg.vector.z = error
             self.error_publisher.publish(msg)
 

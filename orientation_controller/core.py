@@ -24,6 +24,8 @@ POSE_INTERVAL_WEIGHT = 0.05
 
 ZERO = (0.0, 0.0, 0.0)
 
+_OTHER_POSE = {'actual_pose': 'desired_pose', 'desired_pose': 'actual_pose'}
+
 
 class ControllerState(enum.Enum):
     """What the controller is doing; the value is what diagnostics report."""
@@ -100,19 +102,20 @@ class InputTracker:
         self.frames = {'actual_pose': '', 'desired_pose': '', 'body': ''}
         self.pose_interval = None
 
-    def expected_frame(self, topic, frame_id):
-        """Return (frame, where it comes from) that an input on topic must name, or ('', '')."""
-        if frame_id:
-            return frame_id, 'the frame_id parameter'
-        other = {'actual_pose': 'desired_pose', 'desired_pose': 'actual_pose'}.get(topic)
-        if other and self.frames[other]:
-            return self.frames[other], f'the frame of {other}'
-        return '', ''
-
     def check_frame(self, topic, frame, frame_id):
-        """Raise conversions.RejectedMessage when frame disagrees with what topic must name."""
-        expected, source = self.expected_frame(topic, frame_id)
-        conversions.check_frame_id(frame, expected, source)
+        """
+        Raise conversions.RejectedMessage when frame disagrees with what topic must name.
+
+        That is frame_id when set, else the frame of the other pose; an empty frame on
+        either side names nothing to disagree with.
+        """
+        if not frame:
+            return
+        other = _OTHER_POSE.get(topic)
+        expected = frame_id or (self.frames[other] if other else '')
+        if expected and frame != expected:
+            source = 'the frame_id parameter' if frame_id else f'the frame of {other}'
+            conversions.check_frame_id(frame, expected, source)
 
     def accept_actual_pose(self, q, frame, body_frame, now):
         """Store a measured orientation received at now; update the pose interval."""
