@@ -13,8 +13,9 @@
 # limitations under the License.
 
 from pathlib import Path
+import subprocess
+import sys
 
-from ament_flake8.main import main_with_errors
 import pytest
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
@@ -24,12 +25,15 @@ EXCLUDED = ['.venv', 'build', 'install', 'log']
 
 @pytest.mark.flake8
 @pytest.mark.linter
-def test_flake8(monkeypatch):
+def test_flake8():
     # ament_flake8 uses its own configuration file (ament_flake8.ini, passed to
     # flake8 with --config): max line length 99, single quotes, google import order.
-    monkeypatch.chdir(PACKAGE_ROOT)
+    # It runs in a process of its own: flake8 forks a pool of workers, and a fork of this
+    # process, where earlier tests left DDS threads, can deadlock on a lock one of them held.
     paths = [p for p in CHECKED if (PACKAGE_ROOT / p).exists()]
-    rc, errors = main_with_errors(argv=paths + ['--exclude'] + EXCLUDED)
-    assert rc == 0, \
-        'Found %d code style errors / warnings:\n' % len(errors) + \
-        '\n'.join(errors)
+    result = subprocess.run(
+        [sys.executable, '-c', 'import sys; from ament_flake8.main import main; '
+         'sys.exit(main(sys.argv[1:]))', *paths, '--exclude', *EXCLUDED],
+        cwd=PACKAGE_ROOT, stdin=subprocess.DEVNULL, capture_output=True, text=True,
+        timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
