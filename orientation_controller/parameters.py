@@ -110,43 +110,37 @@ CONTROLLER = (
 MOCK_PLANT = (
     ParameterSpec(
         'initial_orientation', [0.0, 0.0, 0.0, 1.0],
-        'quaternion (x, y, z, w) of the body at start and after ~/reset; normalised',
-        constraints='4 finite numbers of norm >= 1e-6'),
-    ParameterSpec('rate', 200.0, 'Hz at which actual_pose is published', (1.0, 5000.0),
-                  read_only=True),
+        'quaternion (x, y, z, w) at start and after ~/reset', constraints='norm >= 1e-6'),
+    ParameterSpec('rate', 200.0, 'Hz of actual_pose', (1.0, 5000.0), read_only=True),
     ParameterSpec(
-        'command_frame', 'body',
-        'frame of the commanded w: body (R <- R exp(S(w dt)), how ROS reads a cmd_vel) or '
-        'world (R <- exp(S(w dt)) R)', constraints='body or world'),
+        'command_frame', 'body', 'frame of w: body (as ROS reads cmd_vel) or world',
+        constraints='body or world'),
+    ParameterSpec('command_timeout', 0.5, 's until a command is zero; 0 = never',
+                  (0.0, 3600.0)),
+    ParameterSpec('max_angular_velocity', 0.0, 'rad/s limit on the norm of w; 0 = none',
+                  (0.0, 1000.0)),
+    ParameterSpec('rate_loop_lag', 0.0, 's, first-order rate loop; 0 = none', (0.0, 10.0)),
+    ParameterSpec('max_angular_acceleration', 0.0, 'rad/s^2 limit on dw/dt; 0 = none',
+                  (0.0, 10000.0)),
+    ParameterSpec('body_rate_bias', [0.0, 0.0, 0.0], 'rad/s added to w, body frame',
+                  constraints='finite'),
+    ParameterSpec('orientation_noise', 0.0, 'rad per axis, on published poses only',
+                  (0.0, math.pi)),
+    ParameterSpec('seed', 0, 'of the noise', (0, 2 ** 31 - 1), read_only=True),
+    ParameterSpec('pose_latency', 0.0, "s from a pose's stamp to its publication",
+                  (0.0, 10.0)),
+    ParameterSpec('publish_pattern', [1.0], 'pose intervals in periods, cycled',
+                  constraints='entries > 0'),
+    ParameterSpec('sensor_mounting', [0.0, 0.0, 0.0, 1.0],
+                  "quaternion body -> sensor; poses are the sensor's",
+                  constraints='norm >= 1e-6'),
     ParameterSpec(
-        'command_timeout', 0.5,
-        's; with no command for this long the body stops (w = 0); 0 = never',
-        (0.0, 3600.0)),
-    ParameterSpec(
-        'max_angular_velocity', 0.0,
-        "rad/s, the actuator's limit on the norm of w, direction kept; 0 = none",
-        (0.0, 1000.0)),
-    ParameterSpec(
-        'orientation_noise', 0.0,
-        'rad, standard deviation of each component of a random rotation vector applied to '
-        'the published orientation only', (0.0, math.pi)),
-    ParameterSpec('seed', 0, 'seed of the noise generator', (0, 2 ** 31 - 1), read_only=True),
-    ParameterSpec(
-        'actual_pose_type', conversions.POSE_STAMPED,
-        'message type of actual_pose: PoseStamped, Odometry (with the body-frame angular '
-        'velocity) or Imu (REP-145)',
+        'actual_pose_type', conversions.POSE_STAMPED, 'odometry and imu carry w too',
         constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
-    ParameterSpec(
-        'frame_id', 'world',
-        'header.frame_id of actual_pose, the frame of its orientation; not used by imu'),
-    ParameterSpec(
-        'child_frame_id', 'base_link',
-        "the body's frame: child_frame_id of an odometry actual_pose, header.frame_id of an "
-        'imu one'),
-    ParameterSpec(
-        'stamped_command', False,
-        'subscribe to geometry_msgs/TwistStamped instead of Twist on cmd_vel',
-        read_only=True),
+    ParameterSpec('frame_id', 'world', 'header.frame_id (not imu)'),
+    ParameterSpec('child_frame_id', 'base_link',
+                  'body frame: odometry child_frame_id, imu header.frame_id'),
+    ParameterSpec('stamped_command', False, 'cmd_vel is TwistStamped', read_only=True),
     EXECUTOR,
 )
 

@@ -4,7 +4,8 @@ The mock_plant node: exact integration of the held command, its messages, time a
 The plant and a probe run on two Contexts, in a namespace of their own. Poses are compared
 through their stamps, the times the state was integrated to, so the zero-order hold is
 checked to rounding against exp(S(w dt)) (scipy's Rotation); on simulated time the test
-drives /clock and waits for the pose stamped with each time it sets.
+drives /clock and waits for the pose stamped with each time it sets. The rate loop's own
+imperfections are checked without ROS in test_plant_model.py.
 """
 
 import itertools
@@ -16,7 +17,7 @@ from helpers import ProbeNode, spin_until, stamp_ns, stamp_of, twist_msg, unit
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions
-from orientation_controller.mock_plant_node import integrate, MockPlant
+from orientation_controller.mock_plant_node import MockPlant
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.exceptions import ParameterException
@@ -169,11 +170,15 @@ class Rig:
                         f'the pose stamped {t_ns} ns')
         return self.poses[-1]
 
-    def start_clock(self, t_ns):
-        """Step /clock from 0 until a pose arrives (the writer matched), then return pose_at."""
+    def wait_for_plant(self):
+        """Wait until cmd_vel, /clock and actual_pose have matched."""
         self.spin_until(lambda: self.cmd_pub.get_subscription_count() >= 1
                         and self.clock_pub.get_subscription_count() >= 1
                         and self.pose_sub.get_publisher_count() >= 1, 'the plant to connect')
+
+    def start_clock(self, t_ns):
+        """Step /clock from 0 until a pose arrives (the writer matched), then return pose_at."""
+        self.wait_for_plant()
         step = 0
         while not self.poses:
             step += 1
@@ -215,22 +220,6 @@ def make_plant(context, **values):
     """Return a MockPlant in a namespace of its own with the given start-up values."""
     return MockPlant(context=context, namespace='/t' + uuid.uuid4().hex[:12],
                      parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-
-
-@pytest.mark.parametrize('frame', ['world', 'body'])
-def test_integrate_is_the_exponential_composed_on_the_frame_side(frame):
-    """World integration is exp(S(w dt)) R and body R exp(S(w dt)), as in scipy, to 1e-14."""
-    rng = np.random.default_rng(5)
-    for _ in range(200):
-        q = rng.standard_normal(4) * rng.uniform(0.5, 2.0)
-        w = rng.standard_normal(3) * rng.choice([1e-6, 1e-2, 1.0, 3.0])
-        dt = rng.uniform(0.0, 1.0)
-        step, r = Rotation.from_rotvec(w * dt), Rotation.from_quat(q)
-        expected = (step * r if frame == 'world' else r * step).as_quat()
-        actual = np.asarray(integrate(tuple(q), tuple(w), dt, frame))
-        assert min(np.linalg.norm(actual - expected),
-                   np.linalg.norm(actual + expected)) <= 1e-14, (q, w, dt)
-        assert abs(np.linalg.norm(actual) - 1.0) <= 1e-15
 
 
 # (actual_pose_type, command_frame (None: the default, body), stamped_command)
@@ -378,6 +367,82 @@ def test_live_changes_apply_to_the_held_command_from_the_instant_of_the_change(m
         assert (Rotation.from_quat(pose[1]) * expected.inv()).magnitude() <= EXACT, name
 
 
+# (publish_pattern, pose_latency in ms, actual_pose_type, sensor_mounting)
+TIMING_CASES = [([1.0], 12, 'pose_stamped', IDENTITY), ([0.2, 1.8], 0, 'odometry', IDENTITY),
+                ([1.0, 9.0], 3, 'imu', (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5)))]
+
+
+@pytest.mark.parametrize('pattern, latency_ms, pose_type, mounting', TIMING_CASES)
+def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
+        make_rig, pattern, latency_ms, pose_type, mounting):
+    """
+    On /clock stepped by 1 ms, poses are taken at the pattern's intervals, mean one period.
+
+    Each is published pose_latency after it was taken, stamped when taken, with the sensor's
+    orientation at its stamp, q_body q_mounting (and, in an Imu, w in the sensor frame).
+    """
+    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0, 'publish_pattern': pattern,
+                    'pose_latency': latency_ms * 1e-3, 'actual_pose_type': pose_type,
+                    'sensor_mounting': list(mounting),
+                    'initial_orientation': list(QUARTER_TURN_X)})
+    rig.wait_for_plant()
+    rig.hold(W)
+    intervals = [round(f / np.mean(pattern) * PERIOD_NS) for f in pattern]
+    truth, ms = {}, 1_000_000
+
+    def step(t_ns):
+        rig.set_clock(t_ns)
+        truth[t_ns] = rig.plant.orientation_at(t_ns)
+
+    t_ns = 0
+    while len(rig.poses) < 2:  # the first two poses give the phase of the pattern
+        t_ns += ms
+        assert t_ns < SECOND, 'no poses on simulated time'
+        step(t_ns)
+        spin_until([rig.plant_executor, rig.probe.executor], lambda: len(rig.poses) > 1, 0.02)
+    taken = [stamp for stamp, _ in rig.poses[:2]]
+    phase = intervals.index(taken[1] - taken[0]) + 1
+    for t_ns in range(t_ns + ms, t_ns + 60 * ms, ms):
+        step(t_ns)
+        while taken[-1] + intervals[phase % len(intervals)] <= t_ns:
+            taken.append(taken[-1] + intervals[phase % len(intervals)])
+            phase += 1
+        published = [stamp for stamp in taken if stamp + latency_ms * ms <= t_ns]
+        rig.spin_until(lambda: len(rig.poses) >= len(published), f'the poses by {t_ns} ns')
+        assert [stamp for stamp, _ in rig.poses] == published, t_ns
+    for msg, (stamp, q) in zip(rig.messages, rig.poses):
+        sensor = Rotation.from_quat(truth[stamp]) * Rotation.from_quat(mounting)
+        assert (Rotation.from_quat(q) * sensor.inv()).magnitude() <= EXACT, stamp
+        if pose_type == 'imu':
+            in_sensor = Rotation.from_quat(mounting).inv().apply(W)
+            assert np.max(np.abs(np.subtract(angular_velocity_of(msg), in_sensor))) <= 1e-12
+
+
+def test_a_latency_set_live_queues_the_next_poses_and_unset_publishes_the_queue(make_rig):
+    """
+    With pose_latency set to 12.5 ms at 1 s, the pose taken at t is published at t + 12.5 ms.
+
+    On /clock stepped by a period, that is three ticks later. Set back to 0, the queued poses
+    are published at once and the next one a period later (with 1 ms steps, none between).
+    """
+    rig = make_rig({'use_sim_time': True})
+    rig.start_clock(SECOND)
+    assert rig.set_parameter('pose_latency', 0.0125).successful
+    for step in range(1, 6):
+        rig.set_clock(SECOND + step * PERIOD_NS)
+        latest = SECOND + max(0, step - 3) * PERIOD_NS
+        rig.spin_until(lambda: rig.poses[-1][0] >= latest, f'the pose stamped {latest} ns')
+        assert rig.poses[-1][0] == latest, step
+    assert rig.set_parameter('pose_latency', 0.0).successful
+    now = SECOND + 5 * PERIOD_NS
+    rig.spin_until(lambda: rig.poses[-1][0] == now, 'the queued poses')
+    assert [stamp for stamp, _ in rig.poses[-3:]] == [now - 2 * PERIOD_NS, now - PERIOD_NS, now]
+    for t_ns in range(now + 1_000_000, now + PERIOD_NS + 1, 1_000_000):
+        rig.set_clock(t_ns)
+    rig.spin_until(lambda: rig.poses[-1][0] >= now + PERIOD_NS, 'the next pose')
+    assert [stamp for stamp, _ in rig.poses if stamp > now] == [now + PERIOD_NS]
+
+
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
     """/clock back from 100 s to 0 (a simulator reset): the body turns on from where it was."""
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0})
@@ -390,6 +455,21 @@ def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_r
         pose = rig.pose_at(step * PERIOD_NS)
         expected = (0.0, 0.0, 0.5 + step * PERIOD_NS * 1e-9)
         assert np.linalg.norm(rotation_vector(pose) - expected) <= EXACT, step
+
+
+def test_poses_queued_before_a_backward_jump_are_dropped_and_sampling_goes_on(make_rig):
+    """With pose_latency one period, /clock back from 1.01 s to 0: the pose queued is dropped."""
+    rig = make_rig({'use_sim_time': True})
+    rig.start_clock(SECOND)
+    assert rig.set_parameter('pose_latency', PERIOD_NS * 1e-9).successful
+    for step in (1, 2):  # the pose taken at step 1 is published at step 2, the next queued
+        rig.set_clock(SECOND + step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == SECOND + PERIOD_NS, 'the late pose')
+    jump = len(rig.poses)
+    for step in range(0, 4):
+        rig.set_clock(step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
+    assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
 
 
 def test_command_timeout_after_a_backward_jump_counts_from_the_jump(make_rig):
@@ -409,7 +489,9 @@ STARTUP_REFUSALS = [
     ('rate', 0.0), ('max_angular_velocity', math.inf), ('orientation_noise', -0.1),
     ('initial_orientation', [0.0, 0.0, 0.0, 0.0]), ('initial_orientation', [0.0, 0.0, 1.0]),
     ('actual_pose_type', 'twist'), ('executor', 'fast'), ('command_timeout', True),
-    ('initial_orientation', ['0', '0', '0', '1'])]
+    ('initial_orientation', ['0', '0', '0', '1']), ('rate_loop_lag', -0.1),
+    ('max_angular_acceleration', -1.0), ('pose_latency', -0.01), ('publish_pattern', [0.0]),
+    ('body_rate_bias', [0.0, 1.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 0.0])]
 
 
 @pytest.mark.parametrize('name, value', STARTUP_REFUSALS)
@@ -426,7 +508,9 @@ LIVE_REFUSALS = [
     ('initial_orientation', [0.0, math.inf, 0.0, 1.0]),
     ('max_angular_velocity', 'fast'), ('orientation_noise', False),
     ('rate', 100.0), ('seed', 3), ('stamped_command', True), ('actual_pose_type', 'imu'),
-    ('executor', 'events')]
+    ('executor', 'events'), ('rate_loop_lag', -1.0), ('max_angular_acceleration', math.nan),
+    ('pose_latency', 11.0), ('publish_pattern', [1.0, -0.5]), ('publish_pattern', [math.inf]),
+    ('body_rate_bias', [0.0, math.nan, 0.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 1e-9])]
 
 
 def test_refused_live_changes_name_the_parameter_and_change_nothing(make_rig):
