@@ -216,8 +216,11 @@ class MockPlant(Node):
         self._body.advance(now.nanoseconds)
         if self._timed:
             self._timed_tick(now)
-        else:
-            self._publish(now, *self._sample())
+            return
+        msg = self._pose_msg
+        msg.header.stamp = now.to_msg()
+        self._fill_pose(msg, *self._sample())
+        self._pose_pub.publish(msg)
 
     def _timed_tick(self, now):
         """Sample as the pattern says, publish pose_latency after; time the next of the two."""

@@ -91,7 +91,7 @@ class Body:
 
     def __init__(self, q, now, loop):
         """Start at rest at orientation q at time now."""
-        self.q, self.t, self.loop = q, now, loop
+        self.q, self.t, self.loop, self.ideal = q, now, loop, loop.ideal
         self.command, self.t_command = ZERO, None
         self.w = ZERO  # applied, bias excluded, in the command frame; the target when ideal
 
@@ -105,15 +105,15 @@ class Body:
 
     def configure(self, loop):
         """Apply a new rate loop from the state's time on; w is kept, in the new frame."""
-        if self.loop.ideal:
-            self.w = self.target() if self.command != ZERO else ZERO
+        if self.ideal:
+            self.w = self.target()
         if loop.command_frame != self.loop.command_frame:
             x, y, z, qw = self.q
             if loop.command_frame == 'body':  # R^T w
                 self.w = so3.rotate((-x, -y, -z, qw), self.w)
             else:
                 self.w = so3.rotate(self.q, self.w)
-        self.loop = loop
+        self.loop, self.ideal = loop, loop.ideal
 
     def hold(self, command, now):
         """Hold command from now on."""
@@ -152,7 +152,7 @@ class Body:
             expiry = self.t_command + int(timeout * 1e9)
             if expiry <= now:
                 end, expired = max(start, expiry), True
-        if loop.ideal:
+        if self.ideal:
             if self.command == ZERO:
                 return self.q, ZERO, expired
             w = self.target()
@@ -181,7 +181,7 @@ class Body:
 
     def body_angular_velocity(self):
         """Return the angular velocity being applied, in the body frame: w + b or R^T w + b."""
-        w = self.target() if self.loop.ideal else self.w
+        w = self.target() if self.ideal else self.w
         if self.loop.command_frame == 'world':
             x, y, z, qw = self.q
             w = so3.rotate((-x, -y, -z, qw), w)  # R^T w: the rotation of the conjugate
