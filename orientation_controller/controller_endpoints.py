@@ -11,7 +11,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import conversions
 from orientation_controller.core import INPUT_TOPICS
 from orientation_controller.diagnostics import GraphCounts
-from orientation_controller.runtime import argument_free
+from orientation_controller.runtime import without_timer_info
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy
 
@@ -80,7 +80,7 @@ class ControllerEndpoints:
             DiagnosticArray, '/diagnostics', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self.replace_command_publisher(stamped_command)
         self._diagnostics_timer = node.create_timer(
-            DIAGNOSTICS_PERIOD, argument_free(callbacks['diagnostics']))
+            DIAGNOSTICS_PERIOD, without_timer_info(callbacks['diagnostics']))
 
     def destroy(self):
         """Destroy every endpoint and timer that exists."""
@@ -124,10 +124,10 @@ class ControllerEndpoints:
         """Call on_tick at rate Hz; at rate 0 call on_watchdog every WATCHDOG_PERIOD instead."""
         self.stop_control_timer()
         if rate > 0.0:
-            self._control_timer = self._node.create_timer(1.0 / rate, argument_free(on_tick))
+            self._control_timer = self._node.create_timer(1.0 / rate, without_timer_info(on_tick))
         else:
             self._control_timer = self._node.create_timer(
-                WATCHDOG_PERIOD, argument_free(on_watchdog))
+                WATCHDOG_PERIOD, without_timer_info(on_watchdog))
 
     def stop_control_timer(self):
         """Destroy the control timer, if there is one."""

@@ -13,7 +13,7 @@ from typing import NamedTuple, Optional
 
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
-    check_choice, check_value, EXECUTOR_NAMES, MAX_CONTROL_RATE)
+    check_choice, check_present_and_finite, EXECUTOR_NAMES, MAX_CONTROL_RATE)
 
 INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
 
@@ -65,7 +65,7 @@ class ControllerConfig:
     def from_values(cls, values):
         """Return the config of a {parameter name: value} dict; raise ValueError why not."""
         for name, value in values.items():
-            check_value(name, value)
+            check_present_and_finite(name, value)
         control = control_law.ControlSettings(
             gains=list(values['gains']),
             max_angular_velocity=values['max_angular_velocity'],

@@ -15,7 +15,7 @@ import sys
 from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
 from orientation_controller import conversions, parameters, plant_model, so3
-from orientation_controller.parameters import check_choice, check_value
+from orientation_controller.parameters import check_choice, check_present_and_finite
 from orientation_controller.ros_parameters import (
     declare_from_specs, name_parameter_refusals, values_with_changes)
 from orientation_controller.runtime import run_node
@@ -47,7 +47,7 @@ def _set_vector3(msg, v):
 def check_plant_values(values):
     """Return the mock plant's {parameter: value}, or raise ValueError naming what is wrong."""
     for name, value in values.items():
-        check_value(name, value)
+        check_present_and_finite(name, value)
     for name in ('initial_orientation', 'sensor_mounting'):
         try:
             so3.check_quaternion(list(values[name]))

@@ -151,7 +151,7 @@ TABLES = {
 }
 
 
-def check_value(name, value):
+def check_present_and_finite(name, value):
     """
     Return value, or raise ValueError when it is missing or a non-finite float.
 

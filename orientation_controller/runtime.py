@@ -55,7 +55,7 @@ def executor_name_for(node):
     return 'single_threaded' if node.get_parameter('use_sim_time').value else 'events'
 
 
-def argument_free(method):
+def without_timer_info(method):
     """
     Return a timer callback that calls method() and says up front that it takes nothing.
 
