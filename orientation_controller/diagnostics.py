@@ -57,6 +57,11 @@ def _plural(count, noun):
     return f'{count} {noun}' + ('' if count == 1 else 's')
 
 
+def _agreeing(count):
+    """Return the verb 'expect' agreeing with a subject of count subscribers."""
+    return 'expects' if count == 1 else 'expect'
+
+
 def _level_and_message(core, counters, hint, graph):
     level, message = DiagnosticStatus.OK, core.detail
     if core.state in (ControllerState.STALE, ControllerState.FAULT):
@@ -69,7 +74,8 @@ def _level_and_message(core, counters, hint, graph):
     if graph.command_subscribers_of_other_type:
         problems.append(
             f'{_plural(graph.command_subscribers_of_other_type, "subscriber")} of '
-            f'{graph.command_topic} expect another message type (stamped_command)')
+            f'{graph.command_topic} {_agreeing(graph.command_subscribers_of_other_type)} '
+            'another message type (stamped_command)')
     rejected = counters.rejected_since_report()
     if rejected > 0:
         problems.append(f'{_plural(rejected, "input")} rejected')
@@ -160,6 +166,7 @@ class StatusReporter:
         if graph.command_subscribers_of_other_type:
             self._log.warning(
                 f'{_plural(graph.command_subscribers_of_other_type, "subscriber")} of '
-                f'{graph.command_topic} expect another message type than this node publishes '
+                f'{graph.command_topic} {_agreeing(graph.command_subscribers_of_other_type)} '
+                'another message type than this node publishes '
                 '(see stamped_command): they receive no command',
                 throttle_duration_sec=self._throttle)

@@ -107,7 +107,7 @@ def test_graph_problems_warn_and_are_in_the_message():
     status = _status(graph=graph, counters=counters)
     assert status.level == WARN
     assert status.message == (
-        'active; 2 publishers on /cmd_vel; 1 subscriber of /cmd_vel expect another message '
+        'active; 2 publishers on /cmd_vel; 1 subscriber of /cmd_vel expects another message '
         'type (stamped_command); 3 incompatible publishers on actual_pose')
     values = _values(status)
     assert (values['cmd_vel_publishers'], values['cmd_vel_subscribers_of_other_type']) == (
@@ -173,6 +173,6 @@ def test_the_reporter_warns_about_unmatched_publishers_and_readers_of_the_other_
     assert [(level, keywords) for level, _, keywords in logger.calls] == [
         ('warning', {'throttle_duration_sec': 2.0})] * 2
     assert logger.calls[0][1].startswith('2 publishers on actual_pose not connected')
-    assert logger.calls[1][1].startswith('1 subscriber of /ns/cmd_vel expect another message')
+    assert logger.calls[1][1].startswith('1 subscriber of /ns/cmd_vel expects another message')
     StatusReporter(logger).warn_about(NO_GRAPH)
     assert len(logger.calls) == 2

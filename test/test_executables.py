@@ -122,9 +122,9 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
             status = next(s for s in statuses if key_values(s)[
                 'cmd_vel_subscribers_of_other_type'] == '1')
             assert status.level == DiagnosticStatus.WARN
-            assert ('1 subscriber of /cmd_vel expect another message type (stamped_command)'
+            assert ('1 subscriber of /cmd_vel expects another message type (stamped_command)'
                     in status.message), status.message
-            assert probe.spin_until(lambda: 'expect another message type than this node '
+            assert probe.spin_until(lambda: 'expects another message type than this node '
                                     'publishes (see stamped_command)' in process.log())
             stop(process, wait=probe.spin_until)
         finally:
