@@ -20,7 +20,7 @@ import sys
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from orientation_controller.testing.processes import Executables, ros_arguments, stop
-from orientation_controller.testing.spin import FEED_PERIOD, spin_until, WAIT
+from orientation_controller.testing.spin import FEED_PERIOD, release_context, spin_until, WAIT
 from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
@@ -133,7 +133,7 @@ class Probe:
         """Destroy the node and shut the Context down."""
         self.executor.shutdown()
         self.node.destroy_node()
-        self.context.try_shutdown()
+        release_context(self.context)
         return False
 
 

@@ -21,7 +21,7 @@ import time
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from orientation_controller import so3
 from orientation_controller.testing.processes import Executables, stop
-from orientation_controller.testing.spin import spin_until
+from orientation_controller.testing.spin import release_context, spin_until
 from orientation_controller.testing.target import TargetPublisher
 import rclpy
 from rclpy.context import Context
@@ -87,7 +87,7 @@ class Demo:
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('demo', context=self.context)
         self.target = TargetPublisher(rate=TARGET_RATE, context=self.context)
-        self.node.create_subscription(
+        self.error_subscription = self.node.create_subscription(
             Vector3Stamped, 'orientation_controller/error', self.on_error, 100)
         self.node.create_subscription(PoseStamped, 'actual_pose', self.on_pose, QoSProfile(
             depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -142,7 +142,7 @@ class Demo:
         self.executor.shutdown()
         self.target.destroy_node()
         self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        release_context(self.context)
 
 
 def plot(phases, path):
@@ -175,9 +175,12 @@ def run(log_dir):
                                        '-p', f'gains:=[{GAIN}, {GAIN}, {GAIN}]')]
         demo = Demo()
         try:
+            # The first phase needs the pose, the target's reader and the error's writer all
+            # matched: until then DDS drops what is sent, and the phase would record nothing.
             if not demo.spin_until(lambda: demo.actual is not None and (
-                    demo.target.pose_publisher.get_subscription_count() > 0), 30.0):
-                return ['mock_plant published no pose within 30 s']
+                    demo.target.pose_publisher.get_subscription_count() > 0) and (
+                    demo.error_subscription.get_publisher_count() > 0), 30.0):
+                return ['the nodes did not connect within 30 s']
             print(f'mock_plant and orientation_controller are up (ROS_DOMAIN_ID='
                   f'{os.environ["ROS_DOMAIN_ID"]})')
             for phase in PHASES:

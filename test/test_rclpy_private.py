@@ -27,6 +27,7 @@ def test_rcl_error_is_the_exception_of_an_unparsable_ros_args_line():
         assert caught.type is rclpy_private.RCLError
     finally:
         context.try_shutdown()
+        context.destroy()
 
 
 def test_parameter_overrides_are_what_declare_parameter_returns(make_context):

@@ -43,7 +43,7 @@ from orientation_controller.mock_plant_node import MockPlant
 from orientation_controller.runtime import check_executor, make_executor
 from orientation_controller.testing.lockstep import LockstepScheduler
 from orientation_controller.testing.recorder import LoopRecorder, TRUE_ERROR_RATE  # noqa: F401
-from orientation_controller.testing.spin import BackgroundSpinner, wait_until
+from orientation_controller.testing.spin import BackgroundSpinner, release_context, wait_until
 from orientation_controller.testing.target import TARGET_RATE, TargetPublisher
 from rcl_interfaces.srv import SetParameters
 import rclpy
@@ -52,11 +52,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-# The domains an isolated harness picks from: above the 0 that most ROS graphs use and the
-# 1 to 101 this package's tests pick from, and within the 0 to 232 that Fast DDS's port
-# mapping allows. Two harnesses that run at once on one machine draw the same domain once
-# in 83 times, and then hear each other: pass domain_id to pin one apart.
-ISOLATED_DOMAINS = (150, 232)
+# The domains an isolated harness picks from: apart from the 0 that most ROS graphs use and
+# the 1 to 101 this package's tests pick from, and of those that Fast DDS's port mapping
+# allows (0 to 232) the ones whose ports lie above Linux's ephemeral range (32768 to 60999),
+# so that no socket of another program can hold them. Two harnesses that run at once on one
+# machine draw the same domain once in 18 times, and then hear each other: pass domain_id
+# to pin one apart.
+ISOLATED_DOMAINS = (215, 232)
 
 _ENVIRONMENT_LOCK = threading.Lock()
 
@@ -244,8 +246,8 @@ class Harness:
         for node in self.nodes:
             node.destroy_node()
         self.controller = self.plant = self.target = self._probe = None
-        if self._shared_context is None and self.context.ok():
-            rclpy.shutdown(context=self.context)
+        if self._shared_context is None:
+            release_context(self.context)
 
     def now(self):
         """Return the harness clock in seconds."""

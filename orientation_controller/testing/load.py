@@ -17,6 +17,7 @@ import sys
 import time
 
 from geometry_msgs.msg import PoseStamped
+from orientation_controller.testing.spin import release_context
 import rclpy
 from rclpy.context import Context
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -78,7 +79,7 @@ def publish_poses(namespace, rate, duration, theta0, omega, t0_ns, record=None):
               flush=True)
     finally:
         node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        release_context(context)
     return len(times)
 
 

@@ -34,6 +34,18 @@ def spin_until(executors, condition, timeout=WAIT, feed=None, feed_period=FEED_P
     return True
 
 
+def release_context(context):
+    """
+    Shut an rclpy Context down and destroy it, releasing its DDS participant now.
+
+    rclpy's shutdown keeps the participant, and its threads, until the context is destroyed
+    or garbage collected; a process that makes many contexts (a test session, the demo run
+    in it) would otherwise hold them all on its domain.
+    """
+    context.try_shutdown()
+    context.destroy()
+
+
 def wait_until(condition, timeout, poll=SPIN_TIMEOUT):
     """Poll condition() without spinning until it holds or timeout s pass; return its value."""
     deadline = time.monotonic() + timeout
