@@ -9,7 +9,7 @@ here imports rclpy, so the state machine is tested without DDS (test/test_core.p
 
 from dataclasses import dataclass
 import enum
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 from orientation_controller import control_law, conversions
 from orientation_controller.parameters import (
@@ -243,8 +243,3 @@ class ControllerCore:
         if self.config.control.command_frame == 'body':
             return self.inputs.frames['body'] or self.config.body_frame_id
         return self.world_frame_id()
-
-
-def is_fault(result: Optional[Halt]):
-    """Return whether a step's result is a Halt into FAULT (a command that was not finite)."""
-    return isinstance(result, Halt) and result.state is ControllerState.FAULT

@@ -24,12 +24,8 @@ from orientation_controller.controller_node import NODE_NAME
 from orientation_controller.core import ControllerConfig, ControllerState
 from orientation_controller.ros_parameters import (
     declare_from_specs, name_parameter_refusals, values_with_changes)
-from orientation_controller.runtime import run_node
+from orientation_controller.runtime import check_executor, run_node
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-
-
-def _check_executor(name):
-    return parameters.check_choice('executor', name, parameters.EXECUTOR_NAMES)
 
 
 class ManagedOrientationController(LifecycleNode):
@@ -43,7 +39,7 @@ class ManagedOrientationController(LifecycleNode):
         # would stop the process from spinning: both are checked before they are declared.
         refused = {}
         declare_from_specs(self, parameters.CONTROLLER, refused=refused, checks={
-            'executor': _check_executor,
+            'executor': check_executor,
             'actual_pose_type': conversions.check_orientation_type})
         self.controller = Controller(self, refused_at_startup=refused)
         self.controller.core.set_state(ControllerState.UNCONFIGURED)

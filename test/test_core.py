@@ -9,7 +9,7 @@ import math
 
 from orientation_controller import control_law, conversions, parameters, so3
 from orientation_controller.core import (
-    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker, is_fault,
+    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker,
     POSE_INTERVAL_WEIGHT)
 import pytest
 
@@ -122,7 +122,7 @@ def test_a_command_that_is_not_finite_is_a_fault_that_recovers():
     halt = core.step(0)
     assert halt == Halt(ControllerState.FAULT, 'command is not finite', True)
     again = core.step(0)
-    assert is_fault(halt) and is_fault(again) and again.zero_command is False
+    assert again == Halt(ControllerState.FAULT, 'command is not finite', False)
     core.inputs.accept_desired_twist((0.0, 0.0, 0.1), 0)
     assert isinstance(core.step(0), control_law.Command)
     assert core.state is ControllerState.ACTIVE
