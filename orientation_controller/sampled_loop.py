@@ -10,7 +10,7 @@ settings, returning a ``StabilityHint`` to branch on, never text to parse.
 
 import enum
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 
 class LoopBehaviour(enum.Enum):
@@ -32,6 +32,25 @@ class StabilityHint(NamedTuple):
 
     verdict: LoopBehaviour
     message: str
+
+
+class LoopTiming(NamedTuple):
+    """
+    The timing of a node's sampled loop, as the stability hint models it.
+
+    control_rate: Hz; 0 means one step per pose received (event-driven).
+    pose_interval: s, the largest recent interval between accepted actual_poses; None until
+    measured. pose_age: s, the largest recent age of an actual_pose when accepted (receive
+    time - header.stamp); None when ages come from receive times. rate_loop_lag: s, the
+    first-order time constant of the robot's rate loop; 0 for none. prediction: whether the
+    controller predicts the pose to the command instant from its own commands.
+    """
+
+    control_rate: float
+    pose_interval: Optional[float] = None
+    pose_age: Optional[float] = None
+    rate_loop_lag: float = 0.0
+    prediction: bool = False
 
 
 # A root within 1e-6 of the unit circle is marginal, and one within 1e-6 of the non-negative
@@ -152,11 +171,12 @@ def largest_stable_gain(period, pose_age):
     return 2.0 / (period - 2.0 * pose_age)
 
 
-def stability_hint(settings, control_rate, pose_interval=None):
+def stability_hint(settings, timing, pose_interval=None):
     """
     Return a StabilityHint when the sampled loop is not monotone, else None.
 
-    settings: control_law.ControlSettings (its lambda_max is used).
+    settings: control_law.ControlSettings (its lambda_max is used); timing: a LoopTiming
+    (a control rate and a pose_interval are still accepted in its place).
 
     control_rate: Hz; 0 means one step per pose received (event-driven).
     pose_interval: s between poses, as measured; None while not measured.
@@ -172,6 +192,9 @@ def stability_hint(settings, control_rate, pose_interval=None):
     that the pose rate limits the loop (doc/theory.md, The sampled loop).
     Raises ValueError for a pose_interval that is not finite and > 0.
     """
+    if not isinstance(timing, LoopTiming):
+        timing = LoopTiming(float(timing), pose_interval)
+    control_rate, pose_interval = timing.control_rate, timing.pose_interval
     if pose_interval is not None:
         pose_interval = float(pose_interval)
         if not (math.isfinite(pose_interval) and pose_interval > 0.0):
