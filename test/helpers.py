@@ -21,10 +21,8 @@ from orientation_controller import control_law, parameters
 from orientation_controller.controller_node import NODE_NAME, OrientationController
 from orientation_controller.core import ZERO
 from orientation_controller.runtime import executor_name_for, make_executor
-from orientation_controller.testing.processes import (  # noqa: F401
-    CONFIG_FILES, Executables, EXIT_WAIT, stop)
-from orientation_controller.testing.spin import (  # noqa: F401
-    FEED_PERIOD, spin_until, WAIT)
+from orientation_controller.testing.processes import Executables, stop  # noqa: F401
+from orientation_controller.testing.spin import FEED_PERIOD, spin_until, WAIT  # noqa: F401
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -97,11 +95,11 @@ def pose_msg(q, frame_id='world', position=ZERO, stamp=None):
     return msg
 
 
-def odometry_msg(q, frame_id='world', child_frame_id='chassis', stamp=None):
+def odometry_msg(q, frame_id='world', child_frame_id='chassis', position=ZERO, stamp=None):
     """Return a nav_msgs/Odometry with pose.pose.orientation q = (x, y, z, w)."""
     msg = stamped_msg(Odometry, frame_id, stamp)
     msg.child_frame_id = child_frame_id
-    msg.pose.pose = pose_msg(q).pose
+    msg.pose.pose = pose_msg(q, position=position).pose
     return msg
 
 
@@ -157,11 +155,6 @@ def parameter_msg(name, value):
     if isinstance(value, list) and not value:
         return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
     return Parameter(name, value=value).to_parameter_msg()
-
-
-def yaml_parameters(path):
-    """Return the ros__parameters under /** of a parameter file."""
-    return yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
 
 
 def write_parameters(path, values):
@@ -312,18 +305,10 @@ class Rig:
         self.probe = Probe(probe_context, namespace, stamped,
                            self.values.get('actual_pose_type', 'pose_stamped'),
                            actual_reliability)
+        # The probe's lists of the cmd_vel and ~/error messages received so far.
+        self.commands, self.errors = self.probe.commands, self.probe.errors
         if self.controller.endpoints.created:
             self.wait_connected()
-
-    @property
-    def commands(self):
-        """Return the cmd_vel messages received so far."""
-        return self.probe.commands
-
-    @property
-    def errors(self):
-        """Return the ~/error messages received so far."""
-        return self.probe.errors
 
     def destroy(self):
         """Destroy the probe and the node."""

@@ -9,54 +9,29 @@ documented outcomes.
 from fractions import Fraction
 import math
 
-from geometry_msgs.msg import Pose, PoseStamped, Twist
+from helpers import imu_msg, odometry_msg, pose_msg, twist_msg
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions, so3
 from orientation_controller.conversions import (
     FRAME_MISMATCH, NO_ORIENTATION, NON_FINITE, RejectedMessage, ZERO_NORM_QUATERNION)
+from orientation_controller.core import ZERO
 import pytest
-from sensor_msgs.msg import Imu
 
 NAN, INF = math.nan, math.inf
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
 FUZZ = settings(deadline=None, max_examples=300, derandomize=True)
 
 
-def _set(vector, values):
-    for name, value in zip('xyzw', values):
-        setattr(vector, name, float(value))
-
-
-def _pose_stamped(q=(0.0, 0.0, 0.0, 1.0), position=(0.0, 0.0, 0.0), frame='world'):
-    msg = PoseStamped()
-    msg.header.frame_id = frame
-    _set(msg.pose.orientation, q)
-    _set(msg.pose.position, position)
-    return msg
-
-
-def _odometry(q=(0.0, 0.0, 0.0, 1.0), position=(0.0, 0.0, 0.0)):
-    msg = Odometry(child_frame_id='chassis')
-    msg.header.frame_id = 'odom'
-    msg.pose.pose = _pose_stamped(q, position).pose
-    return msg
-
-
-def _imu(q=(0.0, 0.0, 0.0, 1.0), covariance0=0.0):
-    msg = Imu()
-    msg.header.frame_id = 'imu_link'
-    _set(msg.orientation, q)
+def _imu(q=IDENTITY, covariance0=0.0):
+    msg = imu_msg(q)
     msg.orientation_covariance[0] = covariance0
     return msg
 
 
-def _twist(angular=(0.0, 0.0, 0.0), linear=(0.0, 0.0, 0.0)):
-    msg = Twist()
-    _set(msg.angular, angular)
-    _set(msg.linear, linear)
-    return msg
+def _twist(angular=ZERO, linear=ZERO):
+    return twist_msg(angular, linear=linear).twist
 
 
 def _reason(function, msg):
@@ -65,16 +40,16 @@ def _reason(function, msg):
     return caught.value.reason
 
 
-@pytest.mark.parametrize('make', [_pose_stamped, _odometry, _imu])
+@pytest.mark.parametrize('make', [pose_msg, odometry_msg, _imu])
 def test_orientations_are_normalised_with_their_frames(make):
     """A quaternion of norm 2 is halved; the frames are (reference, body) as REP-145 says."""
     q, frame, body = conversions.orientation_from_msg(make((0.0, 0.0, 1.2, 1.6)))
     assert q == pytest.approx((0.0, 0.0, 0.6, 0.8), abs=1e-16)
-    assert (frame, body) == {_pose_stamped: ('world', ''), _odometry: ('odom', 'chassis'),
+    assert (frame, body) == {pose_msg: ('world', ''), odometry_msg: ('world', 'chassis'),
                              _imu: ('', 'imu_link')}[make]
 
 
-@pytest.mark.parametrize('make', [_pose_stamped, _odometry, _imu])
+@pytest.mark.parametrize('make', [pose_msg, odometry_msg, _imu])
 @pytest.mark.parametrize('q, reason', [
     ((NAN, 0.0, 0.0, 1.0), NON_FINITE), ((0.0, 0.0, 0.0, -INF), NON_FINITE),
     ((0.0, 0.0, 0.0, 0.0), ZERO_NORM_QUATERNION), ((5e-7, 0.0, 0.0, 5e-7), ZERO_NORM_QUATERNION)])
@@ -83,11 +58,12 @@ def test_a_bad_quaternion_is_rejected_for_its_reason_in_every_type(make, q, reas
     assert _reason(conversions.orientation_from_msg, make(q)) == reason
 
 
-@pytest.mark.parametrize('make', [_pose_stamped, _odometry])
+@pytest.mark.parametrize('make', [pose_msg, odometry_msg])
 @pytest.mark.parametrize('position', [(NAN, 0.0, 0.0), (0.0, 0.0, INF)])
 def test_a_non_finite_position_rejects_a_pose(make, position):
     """The position is not used, but a NaN or inf in it says the message is broken."""
-    assert _reason(conversions.orientation_from_msg, make(position=position)) == NON_FINITE
+    assert _reason(conversions.orientation_from_msg, make(IDENTITY, position=position)) == (
+        NON_FINITE)
 
 
 def test_an_imu_without_orientation_is_rejected_by_the_rep_145_flag():
@@ -144,9 +120,7 @@ def _squared_norm(values):
 @given(vectors, quaternions)
 def test_any_pose_gives_a_unit_quaternion_or_a_documented_rejection(position, q):
     """It is q / |q| to 1e-12, or non_finite exactly for NaN or inf, or a norm below 1e-6."""
-    msg = Pose()
-    _set(msg.position, position)
-    _set(msg.orientation, q)
+    msg = pose_msg(q, position=position).pose
     fields = tuple(position) + tuple(q)
     try:
         unit = conversions.quaternion_from_pose_msg(msg)

@@ -2,8 +2,10 @@
 Tests of the controller's DiagnosticStatus and of the StatusReporter's log lines, without DDS.
 
 The status is built from a ControllerCore, InputCounters and GraphCounts made here; the
-reporter logs into a fake logger that records its calls.
+reporter logs into a unittest.mock.Mock of a logger, which records its calls.
 """
+
+from unittest.mock import call, Mock
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from orientation_controller import control_law, parameters, sampled_loop
@@ -129,50 +131,37 @@ def test_a_stability_hint_warns_and_is_reported_in_full():
     assert _status(_core(ControllerState.FAULT), hint=hint).level == ERROR
 
 
-class FakeLogger:
-    """A logger that records (level, message, keywords) of every call."""
-
-    def __init__(self):
-        self.calls = []
-
-    def warning(self, message, **keywords):
-        self.calls.append(('warning', message, keywords))
-
-    def info(self, message, **keywords):
-        self.calls.append(('info', message, keywords))
-
-
 def test_the_reporter_logs_a_hint_on_a_settings_change_or_a_new_verdict_and_its_clearing():
     """A hint is logged when new, on a settings change and on a new verdict; cleared once."""
-    logger = FakeLogger()
+    logger = Mock(spec=['warning', 'info'])
     reporter = StatusReporter(logger)
     high = control_law.ControlSettings(gains=(150.0,) * 3)
     reporter.update_hint(high, 250.0, 0.02, settings_changed=True)
     assert reporter.hint.verdict is sampled_loop.LoopBehaviour.UNSTABLE
-    assert logger.calls == [('warning', reporter.hint.message, {})]
+    unstable = call.warning(reporter.hint.message)
     reporter.update_hint(high, 250.0, 0.0201, settings_changed=False)
-    assert len(logger.calls) == 1
+    assert logger.mock_calls == [unstable]
     reporter.update_hint(high, 250.0, 0.0201, settings_changed=True)
-    assert len(logger.calls) == 2
+    assert logger.mock_calls == [unstable, call.warning(reporter.hint.message)]
     reporter.update_hint(high, 250.0, 0.004, settings_changed=False)
     assert reporter.hint.verdict is sampled_loop.LoopBehaviour.OSCILLATORY
-    assert logger.calls[-1] == ('warning', reporter.hint.message, {})
+    assert logger.mock_calls[2:] == [call.warning(reporter.hint.message)]
     low = control_law.ControlSettings(gains=(1.0,) * 3)
     reporter.update_hint(low, 250.0, 0.004, settings_changed=True)
     reporter.update_hint(low, 250.0, 0.004, settings_changed=False)
     assert reporter.hint is None
-    assert logger.calls[3:] == [
-        ('info', 'stability hint cleared: the sampled loop is monotone', {})]
+    assert logger.mock_calls[3:] == [
+        call.info('stability hint cleared: the sampled loop is monotone')]
 
 
 def test_the_reporter_warns_about_unmatched_publishers_and_readers_of_the_other_type():
     """Each graph problem is one throttled warning naming the topic and the count."""
-    logger = FakeLogger()
+    logger = Mock(spec=['warning', 'info'])
     StatusReporter(logger, throttle=2.0).warn_about(
         GraphCounts('/ns/cmd_vel', 1, 1, {'actual_pose': 2, 'desired_pose': 0}))
-    assert [(level, keywords) for level, _, keywords in logger.calls] == [
-        ('warning', {'throttle_duration_sec': 2.0})] * 2
-    assert logger.calls[0][1].startswith('2 publishers on actual_pose not connected')
-    assert logger.calls[1][1].startswith('1 subscriber of /ns/cmd_vel expects another message')
     StatusReporter(logger).warn_about(NO_GRAPH)
-    assert len(logger.calls) == 2
+    assert [(name, len(args), kwargs) for name, args, kwargs in logger.mock_calls] == [
+        ('warning', 1, {'throttle_duration_sec': 2.0})] * 2
+    assert logger.mock_calls[0].args[0].startswith('2 publishers on actual_pose not connected')
+    assert logger.mock_calls[1].args[0].startswith(
+        '1 subscriber of /ns/cmd_vel expects another message')
