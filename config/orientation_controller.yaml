@@ -17,16 +17,31 @@
     # pi_hysteresis (0.0 to pi)
     error_deadband: 0.0
     # rad; above pi - pi_hysteresis the error axis keeps the side of the previous step (0.0 to
-    # 0.5)
+    # 0.16666666666666666)
     pi_hysteresis: 0.05
-    # s; an actual_pose older than this (receive time) stops the controller with one zero
-    # command; 0 = never (0.0 to 3600.0)
+    # s; an actual_pose older than this stops the controller with one zero command; 0 = never
+    # (0.0 to 3600.0)
     pose_timeout: 0.5
     # s; a desired_pose older than this stops the controller too; 0 = held until replaced (0.0 to
     # 3600.0)
     desired_pose_timeout: 0.0
     # s; a desired_twist older than this is ignored (w_d = 0); 0 = never (0.0 to 3600.0)
     twist_timeout: 0.5
+    # where an input's age counts from: receive (its arrival) or stamp (header.stamp, a zero
+    # stamp counting as its arrival) (receive, stamp)
+    input_age_source: 'receive'
+    # s; with input_age_source stamp, an input stamped further ahead of the node clock is
+    # rejected (0.0 to 10.0)
+    future_stamp_tolerance: 0.05
+    # predict actual_pose to each command instant from its age and the commands sent since; the
+    # loop stays closed through a dropout until pose_timeout
+    pose_prediction: false
+    # s; time constant of the robot's own rate loop, for the stability hint; 0 = none (0.0 to
+    # 10.0)
+    rate_loop_lag: 0.0
+    # quaternion (x, y, z, w) from the body to the frame actual_pose measures, as a static
+    # transform gives it (norm >= 1e-6)
+    sensor_mounting: [0.0, 0.0, 0.0, 1.0]
     # inputs whose non-empty header.frame_id differs are rejected; when empty, actual_pose and
     # desired_pose must agree
     frame_id: ''

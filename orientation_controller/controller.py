@@ -119,8 +119,13 @@ class Controller:
 
     def _report_settings(self):
         config = self.core.config
-        self.report.update_hint(config.control, config.control_rate,
-                                self.core.inputs.pose_interval, settings_changed=True)
+        self.report.update_hint(config.control, self.core.loop_timing(), settings_changed=True)
+        open_loop = config.control.lambda_max * config.pose_timeout
+        if not config.pose_prediction and open_loop > 1.0:
+            self._log.warning(
+                f'lambda_max(K) * pose_timeout = {open_loop:.3g} > 1: a pose dropout runs '
+                'the loop open long enough to overshoot; lower pose_timeout or set '
+                'pose_prediction')
 
     # Inputs -----------------------------------------------------------------------------
 
@@ -135,40 +140,63 @@ class Controller:
             f'{topic}: a publisher offers an incompatible QoS ({policy}), so nothing it sends '
             f'arrives ({count} so far)', throttle_duration_sec=THROTTLE)
 
-    def _orientation(self, topic, msg):
-        """Return (q, frame, body frame) of an orientation message on topic, or None."""
+    def _accepted(self, topic, msg, now):
+        """Return (q, frame, body frame, taken) of an orientation message on topic, or None."""
+        core = self.core
         try:
             q, frame, body_frame = conversions.orientation_from_msg(msg)
-            self.core.inputs.check_frame(topic, frame, self.core.config.frame_id)
+            core.inputs.check_frame(topic, frame, core.config.frame_id)
+            taken = self._taken_at(topic, msg.header.stamp, now)
         except conversions.RejectedMessage as error:
             self._reject(topic, error)
             return None
-        return q, frame, body_frame
+        return q, frame, body_frame, taken
+
+    def _taken_at(self, topic, stamp, now):
+        """Return the ns the age of a message counts from; warn once of a zero stamp."""
+        inputs = self.core.inputs
+        warned = topic in inputs.zero_stamped
+        taken = self.core.taken_at(topic, conversions.nanoseconds_from_stamp(stamp), now)
+        if not warned and topic in inputs.zero_stamped:
+            self._log.warning(f'{topic} has a zero header.stamp: its age counts from its '
+                              'arrival (input_age_source stamp)')
+        return taken
 
     def _on_actual_pose(self, msg):
         now = self._node.get_clock().now().nanoseconds
-        accepted = self._orientation('actual_pose', msg)
+        accepted = self._accepted('actual_pose', msg, now)
         if accepted is None:
             return
-        self.core.inputs.accept_actual_pose(*accepted, now)
+        q, frame, body_frame, taken = accepted
+        self.core.accept_actual_pose(q, frame, body_frame, now, taken,
+                                     conversions.nanoseconds_from_stamp(msg.header.stamp))
         if self.commanding and self.core.config.control_rate == 0.0:
             self._step(now)
 
     def _on_desired_pose(self, msg):
-        accepted = self._orientation('desired_pose', msg)
+        now = self._node.get_clock().now().nanoseconds
+        accepted = self._accepted('desired_pose', msg, now)
         if accepted is not None:
-            self.core.inputs.accept_desired_pose(
-                *accepted[:2], self._node.get_clock().now().nanoseconds)
+            q, frame, _, taken = accepted
+            self.core.accept_desired_pose(q, frame, now, taken)
 
     def _on_desired_twist(self, msg):
+        now = self._node.get_clock().now().nanoseconds
+        core = self.core
         try:
-            conversions.check_frame_id(
-                msg.header.frame_id, self.core.config.frame_id, 'the frame_id parameter')
+            # A body-frame w_d is expressed in the desired frame, the body's.
+            if core.config.control.desired_twist_frame == 'body':
+                conversions.check_frame_id(
+                    msg.header.frame_id, core.body_frame_id(), 'the body frame')
+            else:
+                conversions.check_frame_id(
+                    msg.header.frame_id, core.config.frame_id, 'the frame_id parameter')
             w = conversions.angular_velocity_from_twist_msg(msg.twist)
+            taken = self._taken_at('desired_twist', msg.header.stamp, now)
         except conversions.RejectedMessage as error:
             self._reject('desired_twist', error)
             return
-        self.core.inputs.accept_desired_twist(w, self._node.get_clock().now().nanoseconds)
+        core.inputs.accept_desired_twist(w, now, taken)
 
     # Control ----------------------------------------------------------------------------
 
@@ -198,6 +226,7 @@ class Controller:
 
     def _publish(self, w, now):
         self.endpoints.publish_command(w, now, self.core.command_frame_id)
+        self.core.record_command(w, now)
         self.commands_published += 1
 
     def _publish_zero(self):
@@ -213,9 +242,9 @@ class Controller:
             self.report.hint, graph or self.endpoints.graph_counts(), self.commands_published)
 
     def _on_diagnostics(self):
-        config = self.core.config
-        self.report.update_hint(config.control, config.control_rate,
-                                self.core.inputs.pose_interval, settings_changed=False)
+        self.report.update_hint(
+            self.core.config.control, self.core.loop_timing(), settings_changed=False)
+        self.core.inputs.roll_window()
         graph = self.endpoints.graph_counts()
         self.report.warn_about(graph)
         self.endpoints.publish_diagnostics(self.diagnostic_status(graph))

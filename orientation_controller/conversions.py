@@ -17,7 +17,10 @@ NON_FINITE = 'non_finite'
 ZERO_NORM_QUATERNION = 'zero_norm_quaternion'
 FRAME_MISMATCH = 'frame_mismatch'
 NO_ORIENTATION = 'no_orientation'
-REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH, NO_ORIENTATION)
+FUTURE_STAMP = 'future_stamp'
+OUT_OF_ORDER = 'out_of_order'
+REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH, NO_ORIENTATION, FUTURE_STAMP,
+           OUT_OF_ORDER)
 
 # The message types a measured orientation can come as (the actual_pose_type parameter).
 POSE_STAMPED, ODOMETRY, IMU = 'pose_stamped', 'odometry', 'imu'
@@ -25,18 +28,30 @@ ORIENTATION_TYPES = (POSE_STAMPED, ODOMETRY, IMU)
 MESSAGE_TYPES = {POSE_STAMPED: PoseStamped, ODOMETRY: Odometry, IMU: Imu}
 
 
-def rejection_reasons(topic, actual_pose_type=POSE_STAMPED):
+def rejection_reasons(topic, actual_pose_type=POSE_STAMPED, stamped=False):
     """
     Return the REASONS a message on the controller's input topic can be rejected for.
 
     Only an Imu can say it carries no orientation, and it names no reference frame to
-    disagree with; a twist has no quaternion.
+    disagree with; a twist has no quaternion. Only actual_pose, which comes best effort, can
+    arrive out of order; only ages from stamps (stamped) refuse a stamp in the future.
     """
     if topic == 'desired_twist':
-        return (NON_FINITE, FRAME_MISMATCH)
-    if topic == 'actual_pose' and actual_pose_type == IMU:
-        return (NON_FINITE, ZERO_NORM_QUATERNION, NO_ORIENTATION)
-    return (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH)
+        reasons = (NON_FINITE, FRAME_MISMATCH)
+    elif topic == 'actual_pose' and actual_pose_type == IMU:
+        reasons = (NON_FINITE, ZERO_NORM_QUATERNION, NO_ORIENTATION)
+    else:
+        reasons = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH)
+    if stamped:
+        reasons += (FUTURE_STAMP,)
+    if topic == 'actual_pose':
+        reasons += (OUT_OF_ORDER,)
+    return reasons
+
+
+def nanoseconds_from_stamp(stamp):
+    """Return a builtin_interfaces/Time as int ns; 0 for the zero stamp of "not stamped"."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def check_orientation_type(name):

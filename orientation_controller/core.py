@@ -2,25 +2,29 @@
 The controller without ROS: its settings, its inputs and their ages, its states, one step.
 
 The nodes hand ``ControllerCore`` inputs that conversions has already checked, with their
-receive times in ns on the node clock, and publish what ``step(now)`` returns: a
-control_law.Command, or a ``Halt`` that says whether one zero command must go out. Nothing
-here imports rclpy, so the state machine is tested without DDS (test/test_core.py).
+receive times and header stamps in ns on the node clock, and publish what ``step(now)``
+returns: a control_law.Command, or a ``Halt`` that says whether one zero command must go
+out. An input's age counts from its receive time or, with input_age_source stamp, from its
+stamp. Nothing here imports rclpy, so the state machine is tested without DDS
+(test/test_core.py).
 """
 
 from dataclasses import dataclass
 import enum
+import math
 from typing import NamedTuple
 
-from orientation_controller import control_law, conversions
+from orientation_controller import control_law, conversions, so3
 from orientation_controller.parameters import (
-    check_choice, check_present_and_finite, EXECUTOR_NAMES, MAX_CONTROL_RATE)
+    AGE_SOURCES, check_choice, check_present_and_finite, EXECUTOR_NAMES, MAX_CONTROL_RATE)
+from orientation_controller.prediction import CommandHistory
+from orientation_controller.sampled_loop import LoopTiming
 
 INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
 
-# Weight of the newest actual_pose interval in the running mean the stability hint uses:
-# about the last 20 intervals, so a change of the pose rate shows within a second at 20 Hz
-# and the jitter of one late message moves the estimate by 5 % of itself.
-POSE_INTERVAL_WEIGHT = 0.05
+# With pose_timeout 0 (never stale), how long a stamp older than the latest counts as out of
+# order: after that the stream is taken to have restarted (a bag played in a loop).
+OUT_OF_ORDER_WINDOW = 1.0
 
 ZERO = (0.0, 0.0, 0.0)
 
@@ -60,6 +64,16 @@ class ControllerConfig:
     body_frame_id: str
     stamped_command: bool
     actual_pose_type: str
+    input_age_source: str = 'receive'
+    future_stamp_tolerance: float = 0.05
+    pose_prediction: bool = False
+    rate_loop_lag: float = 0.0
+    sensor_mounting: tuple = None
+
+    @property
+    def stamped(self):
+        """Whether ages count from header stamps."""
+        return self.input_age_source == 'stamp'
 
     @classmethod
     def from_values(cls, values):
@@ -73,34 +87,58 @@ class ControllerConfig:
             pi_hysteresis=values['pi_hysteresis'],
             command_frame=values['command_frame'],
             desired_twist_frame=values['desired_twist_frame'])
-        for name in ('control_rate', 'pose_timeout', 'desired_pose_timeout', 'twist_timeout'):
+        for name in ('control_rate', 'pose_timeout', 'desired_pose_timeout', 'twist_timeout',
+                     'future_stamp_tolerance', 'rate_loop_lag'):
             if values[name] < 0.0:
                 raise ValueError(f'{name} must be >= 0, got {values[name]}')
         if values['control_rate'] > MAX_CONTROL_RATE:
             raise ValueError(f'control_rate must be <= {MAX_CONTROL_RATE}')
         check_choice('executor', values['executor'], EXECUTOR_NAMES)
         conversions.check_orientation_type(values['actual_pose_type'])
+        check_choice('input_age_source', values['input_age_source'], AGE_SOURCES)
         return cls(control, values['control_rate'], values['pose_timeout'],
                    values['desired_pose_timeout'], values['twist_timeout'], values['frame_id'],
                    values['body_frame_id'], values['stamped_command'],
-                   values['actual_pose_type'])
+                   values['actual_pose_type'], values['input_age_source'],
+                   values['future_stamp_tolerance'], values['pose_prediction'],
+                   values['rate_loop_lag'], _mounting_inverse(values['sensor_mounting']))
+
+
+def _mounting_inverse(values):
+    """Return the inverse of the body-to-sensor quaternion, or None for the identity."""
+    if isinstance(values, str) or len(values) != 4:
+        raise ValueError('sensor_mounting must be a quaternion of 4 numbers (x, y, z, w)')
+    try:
+        x, y, z, w = so3.unit_quaternion_from_floats(*map(float, values))
+    except ValueError as error:
+        raise ValueError(f'sensor_mounting: {error}') from None
+    return None if (x, y, z) == (0.0, 0.0, 0.0) else (-x, -y, -z, w)
 
 
 class InputTracker:
     """
-    The latest accepted inputs, their receive times and frames, and the pose interval.
+    The latest accepted inputs, the times their ages count from, their frames, the timing.
 
-    Times are ns on the node clock. A clock that steps back (a simulator reset, a bag played
-    in a loop) makes an input count as received at the jump, so it goes stale a timeout
-    later, never not at all.
+    Times are ns on the node clock. received holds arrival times; taken the times ages count
+    from: the arrival, or with stamped ages the header stamp (the arrival for a zero stamp).
+    A clock that steps back (a simulator reset, a bag played in a loop) makes an input count
+    as taken at the jump, so it goes stale a timeout later, never not at all. The largest
+    actual_pose interval, and with stamped ages the largest age on arrival, are kept over
+    the current and the previous window (roll_window, once a second from the node).
     """
 
-    def __init__(self):
-        """Start with no input."""
+    def __init__(self, stamped=False, future_stamp_tolerance=0.0):
+        """Start with no input; stamped: ages count from header stamps."""
+        self.stamped = stamped
+        self.future_stamp_tolerance = future_stamp_tolerance
         self.actual = self.desired = self.twist = None
         self.received = dict.fromkeys(INPUT_TOPICS)
+        self.taken = dict.fromkeys(INPUT_TOPICS)
         self.frames = {'actual_pose': '', 'desired_pose': '', 'body': ''}
-        self.pose_interval = None
+        self.zero_stamped = set()
+        self._latest_stamp = 0
+        self._intervals = [0.0, 0.0]
+        self._arrival_ages = [0.0, 0.0]
 
     def check_frame(self, topic, frame, frame_id):
         """
@@ -117,35 +155,87 @@ class InputTracker:
             source = 'the frame_id parameter' if frame_id else f'the frame of {other}'
             conversions.check_frame_id(frame, expected, source)
 
-    def accept_actual_pose(self, q, frame, body_frame, now):
-        """Store a measured orientation received at now; update the pose interval."""
+    def taken_at(self, topic, stamp, now, order_window):
+        """
+        Return the ns the age of an input on topic received at now counts from.
+
+        stamp: its header stamp in ns, 0 when not stamped. With stamped ages that is the
+        stamp, or now for a zero stamp (the topic goes into zero_stamped), and a stamp more
+        than the tolerance ahead of now raises RejectedMessage(FUTURE_STAMP). An actual_pose
+        stamped before the latest one accepted raises RejectedMessage(OUT_OF_ORDER), unless
+        that one arrived order_window s ago or more (the stream restarted). Nothing changes
+        until the input is accepted.
+        """
+        if topic == 'actual_pose' and 0 < stamp < self._latest_stamp:
+            received = self.received['actual_pose']
+            if received <= now < received + order_window * 1e9:
+                raise conversions.RejectedMessage(
+                    conversions.OUT_OF_ORDER,
+                    f'stamped {(self._latest_stamp - stamp) * 1e-9:.3g} s before the latest '
+                    'accepted actual_pose')
+        if not self.stamped:
+            return now
+        if stamp == 0:
+            self.zero_stamped.add(topic)
+            return now
+        if stamp > now + self.future_stamp_tolerance * 1e9:
+            raise conversions.RejectedMessage(
+                conversions.FUTURE_STAMP,
+                f'stamped {(stamp - now) * 1e-9:.3g} s ahead of the node clock')
+        return stamp
+
+    def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0):
+        """Store a measured orientation received at now, taken at taken (default now)."""
+        taken = now if taken is None else taken
         self.actual = q
         self.frames['actual_pose'], self.frames['body'] = frame, body_frame
         previous = self.received['actual_pose']
         if previous is not None and now > previous:
             interval = (now - previous) * 1e-9
-            mean = self.pose_interval
-            self.pose_interval = interval if mean is None else (
-                mean + POSE_INTERVAL_WEIGHT * (interval - mean))
-        self.received['actual_pose'] = now
+            if interval > self._intervals[0]:
+                self._intervals[0] = interval
+        if self.stamped:
+            age = (now - taken) * 1e-9
+            if age > self._arrival_ages[0]:
+                self._arrival_ages[0] = age
+        if stamp:
+            self._latest_stamp = stamp
+        self.received['actual_pose'], self.taken['actual_pose'] = now, taken
 
-    def accept_desired_pose(self, q, frame, now):
-        """Store a target orientation received at now."""
+    def accept_desired_pose(self, q, frame, now, taken=None):
+        """Store a target orientation received at now, taken at taken (default now)."""
         self.desired = q
         self.frames['desired_pose'] = frame
         self.received['desired_pose'] = now
+        self.taken['desired_pose'] = now if taken is None else taken
 
-    def accept_desired_twist(self, w, now):
-        """Store a feed-forward angular velocity received at now."""
+    def accept_desired_twist(self, w, now, taken=None):
+        """Store a feed-forward angular velocity received at now, taken at taken."""
         self.twist = w
         self.received['desired_twist'] = now
+        self.taken['desired_twist'] = now if taken is None else taken
 
     def age(self, topic, now):
         """Return the age in s of the latest input on topic, which must have arrived."""
-        received = self.received[topic]
-        if received > now:
-            self.received[topic] = received = now
-        return (now - received) * 1e-9
+        taken = self.taken[topic]
+        if taken > now:
+            self.taken[topic] = taken = now
+        return (now - taken) * 1e-9
+
+    @property
+    def pose_interval(self):
+        """Return the largest actual_pose interval of the last two windows in s, or None."""
+        return max(self._intervals) or None
+
+    @property
+    def pose_arrival_age(self):
+        """Return the largest age of an actual_pose on arrival of the last two windows."""
+        return max(self._arrival_ages) if self.stamped else None
+
+    def roll_window(self):
+        """Start a new window of the largest interval and age: forget the one before last."""
+        self._intervals = [0.0, self._intervals[0]]
+        self._arrival_ages = [0.0, self._arrival_ages[0]]
 
     def world_frame_id(self, frame_id):
         """Return the world frame's name: frame_id, else that of actual_pose or desired_pose."""
@@ -162,17 +252,79 @@ class ControllerCore:
     """
 
     def __init__(self, config):
-        """Start WAITING for both poses, with config a ControllerConfig."""
-        self.config = config
+        """Start WAITING for both poses, with config a ControllerConfig (None until known)."""
+        self._config = config
         self.reset()
 
+    @property
+    def config(self):
+        """Return the ControllerConfig in use."""
+        return self._config
+
+    @config.setter
+    def config(self, config):
+        """Use config from the next input and step on; the inputs are kept."""
+        self._config = config
+        self.inputs.stamped = config.stamped
+        self.inputs.future_stamp_tolerance = config.future_stamp_tolerance
+
     def reset(self):
-        """Forget every input, the held pi side and the last command."""
-        self.inputs = InputTracker()
+        """Forget every input, the held pi side, the last command and those sent."""
+        config = self._config
+        self.inputs = InputTracker(config is not None and config.stamped,
+                                   0.0 if config is None else config.future_stamp_tolerance)
         self.state = ControllerState.WAITING
         self.detail = 'waiting for actual_pose, desired_pose'
         self.held_pi_axis = None
         self.last_command = None
+        self.commands_sent = CommandHistory()
+
+    # Inputs -------------------------------------------------------------------------------
+
+    def taken_at(self, topic, stamp, now):
+        """Return the ns an input's age counts from, or raise RejectedMessage (InputTracker)."""
+        return self.inputs.taken_at(
+            topic, stamp, now, self.config.pose_timeout or OUT_OF_ORDER_WINDOW)
+
+    def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0):
+        """
+        Store a measured orientation: of the body, or of a sensor mounted on it.
+
+        With a sensor_mounting M (body to sensor), the sensor's q_s = q M is measured, and
+        the body's q = q_s M^-1 is stored; the frame the message names is then the
+        sensor's, so a stamped body-frame command names body_frame_id.
+        """
+        inverse = self.config.sensor_mounting
+        if inverse is not None:
+            q, body_frame = so3.quaternion_multiply(q, inverse), ''
+        self.inputs.accept_actual_pose(q, frame, body_frame, now, taken, stamp)
+
+    def accept_desired_pose(self, q, frame, now, taken=None):
+        """
+        Store a target; forget the held pi side when it moved by more than pi_hysteresis.
+
+        A target streamed in small steps keeps the side; a new one is not sent the long
+        way round on the strength of a side chosen for the old one.
+        """
+        previous = self.inputs.desired
+        if previous is not None and self.held_pi_axis is not None:
+            cosine = abs(sum(a * b for a, b in zip(previous, q)))
+            if cosine < math.cos(0.5 * self.config.control.pi_hysteresis):
+                self.held_pi_axis = None
+        self.inputs.accept_desired_pose(q, frame, now, taken)
+
+    def record_command(self, w, now):
+        """Note a command published at now (in command_frame), for the pose prediction."""
+        if self.config.pose_prediction:
+            self.commands_sent.record(now, w, self.config.control.command_frame)
+
+    def loop_timing(self):
+        """Return the sampled_loop.LoopTiming of the settings and the measured timing."""
+        config, inputs = self.config, self.inputs
+        return LoopTiming(config.control_rate, inputs.pose_interval, inputs.pose_arrival_age,
+                          config.rate_loop_lag, config.pose_prediction)
+
+    # States -------------------------------------------------------------------------------
 
     def set_state(self, state, detail=None):
         """Enter a state from outside the step (a lifecycle transition); forget the pi side."""
@@ -218,9 +370,14 @@ class ControllerCore:
         twist_fresh = inputs.received['desired_twist'] is not None and (
             config.twist_timeout == 0.0
             or inputs.age('desired_twist', now) <= config.twist_timeout)
+        actual = inputs.actual
+        if config.pose_prediction:
+            taken = inputs.taken['actual_pose']
+            self.commands_sent.forget_before(taken)
+            actual = self.commands_sent.predict(actual, taken, now)
         try:
             command = control_law.control_step(
-                config.control, inputs.actual, inputs.desired,
+                config.control, actual, inputs.desired,
                 inputs.twist if twist_fresh else ZERO, self.held_pi_axis)
         except ValueError as error:
             return self.halt(ControllerState.FAULT, str(error))
@@ -233,6 +390,10 @@ class ControllerCore:
         """Return the frame of the error and of world-frame commands."""
         return self.inputs.world_frame_id(self.config.frame_id)
 
+    def body_frame_id(self):
+        """Return the body frame: named by the measurement (Odometry, Imu), else body_frame_id."""
+        return self.inputs.frames['body'] or self.config.body_frame_id
+
     def command_frame_id(self):
         """
         Return the header.frame_id of a stamped command.
@@ -241,5 +402,5 @@ class ControllerCore:
         body_frame_id; the world frame is frame_id, else the frame of the poses.
         """
         if self.config.control.command_frame == 'body':
-            return self.inputs.frames['body'] or self.config.body_frame_id
+            return self.body_frame_id()
         return self.world_frame_id()

@@ -118,7 +118,8 @@ def controller_status(name, hardware_id, core, counters, hint, graph, commands_p
         'cmd_vel_subscribers_of_other_type': str(graph.command_subscribers_of_other_type),
     }
     for topic in INPUT_TOPICS:
-        for reason in conversions.rejection_reasons(topic, config.actual_pose_type):
+        for reason in conversions.rejection_reasons(
+                topic, config.actual_pose_type, config.stamped):
             values[f'rejected/{topic}/{reason}'] = str(counters.rejected[f'{topic}/{reason}'])
     values[f'rejected/command/{NON_FINITE_COMMAND}'] = str(
         counters.rejected[f'command/{NON_FINITE_COMMAND}'])

@@ -35,6 +35,7 @@ class ParameterSpec(NamedTuple):
 
 MAX_CONTROL_RATE = 5000.0
 EXECUTOR_NAMES = ('auto', 'events', 'single_threaded')
+AGE_SOURCES = ('receive', 'stamp')
 
 EXECUTOR = ParameterSpec(
     'executor', 'auto',
@@ -68,8 +69,8 @@ CONTROLLER = (
         (0.0, control_law.MAX_PI_HYSTERESIS)),
     ParameterSpec(
         'pose_timeout', 0.5,
-        's; an actual_pose older than this (receive time) stops the controller with one '
-        'zero command; 0 = never',
+        's; an actual_pose older than this stops the controller with one zero command; '
+        '0 = never',
         (0.0, 3600.0)),
     ParameterSpec(
         'desired_pose_timeout', 0.0,
@@ -79,6 +80,29 @@ CONTROLLER = (
         'twist_timeout', 0.5,
         's; a desired_twist older than this is ignored (w_d = 0); 0 = never',
         (0.0, 3600.0)),
+    ParameterSpec(
+        'input_age_source', 'receive',
+        "where an input's age counts from: receive (its arrival) or stamp (header.stamp, "
+        'a zero stamp counting as its arrival)',
+        constraints=', '.join(AGE_SOURCES)),
+    ParameterSpec(
+        'future_stamp_tolerance', 0.05,
+        's; with input_age_source stamp, an input stamped further ahead of the node clock is '
+        'rejected',
+        (0.0, 10.0)),
+    ParameterSpec(
+        'pose_prediction', False,
+        'predict actual_pose to each command instant from its age and the commands sent '
+        'since; the loop stays closed through a dropout until pose_timeout'),
+    ParameterSpec(
+        'rate_loop_lag', 0.0,
+        "s; time constant of the robot's own rate loop, for the stability hint; 0 = none",
+        (0.0, 10.0)),
+    ParameterSpec(
+        'sensor_mounting', [0.0, 0.0, 0.0, 1.0],
+        'quaternion (x, y, z, w) from the body to the frame actual_pose measures, as a '
+        'static transform gives it',
+        constraints='norm >= 1e-6'),
     ParameterSpec(
         'frame_id', '',
         'inputs whose non-empty header.frame_id differs are rejected; when empty, '
@@ -144,10 +168,15 @@ MOCK_PLANT = (
     EXECUTOR,
 )
 
-# The node of each table, its parameter file in config/, and the README heading of its table.
+# The node of each table (its parameter file is config/<node>.yaml) and the markdown file
+# that shows the table: the controller's in the README, the mock plant's in doc/.
 TABLES = {
     'orientation_controller': CONTROLLER,
     'mock_plant': MOCK_PLANT,
+}
+TABLE_FILES = {
+    'orientation_controller': 'README.md',
+    'mock_plant': 'doc/behaviour.md',
 }
 
 
@@ -245,25 +274,27 @@ def yaml_text(node, specs):
     return text
 
 
-def readme_with_tables(readme):
-    """Return the README text with each table between its markers made anew from TABLES."""
-    for node, specs in TABLES.items():
+def with_tables(text, nodes):
+    """Return a markdown text with the table of each of nodes made anew between its markers."""
+    for node in nodes:
         pattern = re.compile(
             rf'(<!-- parameters of {node} -->\n).*?(<!-- end of parameters -->)', re.S)
-        if not pattern.search(readme):
-            raise ValueError(f'README has no <!-- parameters of {node} --> marker')
-        readme = pattern.sub(
-            lambda match: match.group(1) + markdown_table(specs) + match.group(2), readme)
-    return readme
+        if not pattern.search(text):
+            raise ValueError(f'no <!-- parameters of {node} --> marker')
+        text = pattern.sub(
+            lambda match: match.group(1) + markdown_table(TABLES[node]) + match.group(2), text)
+    return text
 
 
 def main(argv=None):
-    """Rewrite config/*.yaml and the README's parameter tables from TABLES."""
+    """Rewrite config/*.yaml and the parameter tables of the markdown files from TABLES."""
     root = Path(argv[0] if argv else sys.argv[1] if len(sys.argv) > 1 else '.')
     for node, specs in TABLES.items():
         (root / 'config' / f'{node}.yaml').write_text(yaml_text(node, specs))
-    readme = root / 'README.md'
-    readme.write_text(readme_with_tables(readme.read_text()))
+    for name in set(TABLE_FILES.values()):
+        path = root / name
+        nodes = [node for node, shown_in in TABLE_FILES.items() if shown_in == name]
+        path.write_text(with_tables(path.read_text(), nodes))
 
 
 if __name__ == '__main__':

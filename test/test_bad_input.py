@@ -13,8 +13,8 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers import (
     ACTUAL_MESSAGES, angular, control_settings, imu_msg, ms, pose_msg, quaternion_about,
-    twist_msg, unit, write_parameters)
-from orientation_controller import control_law, conversions, parameters
+    stamp_of, twist_msg, unit, write_parameters)
+from orientation_controller import control_law, conversions, core, parameters
 from orientation_controller.controller_node import OrientationController
 import pytest
 from rclpy.node import Node
@@ -28,6 +28,7 @@ Q_DESIRED = quaternion_about((2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0), 1.0)
 W_D = (0.1, 0.2, -0.3)
 EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0,
                 'frame_id': 'world'}
+NOW = 10 * 10 ** 9  # the clock of a rig whose ages come from stamps
 
 # The float fields of each input message, as attribute paths.
 POSE = [f'{part}.{c}' for part in ('position', 'orientation') for c in 'xyz'] + [
@@ -57,8 +58,13 @@ def good_msg(topic, actual_pose_type, value=None, **fields):
     return ACTUAL_MESSAGES[actual_pose_type][1](Q_ACTUAL if value is None else value, **fields)
 
 
-def bad_messages(topic, actual_pose_type):
-    """Return {reason: [messages]} that the node must reject on topic."""
+def bad_messages(topic, actual_pose_type, stamped=False):
+    """
+    Return {reason: [messages]} that the node must reject on topic.
+
+    An out-of-order actual_pose is stamped before NOW, which the test sends first; a stamp
+    in the future is 0.06 s ahead of NOW, past the default tolerance.
+    """
     kind = 'desired_twist' if topic == 'desired_twist' else (
         'pose_stamped' if topic == 'desired_pose' else actual_pose_type)
     non_finite = [with_field(good_msg(topic, actual_pose_type), field, NAN)
@@ -77,6 +83,10 @@ def bad_messages(topic, actual_pose_type):
         bad[conversions.ZERO_NORM_QUATERNION] = [
             good_msg(topic, kind, q) for q in (
                 (0.0, 0.0, 0.0, 0.0), (SUBNORMAL,) * 4, tuple(1e-300 * c for c in Q_ACTUAL))]
+    if topic == 'actual_pose':
+        bad[conversions.OUT_OF_ORDER] = [good_msg(topic, kind, stamp=stamp_of(NOW - 1))]
+    if stamped:
+        bad[conversions.FUTURE_STAMP] = [good_msg(topic, kind, stamp=stamp_of(NOW + ms(60)))]
     return bad
 
 
@@ -96,11 +106,14 @@ def rig_of(make_module_rig):
     """Return a function of actual_pose_type: a node of the module, reset, targets sent."""
     made = {}
 
-    def rig_of(actual_pose_type='pose_stamped'):
-        if actual_pose_type not in made:
-            made[actual_pose_type] = make_module_rig(
-                {**EVENT_DRIVEN, 'actual_pose_type': actual_pose_type})
-        rig = made[actual_pose_type]
+    def rig_of(actual_pose_type='pose_stamped', input_age_source='receive'):
+        key = (actual_pose_type, input_age_source)
+        if key not in made:
+            made[key] = make_module_rig({**EVENT_DRIVEN, 'actual_pose_type': actual_pose_type,
+                                         'input_age_source': input_age_source})
+            if input_age_source == 'stamp':
+                made[key].set_clock(NOW)
+        rig = made[key]
         rig.controller.core.reset()
         rig.send('desired_pose', pose_msg(Q_DESIRED))
         rig.send('desired_twist', twist_msg(W_D))
@@ -112,20 +125,25 @@ def rig_of(make_module_rig):
 # Rejections --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize('topic, actual_pose_type', [
-    ('actual_pose', 'pose_stamped'), ('actual_pose', 'odometry'), ('actual_pose', 'imu'),
-    ('desired_pose', 'pose_stamped'), ('desired_twist', 'pose_stamped')])
+@pytest.mark.parametrize('topic, actual_pose_type, input_age_source', [
+    ('actual_pose', 'pose_stamped', 'receive'), ('actual_pose', 'odometry', 'receive'),
+    ('actual_pose', 'imu', 'receive'), ('desired_pose', 'pose_stamped', 'receive'),
+    ('desired_twist', 'pose_stamped', 'receive'), ('actual_pose', 'pose_stamped', 'stamp'),
+    ('desired_pose', 'pose_stamped', 'stamp'), ('desired_twist', 'pose_stamped', 'stamp')])
 def test_every_rejection_reason_is_counted_once_and_keeps_the_message_from_the_law(
-        rig_of, topic, actual_pose_type):
+        rig_of, topic, actual_pose_type, input_age_source):
     """
     Each reason conversions gives topic is counted under rejected/<topic>/<reason>, alone.
 
     The non-finite cases set each float field in turn (position and linear parts too). The
     next valid actual_pose gets the command of the valid inputs.
     """
-    rig = rig_of(actual_pose_type)
-    bad = bad_messages(topic, actual_pose_type)
-    assert set(bad) == set(conversions.rejection_reasons(topic, actual_pose_type))
+    rig = rig_of(actual_pose_type, input_age_source)
+    stamped = input_age_source == 'stamp'
+    bad = bad_messages(topic, actual_pose_type, stamped)
+    assert set(bad) == set(conversions.rejection_reasons(topic, actual_pose_type, stamped))
+    if topic == 'actual_pose':
+        rig.send_actual(Q_ACTUAL, stamp=stamp_of(NOW))
     for reason, messages in bad.items():
         for msg in messages:
             rig.send_rejected(topic, msg, reason)
@@ -176,10 +194,14 @@ def test_diagnostics_count_only_the_reasons_each_input_can_have(rig_of):
     common = {'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
               'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
               'rejected/desired_twist/frame_mismatch', 'rejected/command/non_finite_command',
-              'rejected/actual_pose/non_finite', 'rejected/actual_pose/zero_norm_quaternion'}
+              'rejected/actual_pose/non_finite', 'rejected/actual_pose/zero_norm_quaternion',
+              'rejected/actual_pose/out_of_order'}
     assert rejected_keys(rig_of('pose_stamped')) == common | {
         'rejected/actual_pose/frame_mismatch'}
     assert rejected_keys(rig_of('imu')) == common | {'rejected/actual_pose/no_orientation'}
+    assert rejected_keys(rig_of('pose_stamped', 'stamp')) == common | {
+        'rejected/actual_pose/frame_mismatch'} | {
+        f'rejected/{topic}/future_stamp' for topic in core.INPUT_TOPICS}
 
 
 def test_rejections_since_the_last_status_are_warned_with_the_right_plural(make_rig):
@@ -257,6 +279,12 @@ BAD_PARAMETERS = {
     'body_frame_id': [1.5],
     'desired_twist_frame': ['map'],
     'stamped_command': ['yes', 1],
+    'input_age_source': ['header', ''],
+    'future_stamp_tolerance': [-0.1, 10.5, NAN],
+    'pose_prediction': ['on', 0],
+    'rate_loop_lag': [-0.01, 10.5, INF],
+    'sensor_mounting': [[0.0, 0.0, 0.0], [0.0] * 4, [1e-7, 0.0, 0.0, 0.0], [NAN, 0.0, 0.0, 1.0],
+                        'identity', [1.0] * 5],
     'actual_pose_type': ['laser', 'imu'],
     'executor': ['multi_threaded', 'events'],
 }

@@ -9,8 +9,7 @@ import math
 
 from orientation_controller import control_law, conversions, parameters, so3
 from orientation_controller.core import (
-    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker,
-    POSE_INTERVAL_WEIGHT)
+    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker)
 import pytest
 
 S = 1_000_000_000  # ns per s
@@ -150,7 +149,7 @@ def test_a_clock_that_steps_back_counts_the_input_as_received_at_the_jump():
     """After a jump back to t, a pose goes stale pose_timeout after t, not never."""
     core = _fed(now=10 * S)
     assert isinstance(core.step(2 * S), control_law.Command)
-    assert core.inputs.received['actual_pose'] == 2 * S
+    assert core.inputs.taken['actual_pose'] == 2 * S
     assert isinstance(core.step(2 * S + S // 2), control_law.Command)
     assert core.step(2 * S + S // 2 + 1).state is ControllerState.STALE
 
@@ -168,20 +167,95 @@ def test_reset_forgets_inputs_side_and_command():
 
 # The inputs ---------------------------------------------------------------------------------
 
-def test_the_pose_interval_is_a_running_mean_of_the_actual_pose_intervals():
-    """The first interval sets it; each next moves it by POSE_INTERVAL_WEIGHT; no step back."""
+def test_the_pose_interval_is_the_largest_of_this_window_and_the_last():
+    """The largest arrival interval shows until two windows have rolled past it."""
     inputs = InputTracker()
-    inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
-    assert inputs.pose_interval is None
-    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 100)
-    assert inputs.pose_interval == pytest.approx(0.01)
-    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 100 + S // 50)
-    assert inputs.pose_interval == pytest.approx(0.01 + POSE_INTERVAL_WEIGHT * 0.01)
-    before = inputs.pose_interval
-    inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
-    assert inputs.pose_interval == before
-    inputs.accept_desired_pose(TARGET, 'world', S)
-    assert inputs.pose_interval == before
+    for now in (0, S // 100, S // 100 + S // 20, S // 100 + S // 20 + S // 100):
+        inputs.accept_actual_pose(IDENTITY, 'world', '', now)
+    inputs.accept_desired_pose(TARGET, 'world', 10 * S)
+    assert inputs.pose_interval == pytest.approx(0.05)
+    inputs.roll_window()
+    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 10)
+    assert inputs.pose_interval == pytest.approx(0.05)
+    inputs.roll_window()
+    assert inputs.pose_interval == pytest.approx(0.03)
+    inputs.roll_window()
+    assert (inputs.pose_interval, inputs.pose_arrival_age) == (None, None)
+
+
+def test_stamped_ages_count_from_the_stamp_and_a_zero_stamp_from_the_arrival():
+    """With stamps a pose stamped 0.4 s before it arrives is stale 0.1 s later."""
+    core = _fed(input_age_source='stamp')
+    assert core.taken_at('actual_pose', 0, 5 * S) == 5 * S
+    assert core.inputs.zero_stamped == {'actual_pose'}
+    taken = core.taken_at('actual_pose', 5 * S, 5 * S + 4 * S // 10)
+    core.accept_actual_pose(IDENTITY, 'world', '', 5 * S + 4 * S // 10, taken, 5 * S)
+    assert core.inputs.pose_arrival_age == pytest.approx(0.4)
+    assert isinstance(core.step(5 * S + S // 2), control_law.Command)
+    assert core.step(5 * S + S // 2 + 1).state is ControllerState.STALE
+    assert _core().taken_at('actual_pose', 5 * S, 7 * S) == 7 * S
+
+
+@pytest.mark.parametrize('source', ['receive', 'stamp'])
+def test_future_stamps_and_out_of_order_poses_are_refused_until_the_stream_restarts(source):
+    """Ahead of the clock past the tolerance (stamps only); older than the latest (both)."""
+    core = _core(input_age_source=source, pose_timeout=0.5)
+    core.accept_actual_pose(IDENTITY, 'world', '', 10 * S, 10 * S, 10 * S)
+    with pytest.raises(conversions.RejectedMessage) as caught:
+        core.taken_at('actual_pose', 10 * S - 1, 10 * S + 1)
+    assert caught.value.reason == conversions.OUT_OF_ORDER
+    ahead = 10 * S + S // 10
+    if source == 'stamp':
+        assert core.taken_at('desired_twist', ahead, ahead - S // 20) == ahead
+        with pytest.raises(conversions.RejectedMessage, match='0.06 s ahead') as caught:
+            core.taken_at('desired_twist', ahead, ahead - S // 100 * 6)
+        assert caught.value.reason == conversions.FUTURE_STAMP
+    else:
+        assert core.taken_at('desired_twist', ahead, 0) == 0
+    # Half a second after the latest pose, or after the clock stepped back: a new stream.
+    restarted = 10 * S + S // 2
+    assert core.taken_at('actual_pose', S, restarted) == (S if source == 'stamp' else restarted)
+    assert core.taken_at('actual_pose', S, S) == S
+
+
+def test_a_mounted_sensor_gives_the_body_orientation_and_names_no_body_frame():
+    """q_sensor = q_body M is stored as q_body; the command is that of the body itself."""
+    mounting = so3.quaternion_from_rotation_vector(0.0, math.pi, 0.0)
+    body = so3.quaternion_from_rotation_vector(0.3, -0.2, 0.1)
+    core = _fed(sensor_mounting=list(mounting), command_frame='body')
+    core.accept_actual_pose(so3.quaternion_multiply(body, mounting), 'world', 'imu_link', 0)
+    assert core.inputs.actual == pytest.approx(body)
+    assert core.step(0).angular_velocity == pytest.approx(control_law.control_step(
+        core.config.control, body, TARGET).angular_velocity, abs=1e-15)
+    assert core.command_frame_id() == 'base_link'
+
+
+@pytest.mark.parametrize('moved, kept', [(0.04, True), (0.06, False)])
+def test_a_new_target_forgets_the_held_pi_side_when_it_moved_more_than_the_band(moved, kept):
+    """A target at pi - 0.9 h about another axis is stepped to as from rest (h = 0.05)."""
+    core = _fed(q_desired=so3.quaternion_from_rotation_vector(0.0, 0.0, math.pi - 0.01))
+    core.step(0)
+    nearby = so3.quaternion_multiply(
+        so3.quaternion_from_rotation_vector(moved, 0.0, 0.0), core.inputs.desired)
+    core.accept_desired_pose(nearby, 'world', 0)
+    assert (core.held_pi_axis is not None) is kept
+    axis = (1.0, 0.0, -0.1)
+    angle = math.pi - 0.9 * 0.05
+    far = so3.quaternion_from_rotation_vector(*(angle * c / math.hypot(*axis) for c in axis))
+    core.accept_desired_pose(far, 'world', 0)
+    assert core.step(0).error_angle == pytest.approx(angle)
+
+
+def test_with_prediction_the_step_uses_the_pose_carried_forward_by_the_commands():
+    """A pose 10 ms old is turned by the command held since: the step sees where it is now."""
+    core = _fed(pose_prediction=True)
+    w = core.step(0).angular_velocity
+    core.record_command(w, 0)
+    now = S // 100
+    moved = so3.quaternion_from_rotation_vector(*(c * 0.01 for c in w))
+    assert core.step(now).error == pytest.approx(control_law.control_step(
+        core.config.control, moved, TARGET).error, abs=1e-15)
+    assert _fed().step(now).error == pytest.approx((0.0, 0.0, 0.5))
 
 
 @pytest.mark.parametrize('topic, frame_id, other, frame, source', [

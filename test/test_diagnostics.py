@@ -77,6 +77,7 @@ def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
     assert rejected == {
         'rejected/actual_pose/non_finite', 'rejected/actual_pose/zero_norm_quaternion',
         'rejected/actual_pose/' + ('no_orientation' if imu else 'frame_mismatch'),
+        'rejected/actual_pose/out_of_order',
         'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
         'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
         'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'}

@@ -27,19 +27,20 @@ TEST_ID = re.compile(r'(test_\w+\.py)::(test_\w+)')
 ROS_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
 
-def _table_in_readme(node):
-    """Return the text between the README's parameter markers of node."""
-    match = re.search(
-        rf'<!-- parameters of {node} -->\n(.*?)<!-- end of parameters -->', README, re.S)
-    assert match, f'README.md has no <!-- parameters of {node} --> table; {REGENERATE}'
+def _table_of(node):
+    """Return the text between the parameter markers of node in the file that shows it."""
+    name = parameters.TABLE_FILES[node]
+    match = re.search(rf'<!-- parameters of {node} -->\n(.*?)<!-- end of parameters -->',
+                      (ROOT / name).read_text(), re.S)
+    assert match, f'{name} has no <!-- parameters of {node} --> table; {REGENERATE}'
     return match.group(1)
 
 
 @pytest.mark.parametrize('node', sorted(parameters.TABLES))
-def test_readme_parameter_table_is_the_one_generated_from_the_specs(node):
-    """The README's table of each node is markdown_table of its specs, character for character."""
-    assert _table_in_readme(node) == parameters.markdown_table(parameters.TABLES[node]), (
-        f'the README table of {node} differs from parameters.py; {REGENERATE}')
+def test_parameter_table_is_the_one_generated_from_the_specs(node):
+    """The table of each node, in the README or doc/, is markdown_table of its specs, exactly."""
+    assert _table_of(node) == parameters.markdown_table(parameters.TABLES[node]), (
+        f'the table of {node} differs from parameters.py; {REGENERATE}')
 
 
 @pytest.mark.parametrize('node', sorted(parameters.TABLES))
@@ -62,10 +63,10 @@ def test_yaml_file_sets_every_parameter_to_its_default_with_its_type(node):
 
 
 def test_generator_makes_the_readme_from_any_table_text():
-    """readme_with_tables replaces a stale table between the markers and leaves the rest."""
+    """with_tables replaces a stale table between the markers and leaves the rest."""
     stale = re.sub(r'\| `gains` \|[^\n]*\n', '', README)
     assert stale != README
-    assert parameters.readme_with_tables(stale) == README
+    assert parameters.with_tables(stale, ['orientation_controller']) == README
 
 
 def _range_of(descriptor):
