@@ -6,10 +6,10 @@ Each runs as a process (testing.processes.Executables) beside a probe node in th
 
 import signal
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist
 from helpers import (
-    angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop)
+    angular, Executables, key_values, pose_msg, Probe, ProbeNode, quaternion_about, stop)
 from lifecycle_msgs.srv import GetState
 from orientation_controller.core import ZERO
 import pytest
@@ -97,29 +97,27 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
     the log says so. Fast DDS refuses two types of one topic in one process, hence the
     controller is the installed executable.
     """
-    probe = ProbeNode(make_context(), 'twist_reader')
-    node = probe.node
-    command_sub = node.create_subscription(Twist, 'cmd_vel', lambda msg: None, 10)
-    statuses = []
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
-        s for s in msg.status if s.hardware_id == '/orientation_controller'), 10)
-    set_client = node.create_client(SetParameters, '/orientation_controller/set_parameters')
+    probe = Probe(make_context(), name='twist_reader')
+
+    def statuses():
+        return [status for _, status in probe.diagnostics]
 
     def warned():
-        return any(key_values(s)['cmd_vel_subscribers_of_other_type'] == '1' for s in statuses)
+        return any(key_values(s)['cmd_vel_subscribers_of_other_type'] == '1' for s in statuses())
 
     with Executables(ros_env, tmp_path) as executables:
         process = executables.start('orientation_controller')
         try:
-            assert probe.spin_until(lambda: command_sub.get_publisher_count() == 1 and statuses)
-            assert key_values(statuses[-1])['cmd_vel_subscribers_of_other_type'] == '0'
+            assert probe.spin_until(lambda: probe.command_sub.get_publisher_count() == 1
+                                    and probe.diagnostics)
+            assert key_values(statuses()[-1])['cmd_vel_subscribers_of_other_type'] == '0'
             request = SetParameters.Request(
                 parameters=[Parameter('stamped_command', value=True).to_parameter_msg()])
             # Setting the same value again changes nothing: the call may be repeated.
-            [result] = probe.call(set_client, request, repeat=True).results
+            [result] = probe.call(probe.set_client, request, repeat=True).results
             assert result.successful, result.reason
-            assert probe.spin_until(warned), [s.message for s in statuses[-3:]]
-            status = next(s for s in statuses if key_values(s)[
+            assert probe.spin_until(warned), [s.message for s in statuses()[-3:]]
+            status = next(s for s in statuses() if key_values(s)[
                 'cmd_vel_subscribers_of_other_type'] == '1')
             assert status.level == DiagnosticStatus.WARN
             assert ('1 subscriber of /cmd_vel expects another message type (stamped_command)'

@@ -9,13 +9,11 @@ time: the lag is printed; rates and the long soak are the benchmarks' (make soak
 import os
 import time
 
-from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
-from helpers import Executables, pose_msg, ProbeNode, stamp_ns, stop
+from helpers import Executables, pose_msg, Probe, stamp_ns, stop
 import numpy as np
 from orientation_controller.testing import load
 import psutil
 import pytest
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 # Long and in real time: marked slow, so that a build farm can leave it out (README).
 pytestmark = pytest.mark.slow
@@ -40,36 +38,18 @@ IDENTITY = (0.0, 0.0, 0.0, 1.0)
 MIB = 1024.0 * 1024.0
 
 
-class Probe(ProbeNode):
-    """Publishes an identity target at 20 Hz and records ~/error and cmd_vel."""
+class LoadProbe(Probe):
+    """A helpers.Probe in namespace that publishes an identity target at 20 Hz while spinning."""
 
     def __init__(self, namespace, context):
         """Create the node in context, a Context of its own."""
-        super().__init__(context, 'load_probe', namespace)
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.errors = []
-        self.commands = 0
-        keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(
-            Vector3Stamped, 'orientation_controller/error', self._on_error, keep)
-        self.node.create_subscription(Twist, 'cmd_vel', self._on_command, keep)
-
-    def _on_command(self, msg):
-        self.commands += 1
-
-    def _on_error(self, msg):
-        self.errors.append((stamp_ns(msg.header.stamp), msg.vector.x, msg.vector.y,
-                            msg.vector.z))
-
-    def _publish_target(self):
-        self._target_pub.publish(
-            pose_msg(IDENTITY, stamp=self.node.get_clock().now().to_msg()))
+        super().__init__(context, namespace, name='load_probe')
 
     def spin_until(self, condition, timeout):
         """Spin, publishing the target, until condition() or timeout s; return condition()."""
-        return super().spin_until(condition, timeout, feed=self._publish_target,
-                                  feed_period=TARGET_PERIOD)
+        return super().spin_until(condition, timeout, feed=lambda: self.desired_pub.publish(
+            pose_msg(IDENTITY, stamp=self.node.get_clock().now().to_msg())),
+            feed_period=TARGET_PERIOD)
 
 
 def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with_flat_memory(
@@ -83,7 +63,7 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     the machine.
     """
     record = tmp_path / 'sent.int64'
-    probe = Probe(NAMESPACE, make_context())
+    probe = LoadProbe(NAMESPACE, make_context())
     with Executables(ros_env, tmp_path) as executables:
         controller = executables.start('orientation_controller', '-r', f'__ns:={NAMESPACE}',
                                        '-p', f'control_rate:={CONTROL_RATE}')
@@ -94,23 +74,24 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
         probe.spin_until(lambda: False, WARM_UP)
         controller_process = psutil.Process(controller.pid)
         warm_rss, warm_errors = controller_process.memory_info().rss, len(probe.errors)
-        warm_commands = probe.commands
+        warm_commands = len(probe.commands)
         probe.spin_until(lambda: False, LOAD)
-        end_rss, end_commands = controller_process.memory_info().rss, probe.commands
+        end_rss, end_commands = controller_process.memory_info().rss, len(probe.commands)
         assert controller.poll() is None and publisher.poll() is None
         # Still commanding under the load: a wait on the commands themselves, which a busy
         # machine can only make longer.
         assert probe.spin_until(
-            lambda: probe.commands >= end_commands + STILL_COMMANDING, START), (
-            f'{probe.commands - end_commands} commands after {LOAD} s of load')
+            lambda: len(probe.commands) >= end_commands + STILL_COMMANDING, START), (
+            f'{len(probe.commands) - end_commands} commands after {LOAD} s of load')
         assert controller.poll() is None
         stop(publisher)
         published = publisher.log()
         probe.destroy()
     sent_times = np.fromfile(record, dtype=np.int64)
 
-    stamps = np.array([e[0] for e in probe.errors[warm_errors:]], dtype=np.int64)
-    errors = np.array([e[1:] for e in probe.errors[warm_errors:]])
+    stamps = np.array([stamp_ns(e.header.stamp) for e in probe.errors[warm_errors:]],
+                      dtype=np.int64)
+    errors = np.array([(e.vector.x, e.vector.y, e.vector.z) for e in probe.errors[warm_errors:]])
     # The target is the identity, so eps = -theta about z: x and y stay at rounding level.
     assert np.abs(errors[:, :2]).max() < 1e-9
     # load.angle_at inverted: the send time of the pose each step used.

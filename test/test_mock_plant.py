@@ -67,16 +67,20 @@ def rotation_vector(pose):
     return Rotation.from_quat(pose[1]).as_rotvec()
 
 
+def make_plant(context, namespace=None, **values):
+    """Return a MockPlant in namespace, by default one of its own, with the start-up values."""
+    return MockPlant(context=context, namespace=namespace or '/t' + uuid.uuid4().hex[:12],
+                     parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+
+
 class Rig:
     """A MockPlant in a namespace of its own and a probe, on separate contexts."""
 
     def __init__(self, plant_context, probe_context, values=None, namespace=None):
         """Create the plant, the probe and their executors; nothing is spun yet."""
         values = values or {}
-        namespace = namespace or '/t' + uuid.uuid4().hex[:12]
-        self.plant = MockPlant(context=plant_context, namespace=namespace,
-                               parameter_overrides=[Parameter(k, value=v)
-                                                    for k, v in values.items()])
+        self.plant = make_plant(plant_context, namespace, **values)
+        namespace = self.plant.get_namespace()
         self.plant_executor = SingleThreadedExecutor(context=plant_context)
         self.plant_executor.add_node(self.plant)
         self.probe = ProbeNode(probe_context, 'probe', namespace)
@@ -86,6 +90,7 @@ class Rig:
             TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.poses, self.messages = [], []
         pose_type = values.get('actual_pose_type', 'pose_stamped')
+        self.sim_time = values.get('use_sim_time', False)
         self.pose_sub = node.create_subscription(
             conversions.MESSAGE_TYPES[pose_type], 'actual_pose', self._on_pose,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -114,10 +119,15 @@ class Rig:
             pytest.fail(f'timed out after {WAIT} s waiting for {what}')
 
     def connect(self):
-        """Wait until cmd_vel and actual_pose have matched and a pose arrived; return self."""
+        """
+        Wait until cmd_vel and actual_pose, and /clock on simulated time, have matched.
+
+        On the wall clock a pose must have arrived too. Return self.
+        """
         self.spin_until(lambda: self.cmd_pub.get_subscription_count() >= 1
-                        and self.pose_sub.get_publisher_count() >= 1 and bool(self.poses),
-                        'cmd_vel and actual_pose to connect')
+                        and self.pose_sub.get_publisher_count() >= 1 and (
+                            self.clock_pub.get_subscription_count() >= 1 if self.sim_time
+                            else bool(self.poses)), 'the plant to connect')
         return self
 
     def send(self, angular, linear=(0.0, 0.0, 0.0)):
@@ -170,15 +180,9 @@ class Rig:
                         f'the pose stamped {t_ns} ns')
         return self.poses[-1]
 
-    def wait_for_plant(self):
-        """Wait until cmd_vel, /clock and actual_pose have matched."""
-        self.spin_until(lambda: self.cmd_pub.get_subscription_count() >= 1
-                        and self.clock_pub.get_subscription_count() >= 1
-                        and self.pose_sub.get_publisher_count() >= 1, 'the plant to connect')
-
     def start_clock(self, t_ns):
         """Step /clock from 0 until a pose arrives (the writer matched), then return pose_at."""
-        self.wait_for_plant()
+        self.connect()
         step = 0
         while not self.poses:
             step += 1
@@ -214,12 +218,6 @@ def make_rig(contexts):
     yield make
     for rig in rigs:
         rig.destroy()
-
-
-def make_plant(context, **values):
-    """Return a MockPlant in a namespace of its own with the given start-up values."""
-    return MockPlant(context=context, namespace='/t' + uuid.uuid4().hex[:12],
-                     parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
 
 
 # (actual_pose_type, command_frame (None: the default, body), stamped_command)
@@ -385,8 +383,7 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
                     'pose_latency': latency_ms * 1e-3, 'actual_pose_type': pose_type,
                     'sensor_mounting': list(mounting),
                     'initial_orientation': list(QUARTER_TURN_X)})
-    rig.wait_for_plant()
-    rig.hold(W)
+    rig.connect().hold(W)
     intervals = [round(f / np.mean(pattern) * PERIOD_NS) for f in pattern]
     truth, ms = {}, 1_000_000
 
@@ -444,17 +441,22 @@ def test_a_latency_set_live_queues_the_next_poses_and_unset_publishes_the_queue(
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
-    """/clock back from 100 s to 0 (a simulator reset): the body turns on from where it was."""
-    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0})
-    rig.start_clock(100 * SECOND - SECOND // 2)
+    """
+    /clock back from 100 s to 0 (a simulator reset): the body turns on from where it was.
+
+    A command of 1 rad/s taken at 99.8 s with a 0.5 s timeout expires 0.5 s after the jump.
+    """
+    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.5})
+    rig.start_clock(100 * SECOND - 200_000_000)
     rig.hold((0.0, 0.0, 1.0))
     before = rig.pose_at(100 * SECOND)
-    assert np.linalg.norm(rotation_vector(before) - (0.0, 0.0, 0.5)) <= EXACT
+    assert np.linalg.norm(rotation_vector(before) - (0.0, 0.0, 0.2)) <= EXACT
     rig.set_clock(0)
-    for step in range(1, 21):
-        pose = rig.pose_at(step * PERIOD_NS)
-        expected = (0.0, 0.0, 0.5 + step * PERIOD_NS * 1e-9)
-        assert np.linalg.norm(rotation_vector(pose) - expected) <= EXACT, step
+    steps = [step * PERIOD_NS for step in range(1, 21)] + [250_000_000, 500_000_000, 2 * SECOND]
+    for t_ns in steps:
+        pose = rig.pose_at(t_ns)
+        angle = 0.2 + min(t_ns, 500_000_000) * 1e-9
+        assert np.linalg.norm(rotation_vector(pose) - (0.0, 0.0, angle)) <= EXACT, t_ns
 
 
 def test_poses_queued_before_a_backward_jump_are_dropped_and_sampling_goes_on(make_rig):
@@ -470,18 +472,6 @@ def test_poses_queued_before_a_backward_jump_are_dropped_and_sampling_goes_on(ma
         rig.set_clock(step * PERIOD_NS)
     rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
     assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
-
-
-def test_command_timeout_after_a_backward_jump_counts_from_the_jump(make_rig):
-    """A command of 1 s with a 0.5 s timeout, /clock back to 0 at 1.2 s: it expires at 0.5 s."""
-    rig = make_rig({'use_sim_time': True, 'command_timeout': 0.5})
-    rig.start_clock(SECOND)
-    rig.hold((0.0, 0.0, 1.0))
-    rig.pose_at(SECOND + 200_000_000)
-    rig.set_clock(0)
-    for t_ns, angle in [(250_000_000, 0.45), (500_000_000, 0.7), (2 * SECOND, 0.7)]:
-        pose = rig.pose_at(t_ns)
-        assert np.linalg.norm(rotation_vector(pose) - (0.0, 0.0, angle)) <= EXACT, t_ns
 
 
 STARTUP_REFUSALS = [

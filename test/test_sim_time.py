@@ -6,14 +6,11 @@ Each step of the clock waits for the command it must give: nothing depends on wa
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, TwistStamped
-from helpers import (angular, CLOCK_REPEAT, Executables, pose_msg, ProbeNode,
-                     quaternion_about, stamp_ns, stamp_of, WAIT, ZERO)
+from helpers import (angular, CLOCK_REPEAT, Executables, pose_msg, Probe, quaternion_about,
+                     stamp_ns, stamp_of, WAIT, ZERO)
 import numpy as np
 import pytest
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
+from rclpy.qos import ReliabilityPolicy
 
 PERIOD_NS = 10_000_000  # the control period at control_rate 100
 POSE_TIMEOUT = 0.5
@@ -22,23 +19,13 @@ Q_ACTUAL = quaternion_about(AXIS, 0.2)
 Q_DESIRED = quaternion_about(AXIS, 0.7)
 
 
-class ClockProbe(ProbeNode):
-    """The test's side: /clock, the poses, and what the controller publishes."""
+class ClockProbe(Probe):
+    """The test's side (helpers.Probe, reliable poses) driving /clock; process runs meanwhile."""
 
     def __init__(self, context, process):
-        """Create the publishers and subscriptions; process must not exit meanwhile."""
-        super().__init__(context, 'sim_time_probe')
-        node = self.node
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.clock_pub = node.create_publisher(Clock, '/clock', 10)
-        self.actual_pub = node.create_publisher(PoseStamped, 'actual_pose', reliable)
-        self.desired_pub = node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.commands, self.diagnostics = [], []
-        self.command_sub = node.create_subscription(
-            TwistStamped, 'cmd_vel', self.commands.append,
-            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.diagnostics_sub = node.create_subscription(
-            DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
+        """Create the probe of the controller that process runs, reading TwistStamped."""
+        super().__init__(context, stamped=True, actual_reliability=ReliabilityPolicy.RELIABLE,
+                         name='sim_time_probe')
         self.process = process
         self.now_ns = 0
         self._clock_sent = 0.0  # time.monotonic() of the last /clock message
@@ -65,7 +52,7 @@ class ClockProbe(ProbeNode):
         """Publish /clock = t_ns."""
         self.now_ns = t_ns
         self._clock_sent = time.monotonic()
-        self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
+        self.publish_clock(t_ns)
 
     def settle(self, t_ns):
         """
@@ -76,8 +63,7 @@ class ClockProbe(ProbeNode):
         """
         for _ in range(10):
             self.set_clock(t_ns)
-            if self.spin_until(lambda: any(
-                    stamp_ns(d.header.stamp) >= t_ns for d in self.diagnostics), 1.0):
+            if self.spin_until(lambda: any(t >= t_ns for t, _ in self.diagnostics), 1.0):
                 return t_ns
             t_ns += 1_000_000_000
         raise AssertionError('no /diagnostics at the new time')
@@ -102,11 +88,8 @@ def probe(make_context, ros_env, tmp_path):
             'orientation_controller', '-p', 'use_sim_time:=true', '-p', 'stamped_command:=true',
             '-p', f'pose_timeout:={POSE_TIMEOUT}', '-p', 'control_rate:=100.0')
         probe = ClockProbe(make_context(), process)
-        assert probe.spin_until(lambda: all(
-            pub.get_subscription_count() >= 1
-            for pub in (probe.clock_pub, probe.actual_pub, probe.desired_pub)) and all(
-            sub.get_publisher_count() >= 1
-            for sub in (probe.command_sub, probe.diagnostics_sub))), 'not discovered'
+        assert probe.spin_until(lambda: probe.connected() and (
+            probe.clock_pub.get_subscription_count() >= 1)), 'not discovered'
         yield probe
         probe.destroy()
 
