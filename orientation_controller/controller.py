@@ -120,12 +120,9 @@ class Controller:
     def _report_settings(self):
         config = self.core.config
         self.report.update_hint(config.control, self.core.loop_timing(), settings_changed=True)
-        open_loop = config.control.lambda_max * config.pose_timeout
-        if not config.pose_prediction and open_loop > 1.0:
-            self._log.warning(
-                f'lambda_max(K) * pose_timeout = {open_loop:.3g} > 1: a pose dropout runs '
-                'the loop open long enough to overshoot; lower pose_timeout or set '
-                'pose_prediction')
+        dropout = config.dropout_warning()
+        if dropout is not None:
+            self._log.warning(dropout)
 
     # Inputs -----------------------------------------------------------------------------
 

@@ -75,6 +75,20 @@ class ControllerConfig:
         """Whether ages count from header stamps."""
         return self.input_age_source == 'stamp'
 
+    def dropout_warning(self):
+        """
+        Return why a pose dropout would overshoot, or None.
+
+        Without prediction the last command is held on the last pose until pose_timeout:
+        about lambda_max(K) pose_timeout of the error is corrected open loop, so above 1 the
+        error overshoots (doc/behaviour.md, Inputs).
+        """
+        open_loop = self.control.lambda_max * self.pose_timeout
+        if self.pose_prediction or open_loop <= 1.0:
+            return None
+        return (f'lambda_max(K) * pose_timeout = {open_loop:.3g} > 1: a pose dropout runs the '
+                'loop open long enough to overshoot; lower pose_timeout or set pose_prediction')
+
     @classmethod
     def from_values(cls, values):
         """Return the config of a {parameter name: value} dict; raise ValueError why not."""

@@ -232,11 +232,20 @@ def test_rejections_since_the_last_status_are_warned_with_the_right_plural(make_
      "frame_id 'world' is not 'map' (the frame of desired_pose)"),
     ('world', None, 'desired_twist', twist_msg(W_D, frame_id=LONG_FRAME),
      f"frame_id '{'f' * 61}...' is not 'world' (the frame_id parameter)"),
-], ids=['frame_id', 'frame_of_actual_pose', 'frame_of_desired_pose', 'long_frame_shortened'])
+    ('world', ('desired_twist', twist_msg(W_D, frame_id='base_link')), 'desired_twist',
+     twist_msg(W_D, frame_id='world'), "frame_id 'world' is not 'base_link' (the body frame)"),
+], ids=['frame_id', 'frame_of_actual_pose', 'frame_of_desired_pose', 'long_frame_shortened',
+        'body_frame_twist'])
 def test_frame_mismatch_warning_names_where_the_expected_frame_came_from(
         make_rig, capfd, frame_id, first, topic, msg, expected):
-    """The warning names both frames, shortened to 64 characters, and the expected's source."""
-    rig = make_rig({**EVENT_DRIVEN, 'frame_id': frame_id})
+    """
+    The warning names both frames, shortened to 64 characters, and the expected's source.
+
+    A body-frame desired_twist names the body frame (body_frame_id here), not the world's.
+    """
+    body_twist = first is not None and first[0] == 'desired_twist'
+    rig = make_rig({**EVENT_DRIVEN, 'frame_id': frame_id,
+                    'desired_twist_frame': 'body' if body_twist else 'world'})
     if first is not None:
         rig.send(*first)
     capfd.readouterr()
@@ -244,6 +253,16 @@ def test_frame_mismatch_warning_names_where_the_expected_frame_came_from(
     lines = [line for line in capfd.readouterr().err.splitlines() if f'rejected {topic}' in line]
     assert len(lines) == 1 and lines[0].endswith(f'{expected} (1 so far)'), lines
     assert 'WARN' in lines[0]
+
+
+def test_a_zero_stamp_counts_from_its_arrival_with_one_warning(rig_of, capfd):
+    """Two zero-stamped poses: both give the law's command, one warning names the topic."""
+    rig = rig_of('pose_stamped', 'stamp')
+    capfd.readouterr()
+    for _ in range(2):
+        assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of())
+    lines = [line for line in capfd.readouterr().err.splitlines() if 'zero header.stamp' in line]
+    assert len(lines) == 1 and 'actual_pose has a zero header.stamp' in lines[0], lines
 
 
 def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):

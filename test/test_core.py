@@ -49,6 +49,16 @@ def test_config_refuses_invalid_values_with_the_reason(name, value, message):
         ControllerConfig.from_values({**DEFAULTS, name: value})
 
 
+@pytest.mark.parametrize('values, warned', [
+    ({'gains': [3.0, 3.0, 3.0]}, True), ({'gains': [3.0] * 3, 'pose_prediction': True}, False),
+    ({'gains': [3.0, 3.0, 3.0], 'pose_timeout': 0.3}, False), ({}, False)])
+def test_a_pose_timeout_long_enough_for_an_open_loop_overshoot_is_warned_about(values, warned):
+    """lambda_max(K) pose_timeout > 1 without prediction: a dropout would overshoot."""
+    warning = ControllerConfig.from_values({**DEFAULTS, **values}).dropout_warning()
+    assert (warning is not None) is warned
+    assert warned is False or warning.startswith('lambda_max(K) * pose_timeout = 1.5 > 1')
+
+
 # The state machine --------------------------------------------------------------------------
 
 def test_waiting_until_both_poses_then_active_with_the_law_command():
