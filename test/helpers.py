@@ -44,6 +44,11 @@ def unit(q):
     return tuple((q / np.linalg.norm(q)).tolist())
 
 
+def assert_close(actual, expected, tolerance=1e-12):
+    """Assert that two vectors agree componentwise to tolerance (rounding by default)."""
+    assert all(abs(a - e) <= tolerance for a, e in zip(actual, expected)), (actual, expected)
+
+
 def quaternion_about(axis, angle):
     """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
     s = math.sin(0.5 * angle)

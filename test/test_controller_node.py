@@ -11,8 +11,8 @@ import math
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
 from helpers import (
-    angular, control_settings, key_values, linear, ms, pose_msg, quaternion_about, stamp_ns,
-    stamp_of)
+    angular, assert_close, control_settings, key_values, linear, ms, pose_msg, quaternion_about,
+    stamp_ns, stamp_of)
 from orientation_controller import control_law, sampled_loop
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.core import ZERO
@@ -32,11 +32,6 @@ EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0}
 def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=ZERO, **values):
     """Return control_step's Command of the node's settings changed by values."""
     return control_law.control_step(control_settings(**values), q_actual, q_desired, w_desired)
-
-
-def assert_close(actual, expected, tolerance=1e-12):
-    """Assert that two vectors agree componentwise to tolerance."""
-    assert all(abs(a - e) <= tolerance for a, e in zip(actual, expected)), (actual, expected)
 
 
 def stamps(commands):

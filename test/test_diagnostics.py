@@ -8,6 +8,7 @@ reporter logs into a unittest.mock.Mock of a logger, which records its calls.
 from unittest.mock import call, Mock
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from helpers import key_values
 from orientation_controller import control_law, parameters, sampled_loop
 from orientation_controller.core import ControllerConfig, ControllerCore, ControllerState
 from orientation_controller.diagnostics import (
@@ -31,10 +32,6 @@ def _status(core=None, counters=None, hint=None, graph=NO_GRAPH):
                              core or _core(), counters or InputCounters(), hint, graph, 7)
 
 
-def _values(status):
-    return {kv.key: kv.value for kv in status.values}
-
-
 @pytest.mark.parametrize('state, level', [
     (ControllerState.ACTIVE, OK), (ControllerState.INACTIVE, OK),
     (ControllerState.WAITING, WARN), (ControllerState.STALE, ERROR),
@@ -44,7 +41,7 @@ def test_the_level_follows_the_state_and_the_message_is_its_detail(state, level)
     status = _status(_core(state))
     assert (status.level, status.message) == (level, _core(state).detail)
     assert status.name == 'orientation_controller: orientation control'
-    assert _values(status)['state'] == state.value
+    assert key_values(status)['state'] == state.value
 
 
 def test_rejections_since_the_last_report_warn_in_the_singular_and_the_plural():
@@ -58,14 +55,14 @@ def test_rejections_since_the_last_report_warn_in_the_singular_and_the_plural():
     counters.mark_reported()
     status = _status(counters=counters)
     assert (status.level, status.message) == (OK, 'active')
-    assert _values(status)['rejected/actual_pose/non_finite'] == '1'
-    assert _values(status)['rejected/desired_pose/frame_mismatch'] == '1'
+    assert key_values(status)['rejected/actual_pose/non_finite'] == '1'
+    assert key_values(status)['rejected/desired_pose/frame_mismatch'] == '1'
 
 
 @pytest.mark.parametrize('actual_pose_type', ['pose_stamped', 'odometry', 'imu'])
 def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
     """No twist no_orientation, no incompatible/*/type; actual no_orientation only for imu."""
-    keys = set(_values(_status(_core(actual_pose_type=actual_pose_type))))
+    keys = set(key_values(_status(_core(actual_pose_type=actual_pose_type))))
     imu = actual_pose_type == 'imu'
     assert ('rejected/actual_pose/no_orientation' in keys) is imu
     assert ('rejected/actual_pose/frame_mismatch' in keys) is not imu
@@ -86,14 +83,14 @@ def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
 def test_the_values_report_the_last_command_the_settings_and_the_pose_interval():
     """error_angle, saturated, gains, control_rate, pose_interval and the counts."""
     core = _core(ControllerState.WAITING, max_angular_velocity=0.1, gains=[1.0, 2.0, 3.0])
-    values = _values(_status(core))
+    values = key_values(_status(core))
     assert (values['error_angle'], values['saturated'], values['pose_interval']) == (
         'none', 'False', 'none')
     core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 0)
     core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 20_000_000)
     core.inputs.accept_desired_pose((0.0, 0.0, 0.6, 0.8), 'world', 20_000_000)
     core.step(20_000_000)
-    values = _values(_status(core))
+    values = key_values(_status(core))
     assert values['error_angle'] == f'{core.last_command.error_angle:.6g}'
     assert (values['saturated'], values['pose_interval']) == ('True', '0.02')
     assert values['gains'] == '1, 0, 0, 0, 2, 0, 0, 0, 3'
@@ -112,7 +109,7 @@ def test_graph_problems_warn_and_are_in_the_message():
     assert status.message == (
         'active; 2 publishers on /cmd_vel; 1 subscriber of /cmd_vel expects another message '
         'type (stamped_command); 3 incompatible publishers on actual_pose')
-    values = _values(status)
+    values = key_values(status)
     assert (values['cmd_vel_publishers'], values['cmd_vel_subscribers_of_other_type']) == (
         '2', '1')
     assert (values['unmatched_publishers/actual_pose'],
@@ -127,7 +124,7 @@ def test_a_stability_hint_warns_and_is_reported_in_full():
     """A hint raises OK to WARN (ERROR stays ERROR); its message is the stability_hint value."""
     hint = sampled_loop.StabilityHint(sampled_loop.LoopBehaviour.UNSTABLE, 'the loop is bad')
     status = _status(hint=hint)
-    assert (status.level, _values(status)['stability_hint']) == (WARN, 'the loop is bad')
+    assert (status.level, key_values(status)['stability_hint']) == (WARN, 'the loop is bad')
     assert status.message == 'active; gains too high for the sampled loop (see stability_hint)'
     assert _status(_core(ControllerState.FAULT), hint=hint).level == ERROR
 

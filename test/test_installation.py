@@ -13,6 +13,7 @@ from orientation_controller.installation import config_path, executable_path, pa
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+EXECUTABLES = ['managed_orientation_controller', 'mock_plant', 'orientation_controller']
 
 
 def declared_console_scripts():
@@ -28,15 +29,10 @@ def declared_console_scripts():
     raise AssertionError('setup.py declares no entry_points')
 
 
-def test_setup_py_declares_the_three_executables():
-    """The executables the docs and the tests run are the ones setup.py declares."""
-    assert sorted(declared_console_scripts()) == [
-        'managed_orientation_controller', 'mock_plant', 'orientation_controller']
-
-
-@pytest.mark.parametrize('name', declared_console_scripts())
-def test_each_executable_comes_from_the_index_when_it_has_the_package(name):
-    """In a workspace, lib/ of the package's prefix; else the virtualenv's bin."""
+@pytest.mark.parametrize('name', EXECUTABLES)
+def test_each_executable_is_declared_and_comes_from_the_index_when_it_has_the_package(name):
+    """setup.py declares the three the docs run; in a workspace in lib/ of the prefix, else bin."""
+    assert sorted(declared_console_scripts()) == EXECUTABLES
     prefix = package_prefix()
     if prefix is None:
         assert executable_path(name) == Path(sys.executable).parent / name

@@ -10,9 +10,8 @@ lifecycle manager drives it.
 import math
 import time
 
-from geometry_msgs.msg import TwistStamped
 from helpers import (
-    angular, control_settings, Executables, pose_msg, ProbeNode, quaternion_about, stop)
+    angular, assert_close, control_settings, Executables, pose_msg, Probe, quaternion_about, stop)
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from orientation_controller import control_law
@@ -20,7 +19,6 @@ from orientation_controller.core import ZERO
 from orientation_controller.managed_controller_node import ManagedOrientationController
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
@@ -32,11 +30,6 @@ EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0}
 def command_of(q_actual=Q_ACTUAL):
     """Return control_step's angular velocity of the default settings toward Q_DESIRED."""
     return control_law.control_step(control_settings(), q_actual, Q_DESIRED).angular_velocity
-
-
-def assert_close(w, expected):
-    """Assert that two angular velocities agree to rounding."""
-    assert all(abs(a - e) <= 1e-12 for a, e in zip(w, expected)), (w, expected)
 
 
 def cmd_vel_publishers(rig):
@@ -135,20 +128,14 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
 
     ~/get_state follows; SIGINT in finalized exits 0 with no command after the zero one.
     """
-    probe = ProbeNode(make_context(), 'lifecycle_manager')
-    node = probe.node
-    change = node.create_client(ChangeState, '/orientation_controller/change_state')
-    get_state = node.create_client(GetState, '/orientation_controller/get_state')
-    actual = node.create_publisher(
-        type(pose_msg(Q_ACTUAL)), 'actual_pose',
-        QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-    desired = node.create_publisher(type(pose_msg(Q_DESIRED)), 'desired_pose', 10)
-    commands = []
-    node.create_subscription(TwistStamped, 'cmd_vel', commands.append, 100)
+    probe = Probe(make_context(), stamped=True, name='lifecycle_manager')
+    change = probe.node.create_client(ChangeState, '/orientation_controller/change_state')
+    get_state = probe.node.create_client(GetState, '/orientation_controller/get_state')
+    commands = probe.commands
 
     def feed():
-        desired.publish(pose_msg(Q_DESIRED))
-        actual.publish(pose_msg(Q_ACTUAL))
+        probe.desired_pub.publish(pose_msg(Q_DESIRED))
+        probe.actual_pub.publish(pose_msg(Q_ACTUAL))
 
     def call(client, request, repeat=False):
         return probe.call(client, request, feed, repeat)

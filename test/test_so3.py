@@ -49,31 +49,34 @@ def test_skew_of_1_2_3_is_the_corrected_eq_5_matrix_and_vee_inverts_it():
     np.testing.assert_array_equal(so3.vee(expected), (1.0, 2.0, 3.0))
 
 
-def test_quarter_turn_about_z_in_every_representation():
-    """exp, log and the quaternion maps of a quarter turn about z are the hand values."""
-    h = math.sqrt(0.5)
-    np.testing.assert_allclose(so3.exp((0.0, 0.0, math.pi / 2)), QUARTER_TURN_Z, atol=4e-16)
-    np.testing.assert_allclose(so3.log(QUARTER_TURN_Z), (0.0, 0.0, math.pi / 2), atol=4e-16)
-    np.testing.assert_allclose(so3.matrix_from_quaternion((0.0, 0.0, h, h)), QUARTER_TURN_Z,
-                               atol=4e-16)
-    np.testing.assert_allclose(so3.quaternion_from_matrix(QUARTER_TURN_Z), (0.0, 0.0, h, h),
-                               atol=4e-16)
+@pytest.mark.parametrize('vector, matrix, quaternion, atol', [
+    ((0.0, 0.0, 0.0), np.eye(3), (0.0, 0.0, 0.0, 1.0), 0.0),
+    ((0.0, 0.0, math.pi / 2), QUARTER_TURN_Z, (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)), 4e-16),
+], ids=['identity', 'quarter_turn_z'])
+def test_identity_exactly_and_a_quarter_turn_about_z_in_every_representation(
+        vector, matrix, quaternion, atol):
+    """exp, log and the quaternion maps give the hand values: exactly I, 0, (0, 0, 0, 1)."""
+    for actual, expected in ((so3.exp(vector), matrix), (so3.log(matrix), vector),
+                             (so3.matrix_from_quaternion(quaternion), matrix),
+                             (so3.quaternion_from_matrix(matrix), quaternion)):
+        np.testing.assert_allclose(actual, expected, rtol=0, atol=atol)
 
 
-def test_identity_maps_to_zero_and_back_exactly():
-    """exp(0) is exactly I, log(I) exactly 0, and the identity quaternion is (0, 0, 0, 1)."""
-    np.testing.assert_array_equal(so3.exp((0.0, 0.0, 0.0)), np.eye(3))
-    np.testing.assert_array_equal(so3.log(np.eye(3)), np.zeros(3))
-    np.testing.assert_array_equal(so3.quaternion_from_matrix(np.eye(3)), (0.0, 0.0, 0.0, 1.0))
-    np.testing.assert_array_equal(so3.matrix_from_quaternion((0, 0, 0, 1)), np.eye(3))
+@pytest.mark.parametrize('names, value', [
+    (['skew'], np.zeros(4)), (['skew'], np.zeros((3, 3))), (['vee'], np.zeros(3)),
+    (['vee'], np.zeros(9)), (['exp'], np.zeros(2)), (['log'], np.zeros((3, 4))),
+    *[(['check_quaternion', 'matrix_from_quaternion'], q) for q in [
+        (0, 0, 0), (1, 0, 0, 0, 0), (0, 0, math.nan, 1), (math.inf, 0, 0, 1), (1e-7, 0, 0, 0),
+        (0, 0, 0, 0)]]])
+def test_wrong_shapes_and_invalid_quaternions_are_rejected(names, value):
+    """
+    A vector that is not 3 long, a matrix that is not 3x3, raise ValueError.
 
-
-@pytest.mark.parametrize('name, shape', [('skew', (4,)), ('skew', (3, 3)), ('vee', (3,)),
-                                         ('vee', (9,)), ('exp', (2,)), ('log', (3, 4))])
-def test_wrong_shapes_are_rejected(name, shape):
-    """A vector that is not 3 long, a matrix that is not 3x3, raise ValueError."""
-    with pytest.raises(ValueError):
-        getattr(so3, name)(np.zeros(shape))
+    So do quaternions of a wrong length, with non-finite entries or a norm below 1e-6.
+    """
+    for name in names:
+        with pytest.raises(ValueError):
+            getattr(so3, name)(value)
 
 
 # log and exp against scipy ----------------------------------------------------------------
@@ -148,15 +151,6 @@ def test_check_rotation_matrix_accepts_within_1e_6_and_rejects_the_rest(matrix, 
         else:
             with pytest.raises(ValueError, match=message):
                 validator(matrix)
-
-
-@pytest.mark.parametrize('quaternion', [(0, 0, 0), (1, 0, 0, 0, 0), (0, 0, math.nan, 1),
-                                        (math.inf, 0, 0, 1), (1e-7, 0, 0, 0), (0, 0, 0, 0)])
-def test_invalid_quaternions_are_rejected(quaternion):
-    """Wrong length, non-finite entries and a norm below 1e-6 raise ValueError."""
-    for validator in (so3.check_quaternion, so3.matrix_from_quaternion):
-        with pytest.raises(ValueError):
-            validator(quaternion)
 
 
 @pytest.mark.parametrize('scale', [1e-5, 0.5, 2.0, 1e300, 1.5e308])
