@@ -181,6 +181,28 @@ def test_near_pi_under_noise_only_the_hysteresis_keeps_the_command_from_reversin
         assert reversals(commands) > 20
 
 
+@pytest.mark.parametrize('mounting', [(0.0, 0.0, 1.0, math.pi / 2), (1.0, 0.0, 0.0, math.pi)],
+                         ids=['yawed-90', 'upside-down'])
+def test_a_mounted_sensor_converges_only_when_the_controller_knows_the_mounting(mounting):
+    """
+    An IMU yawed 90 degrees circles, one upside down diverges; with the mounting, exact.
+
+    With sensor_mounting set on both sides, the loop is the fresh sampled model to 1e-9.
+    """
+    q_mount = list(quaternion_about(mounting[:3], mounting[3]))
+    finals = []
+    for controller in ({}, {'sensor_mounting': q_mount}):
+        with lockstep(2.0, 200.0, controller=controller,
+                      plant={'sensor_mounting': q_mount}) as h:
+            h.set_target(quaternion_about(TILTED, 0.5))
+            h.advance(2.0)
+            times, y = measured_along(h, TILTED)
+            finals.append(true_angle(h))
+    np.testing.assert_allclose(y, sampled_error_model(0.5, 2.0, PERIOD, 0.0, len(y)),
+                               rtol=0.0, atol=EXACT)
+    assert finals[0] > 0.3 and finals[1] < 0.01, finals
+
+
 def test_a_gain_change_through_the_parameter_service_applies_from_the_next_step():
     """In lockstep, set_parameters takes no simulated time; the next step uses the new K."""
     alpha0 = 1.0
