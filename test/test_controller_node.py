@@ -153,11 +153,29 @@ def test_live_gain_change_applies_to_the_next_command(make_rig):
                      command_of(gains=gains).angular_velocity)
 
 
-def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(make_rig):
-    """Setting stamped_command live changes the type of cmd_vel, both ways."""
+def test_live_stamped_command_change_switches_cmd_vel_unless_the_process_holds_it_as_twist(
+        make_rig):
+    """
+    stamped_command set live changes the type of cmd_vel, both ways, once no other node reads.
+
+    While another node of the node's Context reads cmd_vel as Twist, true is refused: Fast
+    DDS refuses two message types on one topic in one participant; the reason says so, the
+    parameter stays false and Twist commands go on.
+    """
     rig = make_rig({**EVENT_DRIVEN, 'frame_id': 'odom', 'command_frame': 'world'})
     rig.send_desired(Q_DESIRED, frame_id='')
-    assert type(rig.send_actual(Q_ACTUAL, frame_id='')) is Twist
+    other = Node('same_process_listener', context=rig.node.context)
+    other.create_subscription(Twist, 'cmd_vel', lambda msg: None, 10)
+    try:
+        [result] = rig.set_parameters(stamped_command=True)
+        assert not result.successful
+        assert result.reason.startswith('stamped_command: cannot change the type of cmd_vel')
+        assert rig.get_parameters(['stamped_command']) == {'stamped_command': False}
+        assert not rig.controller.core.config.stamped_command
+        rig.wait_connected()
+        assert type(rig.send_actual(Q_ACTUAL, frame_id='')) is Twist
+    finally:
+        other.destroy_node()
     for stamped in (True, False):
         rig.assert_set(stamped_command=stamped)
         rig.probe.subscribe_commands(stamped)
@@ -168,32 +186,6 @@ def test_live_stamped_command_change_switches_cmd_vel_to_twist_stamped_and_back(
         if stamped:
             assert command.header.frame_id == 'odom'
     assert [p.topic_name for p in rig.node.publishers].count('/cmd_vel') == 1
-
-
-def test_live_stamped_command_change_is_refused_while_the_process_holds_cmd_vel_as_twist(
-        make_rig):
-    """
-    Another node of the node's Context reads cmd_vel as Twist: stamped_command true is refused.
-
-    Fast DDS refuses two message types on one topic in one participant; the reason says
-    so, the parameter stays false and Twist commands go on. Without the other node the
-    same change is taken.
-    """
-    rig = make_rig(EVENT_DRIVEN)
-    rig.send_desired(Q_DESIRED)
-    other = Node('same_process_listener', context=rig.node.context)
-    other.create_subscription(Twist, 'cmd_vel', lambda msg: None, 10)
-    try:
-        [result] = rig.set_parameters(stamped_command=True)
-        assert not result.successful
-        assert result.reason.startswith('stamped_command: cannot change the type of cmd_vel')
-        assert rig.get_parameters(['stamped_command']) == {'stamped_command': False}
-        assert not rig.controller.core.config.stamped_command
-        rig.wait_connected()
-        assert type(rig.send_actual(Q_ACTUAL)) is Twist
-    finally:
-        other.destroy_node()
-    rig.assert_set(stamped_command=True)
 
 
 def test_live_control_rate_change_replaces_the_timer(make_rig):

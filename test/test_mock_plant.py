@@ -201,21 +201,10 @@ class Rig:
 
 
 @pytest.fixture
-def contexts(make_context):
-    """Return a plant context and a probe context (shut down after the test)."""
-    return make_context(), make_context()
-
-
-@pytest.fixture
-def make_rig(contexts):
-    """Return a factory of Rigs on the test's contexts; they are destroyed afterwards."""
+def make_rig(make_context):
+    """Return a factory of Rigs (values, namespace) on contexts of their own, destroyed after."""
     rigs = []
-
-    def make(values=None, namespace=None):
-        rigs.append(Rig(*contexts, values, namespace))
-        return rigs[-1]
-
-    yield make
+    yield lambda *args: rigs.append(Rig(make_context(), make_context(), *args)) or rigs[-1]
     for rig in rigs:
         rig.destroy()
 
@@ -313,8 +302,7 @@ def test_non_finite_commands_are_rejected_and_leave_the_state_unchanged(make_rig
 def test_reset_service_at_mock_plant_reset_restores_the_initial_orientation(make_rig):
     """/mock_plant/reset (std_srvs/Trigger): the next poses are the normalised initial one."""
     initial = [0.0, 0.0, 2.0, 2.0]
-    rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0},
-                   namespace='/').connect()
+    rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}, '/').connect()
     rig.send((0.4, 0.0, 0.0))
     rig.motion_from(tuple(unit(initial)))
     services = dict(rig.probe.node.get_service_names_and_types())
@@ -485,10 +473,10 @@ STARTUP_REFUSALS = [
 
 
 @pytest.mark.parametrize('name, value', STARTUP_REFUSALS)
-def test_a_refused_startup_value_makes_construction_raise_naming_it(contexts, name, value):
+def test_a_refused_startup_value_makes_construction_raise_naming_it(make_context, name, value):
     """A bad start-up value (range, choice, quaternion, type) raises, naming the parameter."""
     with pytest.raises((ValueError, ParameterException), match=name):
-        make_plant(contexts[0], **{name: value})
+        make_plant(make_context(), **{name: value})
 
 
 LIVE_REFUSALS = [

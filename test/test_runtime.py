@@ -23,10 +23,7 @@ runtime.EXIT_DEADLINE = 1.0
 
 class Hanging:
     def __init__(self, executor):
-        self.executor = executor
-
-    def add_node(self, node):
-        self.executor.add_node(node)
+        self.executor, self.add_node = executor, executor.add_node
 
     def spin_once(self, timeout_sec=None):
         print('spinning', flush=True)
