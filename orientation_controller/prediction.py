@@ -44,7 +44,8 @@ class CommandHistory:
     def clear(self):
         """Forget every command."""
         self._times = []
-        self._commands = []  # (wx, wy, wz, is_world), parallel to _times
+        self._commands = []  # (axis x, y, z, half the speed in rad/ns, is_world)
+        self._latest_prediction = None  # (q, taken, now, q at now)
 
     def __len__(self):
         """Return how many commands are held."""
@@ -63,6 +64,9 @@ class CommandHistory:
             command = (wx / speed, wy / speed, wz / speed, 0.5e-9 * speed, frame == 'world')
         else:
             command = _AT_REST
+        latest = self._latest_prediction
+        if latest is not None and t < latest[2]:  # a command inside the predicted interval
+            self._latest_prediction = None
         times = self._times
         if times and t <= times[-1]:
             if t == times[-1]:
@@ -90,17 +94,22 @@ class CommandHistory:
         Return the unit quaternion q (x, y, z, w) of a pose taken at ns taken, carried to now.
 
         Each command held over [taken, now] is applied in order over its share of the
-        interval; q comes back as it is when taken >= now or no command was in force.
+        interval; q comes back as it is when taken >= now or no command was in force. The
+        same pose predicted again later goes on from the last prediction, so a step costs
+        the segments since the previous step, however old the pose.
         """
         times = self._times
         if taken >= now or not times:
             return q
-        i = bisect.bisect_right(times, taken) - 1
-        start = taken
+        latest = self._latest_prediction
+        if latest is not None and latest[1] == taken and latest[2] <= now and latest[0] == q:
+            start, (x, y, z, qw) = latest[2], latest[3]
+        else:
+            start, (x, y, z, qw) = taken, q
+        i = bisect.bisect_right(times, start) - 1
         if i < 0:  # at rest until the first command
             i, start = 0, times[0]
         commands, last = self._commands, len(times) - 1
-        x, y, z, qw = q
         moved = False
         while start < now:
             end = times[i + 1] if i < last else now
@@ -125,9 +134,11 @@ class CommandHistory:
                 moved = True
             start = end
             i += 1
-        if not moved:
-            return q
-        # Each product of unit quaternions leaves the norm off by an ulp or so; one
-        # normalisation at the end keeps a long chain of them from drifting.
-        n = math.sqrt(x * x + y * y + z * z + qw * qw)
-        return (x / n, y / n, z / n, qw / n)
+        if moved:
+            # Each product of unit quaternions leaves the norm off by an ulp or so;
+            # normalising after each prediction keeps a long chain of them from drifting.
+            n = math.sqrt(x * x + y * y + z * z + qw * qw)
+            x, y, z, qw = x / n, y / n, z / n, qw / n
+        predicted = (x, y, z, qw)
+        self._latest_prediction = (q, taken, now, predicted)
+        return predicted

@@ -1,11 +1,14 @@
 """Pose prediction against scipy's composition of exp(S(w tau)) over each held command."""
 
+from helpers import quaternion_about
 import numpy as np
 from orientation_controller.prediction import CommandHistory, MAX_COMMANDS
+from orientation_controller.testing import Harness
 import pytest
 from scipy.spatial.transform import Rotation
 
 MS = 1_000_000
+TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 Q0 = tuple(Rotation.from_rotvec([0.3, -1.1, 0.5]).as_quat())
 
 
@@ -23,15 +26,17 @@ def held(times, commands, taken, now):
 
 @pytest.mark.parametrize('frames', [('world',), ('body',), ('world', 'body')])
 def test_prediction_applies_each_held_command_in_order_exactly(frames):
-    """From inside a segment, before the first and after the last, to 1e-13 rad of scipy."""
+    """From inside a segment, before the first, after the last, to 1e-13 rad of scipy."""
     rng = np.random.default_rng(3)
     times = [int(t) * MS for t in np.cumsum(rng.integers(1, 20, 40))]
     commands = [(rng.standard_normal(3) * 2.0, rng.choice(frames)) for _ in times]
     history = CommandHistory()
     for t, (w, frame) in zip(times, commands):
         history.record(t, tuple(w), frame)
-    for taken, now in ((times[3] + 1, times[3] + 7), (times[5] - 3, times[30] + 4 * MS),
-                       (0, times[2]), (times[-1] + 1, times[-1] + 50 * MS)):
+    # The second interval goes on from the first; the others start afresh.
+    for taken, now in ((times[5] - 3, times[12] + 2), (times[5] - 3, times[30] + 4 * MS),
+                       (times[3] + 1, times[3] + 7), (0, times[2]),
+                       (times[-1] + 1, times[-1] + 50 * MS)):
         predicted = Rotation.from_quat(history.predict(Q0, taken, now))
         error = (predicted * held(times, commands, taken, now).inv()).magnitude()
         assert error < 1e-13, (taken, now)
@@ -48,7 +53,52 @@ def test_history_is_bounded_and_forgets_only_what_later_poses_cannot_need():
     before = history.predict(Q0, taken, now)
     history.forget_before(taken)
     assert len(history) == 10 and history.predict(Q0, taken, now) == before
+    history.record(now - MS // 2, (0.0, 1.0, 0.0), 'world')  # inside what was predicted
+    assert history.predict(Q0, taken, now) != before
     history.record(0, (1.0, 0.0, 0.0), 'world')
     assert len(history) == 1 and history.predict(Q0, 0, MS) != Q0
     with pytest.raises(ValueError, match='frame must be'):
         history.record(MS, (0.0, 0.0, 0.0), 'tool')
+
+
+def lockstep_errors(gains, axis, alpha0, seconds, frame, prediction, plant):
+    """Return the harness, stepped for seconds, and eps . axis of each ~/error from alpha0."""
+    with Harness(controller={'gains': gains, 'control_rate': 100.0, 'command_frame': frame,
+                             'pose_prediction': prediction, 'input_age_source': 'stamp'},
+                 plant={'rate': 100.0, 'command_frame': frame, **plant}, sim_time=True) as h:
+        h.set_target(quaternion_about(axis, alpha0))
+        h.advance(seconds)
+    return h, np.array([np.dot(eps, axis) for _, eps in h.errors()])
+
+
+# (command frame, plant, k): poses two periods old, 1.37 periods old, and 20 poses then none
+# for 0.31 s (the pattern's mean is one period at the plant's rate: 10 ms between the others).
+DELAYS = {'latency-2T-world': ('world', {'pose_latency': 0.02}, 20.0),
+          'latency-1.37T-body': ('body', {'pose_latency': 0.0137}, 20.0),
+          'dropout-body': ('body', {'publish_pattern': [1.0] * 20 + [31.0],
+                                    'rate': 100.0 * 21 / 51}, 3.0)}
+
+
+@pytest.mark.parametrize('case', sorted(DELAYS))
+def test_with_prediction_a_late_or_missing_pose_leaves_the_no_delay_loop(case):
+    """Predicted, each step's error is x[n+1] = (1 - k T) x[n] to 1e-9 rad; not without."""
+    frame, plant, k = DELAYS[case]
+    for prediction in (True, False):
+        _, y = lockstep_errors([k] * 3, TILTED, 0.5, 0.6, frame, prediction, plant)
+        model = 0.5 * (1.0 - k * 0.01) ** np.arange(len(y))
+        assert len(y) > 50
+        assert (np.max(np.abs(y - model)) < 1e-9) == prediction, prediction
+
+
+def test_prediction_makes_the_one_period_late_body_frame_loop_converge():
+    """Unpredicted, the 10 ms old pose keeps this K swinging between 0.6 and 2.2 rad."""
+    gains = [86.599, -12.07, 7.033, -12.07, 37.379, 39.261, 7.033, 39.261, 54.557]
+    axis = np.array([-0.538, -0.781, -0.317]) / np.linalg.norm([-0.538, -0.781, -0.317])
+    for prediction in (True, False):
+        h, _ = lockstep_errors(gains, axis, 0.973, 4.0, 'body', prediction,
+                               {'pose_latency': 0.01})
+        _, angles = h.error_history()
+        if prediction:
+            assert np.linalg.norm(h.true_errors()[-1][1]) < 1e-6
+        else:
+            assert min(angles[-100:]) > 0.5 and max(angles[-100:]) > 1.8
