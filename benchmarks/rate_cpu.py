@@ -20,6 +20,11 @@ p99 of |t[i+1] - t[i] - 1 / rate|, the node's own scheduling without the transpo
 benchmarks/plain_loop.py, a loop without ROS that skips late ticks the same way, runs in the
 same order as a third participant: what it achieves is the ceiling that the machine's
 scheduler leaves to any node at that rate.
+
+At PREDICTION_RATE a second controller, with pose_prediction and input_age_source stamp,
+runs in the same order beside the first, fed poses stamped POSE_LATENCY before they are
+sent: each of its steps carries the pose forward by the commands since its stamp, and its
+CPU per command over the first controller's is what prediction costs.
 """
 
 import json
@@ -33,9 +38,16 @@ import common
 from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
 import psutil
+from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
+
+# The rate of the row with prediction on, and the age of each pose's stamp when it is sent:
+# two pose periods, a motion-capture or visual odometry pipeline's latency, so that a step
+# applies 10 to 15 commands on a fresh pose and one on a pose it has predicted before.
+PREDICTION_RATE = 1000.0
+POSE_LATENCY = 0.01
 
 PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'
 
@@ -60,9 +72,10 @@ BODY_ANGULAR_VELOCITY = 1.0
 class Feeder:
     """The probe side of one server: pose publishers on timers, and a command recorder."""
 
-    def __init__(self, probe, namespace, stamped=True):
+    def __init__(self, probe, namespace, stamped=True, pose_latency=None):
         """Create the publishers, the subscription and the timers, inactive."""
         node = probe.node
+        self._clock, self._pose_latency = node.get_clock(), pose_latency
         self.active = False
         self.actual_pub = node.create_publisher(
             PoseStamped, f'{namespace}/actual_pose',
@@ -88,7 +101,11 @@ class Feeder:
     def _publish_actual(self):
         if self.active:
             angle = BODY_ANGULAR_VELOCITY * (time.monotonic() - self._start)
-            self.actual_pub.publish(common.pose_msg(math.fmod(angle, 2.0 * math.pi)))
+            msg = common.pose_msg(math.fmod(angle, 2.0 * math.pi))
+            if self._pose_latency is not None:
+                msg.header.stamp = (self._clock.now() - Duration(
+                    nanoseconds=round(self._pose_latency * 1e9))).to_msg()
+            self.actual_pub.publish(msg)
 
     def _publish_desired(self):
         if self.active:
@@ -169,31 +186,47 @@ def run(log_dir, smoke=False):
     Return [{'setting': rate, 'controller': figures, 'bare': figures, 'loop': rate}].
 
     The figures are those of _summary; loop is the rate that benchmarks/plain_loop.py, run
-    in the same ABBA order as a third participant, achieved.
+    in the same ABBA order as a third participant, achieved. The entry of PREDICTION_RATE
+    also has 'predicting': the figures of the controller with pose prediction on.
     """
     mode = 'smoke' if smoke else 'full'
     prefix = f'/bench_rate_{os.getpid()}'
     controller_ns, bare_ns = f'{prefix}/controller', f'{prefix}/bare'
+    predicting_ns = f'{prefix}/predicting'
     commands = [
         ('rate_controller', controller_ns, common.controller_command(
             controller_ns, control_rate=0.0, stamped_command=True)),
         ('rate_bare', bare_ns, common.bare_node_command(
             'timer', bare_ns, rate=0.0, stamped=True)),
+        ('rate_predicting', predicting_ns, common.controller_command(
+            predicting_ns, control_rate=0.0, stamped_command=True, pose_prediction=True,
+            input_age_source='stamp')),
     ]
-    with common.probe_and_servers('rate_probe', commands, Feeder, log_dir) as (
-            probe, processes, (controller, bare)):
+
+    def feeder(probe, namespace):
+        return Feeder(probe, namespace,
+                      pose_latency=POSE_LATENCY if namespace == predicting_ns else None)
+
+    with common.probe_and_servers('rate_probe', commands, feeder, log_dir) as (
+            probe, processes, (controller, bare, predicting)):
         servers = {
             'controller': _Server(probe, processes[0], controller,
                                   f'{controller_ns}/orientation_controller', 'control_rate'),
             'bare': _Server(probe, processes[1], bare, f'{bare_ns}/bare_timer', 'rate'),
+            'predicting': _Server(probe, processes[2], predicting,
+                                  f'{predicting_ns}/orientation_controller', 'control_rate'),
         }
         results = []
         for i, rate in enumerate(RATES):
-            blocks = {'controller': [], 'bare': []}
+            # Prediction on runs beside prediction off, so that the two alternate ABBA too.
+            order = ('controller', 'predicting', 'bare') if rate == PREDICTION_RATE else (
+                'controller', 'bare')
+            blocks = {name: [] for name in order}
             loop_ticks, loop_seconds = 0, 0.0
-            pair = ('controller', 'bare') if i % 2 == 0 else ('bare', 'controller')
+            if i % 2:
+                order = order[::-1]
             for j in range(BLOCKS[mode]):
-                for name in (pair + ('loop',) if j % 2 == 0 else ('loop',) + pair[::-1]):
+                for name in (order + ('loop',) if j % 2 == 0 else ('loop',) + order[::-1]):
                     if name == 'loop':
                         ticks, seconds = _plain_loop(rate, BLOCK_TIME[mode])
                         loop_ticks, loop_seconds = loop_ticks + ticks, loop_seconds + seconds

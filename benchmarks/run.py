@@ -42,6 +42,8 @@ LATENCY_P50_OVER_RELAY = 0.9
 LATENCY_P99_OVER_RELAY = 1.0
 CPU_PER_COMMAND_OVER_BARE_TIMER = 0.5
 CPU_PER_COMMAND_RATE = 1000.0
+# Pose prediction on, at rate_cpu.PREDICTION_RATE: CPU per command within 10 % of it off.
+PREDICTION_ON_OVER_OFF = 1.1
 CPU_SHARE_RATE = 2000.0
 CPU_SHARE_OF_ONE_CORE = 0.5
 ACHIEVED_RATE_OVER_PLAIN_LOOP = 0.995
@@ -144,7 +146,7 @@ def latency_table(figures, targets):
 
 
 def rate_table(figures, targets):
-    """Return the table of achieved rate, jitter and CPU of both nodes, a row per rate."""
+    """Return the table of rate, jitter and CPU of both nodes by rate, and prediction on."""
     table = Table(
         'Rate and CPU, timer mode (c = controller, b = bare timer node)',
         'rate', 'achieved c', 'achieved b', 'achieved, plain loop', 'p99 jitter c',
@@ -153,13 +155,18 @@ def rate_table(figures, targets):
     below = [f['setting'] for f in figures
              if f['controller']['rate'] / f['setting'] < ACHIEVED_RATE_SHARE]
     for servers in figures:
-        rate, c, b, loop = (servers[k] for k in ('setting', 'controller', 'bare', 'loop'))
-        per_command = c['cpu_per_command'] / b['cpu_per_command']
-        table.add(
-            f'{rate:g} Hz', _percent(c['rate'] / rate), _percent(b['rate'] / rate),
-            _percent(loop / rate), _us(c['jitter_p99']), _us(b['jitter_p99']),
-            _percent(c['cpu']), _percent(b['cpu']), f'{c["cpu"] / b["cpu"]:.3f}',
-            _us(c['cpu_per_command']), _us(b['cpu_per_command']), f'{per_command:.3f}')
+        rate, b, loop = (servers[k] for k in ('setting', 'bare', 'loop'))
+        rows = [(f'{rate:g} Hz', servers['controller'])]
+        if 'predicting' in servers:
+            rows.append((f'{rate:g} Hz, prediction on', servers['predicting']))
+        for label, c in rows:
+            per_command = c['cpu_per_command'] / b['cpu_per_command']
+            table.add(
+                label, _percent(c['rate'] / rate), _percent(b['rate'] / rate),
+                _percent(loop / rate), _us(c['jitter_p99']), _us(b['jitter_p99']),
+                _percent(c['cpu']), _percent(b['cpu']), f'{c["cpu"] / b["cpu"]:.3f}',
+                _us(c['cpu_per_command']), _us(b['cpu_per_command']), f'{per_command:.3f}')
+        c = servers['controller']
         if rate == ACHIEVED_RATE_AT:
             targets.check(
                 f'rate: controller achieves >= {ACHIEVED_RATE_OVER_PLAIN_LOOP:g} x the plain '
@@ -180,6 +187,12 @@ def rate_table(figures, targets):
         if rate == CPU_SHARE_RATE:
             targets.check(f'CPU at {rate:g} Hz: at most {_percent(CPU_SHARE_OF_ONE_CORE)} of '
                           'one core', _percent(c['cpu']), c['cpu'] <= CPU_SHARE_OF_ONE_CORE)
+        if 'predicting' in servers:
+            on, off = servers['predicting']['cpu_per_command'], c['cpu_per_command']
+            targets.check(
+                f'CPU per command at {rate:g} Hz: prediction on / off <= '
+                f'{PREDICTION_ON_OVER_OFF:g}', f'{on / off:.3f} ({_us(on)} / {_us(off)})',
+                on / off <= PREDICTION_ON_OVER_OFF)
     targets.add(f'rate: lowest rate at which the controller is below '
                 f'{100.0 * ACHIEVED_RATE_SHARE:g} %', f'{below[0]:g} Hz' if below else 'none', '')
     return table
