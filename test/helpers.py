@@ -169,11 +169,6 @@ def write_parameters(path, values):
     return path
 
 
-def python_value(value):
-    """Return a parameter value as Python has it, arrays as lists."""
-    return list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
-
-
 # Nodes ------------------------------------------------------------------------------
 
 
@@ -470,5 +465,6 @@ class Rig:
         """Return {name: value} read through the get_parameters service, arrays as lists."""
         names = list(names)
         response = self.call(self.probe.get_client, GetParameters.Request(names=names))
-        return {name: python_value(parameter_value_to_python(value))
-                for name, value in zip(names, response.values)}
+        values = [parameter_value_to_python(value) for value in response.values]
+        return {name: list(value) if isinstance(value, (list, tuple, np.ndarray)) else value
+                for name, value in zip(names, values)}

@@ -25,15 +25,6 @@ TOPIC_TYPES = {'cmd_vel': Twist, 'orientation_controller/error': Vector3Stamped,
 ALL_TOPICS = tuple(TOPIC_TYPES)
 
 
-def foreign_messages():
-    """Return {topic: the foreign message}: MARKER, and a body turned half a turn."""
-    command, error, pose = Twist(), Vector3Stamped(), PoseStamped()
-    command.angular.x, command.angular.y, command.angular.z = MARKER
-    error.vector.x, error.vector.y, error.vector.z = MARKER
-    pose.pose.orientation.x, pose.pose.orientation.w = 1.0, 0.0
-    return dict(zip(ALL_TOPICS, (command, error, pose)))
-
-
 class ForeignTraffic:
     """A node of the shell's graph publishing MARKER on the loop's topics, spun in a thread."""
 
@@ -41,7 +32,12 @@ class ForeignTraffic:
         """Create the node and its publishers on topics, and start publishing."""
         self.node = Node('foreign_loop', context=context, start_parameter_services=False)
         self.published = 0
-        messages = foreign_messages()
+        # MARKER as error and command, and a body turned half a turn.
+        command, error, pose = Twist(), Vector3Stamped(), PoseStamped()
+        command.angular.x, command.angular.y, command.angular.z = MARKER
+        error.vector.x, error.vector.y, error.vector.z = MARKER
+        pose.pose.orientation.x, pose.pose.orientation.w = 1.0, 0.0
+        messages = dict(zip(ALL_TOPICS, (command, error, pose)))
         self._publishers = [(self.node.create_publisher(TOPIC_TYPES[t], t, 10), messages[t])
                             for t in topics]
         self.node.create_timer(1.0 / FOREIGN_RATE, self._publish)

@@ -25,15 +25,10 @@ def body(frame='body', **loop):
     return Body(tuple(START.as_quat()), 0, RateLoop(command_frame=frame, **loop))
 
 
-def turned(q, angle, frame):
-    """Return the Rotation of q turned by angle about AXIS in frame."""
-    turn = Rotation.from_rotvec(AXIS * angle)
-    return turn * Rotation.from_quat(q) if frame == 'world' else Rotation.from_quat(q) * turn
-
-
 def assert_turned(plant, angle, rate, frame):
-    """Assert that the body has turned by angle from START about AXIS, and w is rate AXIS."""
-    expected = turned(START.as_quat(), angle, frame)
+    """Assert that the body has turned by angle from START about AXIS in frame, w is rate AXIS."""
+    turn = Rotation.from_rotvec(AXIS * angle)
+    expected = turn * START if frame == 'world' else START * turn
     assert (Rotation.from_quat(plant.q) * expected.inv()).magnitude() <= EXACT
     assert np.max(np.abs(np.subtract(plant.w, rate * AXIS))) <= EXACT
 
