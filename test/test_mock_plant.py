@@ -403,12 +403,14 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
             assert np.max(np.abs(np.subtract(angular_velocity_of(msg), in_sensor))) <= 1e-12
 
 
-def test_a_latency_set_live_queues_the_next_poses_and_unset_publishes_the_queue(make_rig):
+def test_a_latency_set_live_queues_poses_unset_publishes_them_and_a_jump_back_drops_them(
+        make_rig):
     """
     With pose_latency set to 12.5 ms at 1 s, the pose taken at t is published at t + 12.5 ms.
 
     On /clock stepped by a period, that is three ticks later. Set back to 0, the queued poses
     are published at once and the next one a period later (with 1 ms steps, none between).
+    Set to one period, then /clock back to 0: the pose queued is dropped, sampling goes on.
     """
     rig = make_rig({'use_sim_time': True})
     rig.start_clock(SECOND)
@@ -426,6 +428,16 @@ def test_a_latency_set_live_queues_the_next_poses_and_unset_publishes_the_queue(
         rig.set_clock(t_ns)
     rig.spin_until(lambda: rig.poses[-1][0] >= now + PERIOD_NS, 'the next pose')
     assert [stamp for stamp, _ in rig.poses if stamp > now] == [now + PERIOD_NS]
+    later = now + PERIOD_NS
+    assert rig.set_parameter('pose_latency', PERIOD_NS * 1e-9).successful
+    for step in (1, 2):  # the pose taken at step 1 is published at step 2, the next queued
+        rig.set_clock(later + step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == later + PERIOD_NS, 'the late pose')
+    jump = len(rig.poses)
+    for step in range(0, 4):
+        rig.set_clock(step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
+    assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
@@ -445,21 +457,6 @@ def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_r
         pose = rig.pose_at(t_ns)
         angle = 0.2 + min(t_ns, 500_000_000) * 1e-9
         assert np.linalg.norm(rotation_vector(pose) - (0.0, 0.0, angle)) <= EXACT, t_ns
-
-
-def test_poses_queued_before_a_backward_jump_are_dropped_and_sampling_goes_on(make_rig):
-    """With pose_latency one period, /clock back from 1.01 s to 0: the pose queued is dropped."""
-    rig = make_rig({'use_sim_time': True})
-    rig.start_clock(SECOND)
-    assert rig.set_parameter('pose_latency', PERIOD_NS * 1e-9).successful
-    for step in (1, 2):  # the pose taken at step 1 is published at step 2, the next queued
-        rig.set_clock(SECOND + step * PERIOD_NS)
-    rig.spin_until(lambda: rig.poses[-1][0] == SECOND + PERIOD_NS, 'the late pose')
-    jump = len(rig.poses)
-    for step in range(0, 4):
-        rig.set_clock(step * PERIOD_NS)
-    rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
-    assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
 
 
 STARTUP_REFUSALS = [
