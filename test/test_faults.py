@@ -14,7 +14,7 @@ import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
-from helpers import Executables, key_values, pose_msg, ProbeNode, quaternion_about
+from helpers import angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -56,29 +56,27 @@ class Probe(ProbeNode):
         self.namespace, self.target = namespace, target
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self._target_pub = self.node.create_publisher(PoseStamped, 'desired_pose', reliable)
-        self.commands, self.errors, self.poses, self.diagnostics = [], [], [], []
         keep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(Twist, 'cmd_vel', self._recorder(
-            self.commands, lambda m: (m.angular.x, m.angular.y, m.angular.z)), keep)
-        self.node.create_subscription(Vector3Stamped, 'orientation_controller/error',
-                                      self._recorder(self.errors, lambda m: (
-                                          m.vector.x, m.vector.y, m.vector.z)), keep)
-        self.node.create_subscription(PoseStamped, 'actual_pose', self._recorder(
-            self.poses, lambda m: (m.pose.orientation.x, m.pose.orientation.y,
-                                   m.pose.orientation.z, m.pose.orientation.w)),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.commands = self._record(Twist, 'cmd_vel', angular, keep)
+        self.errors = self._record(Vector3Stamped, 'orientation_controller/error', lambda m: (
+            m.vector.x, m.vector.y, m.vector.z), keep)
+        self.poses = self._record(PoseStamped, 'actual_pose', lambda m: (
+            m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+            m.pose.orientation.w), QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
         hardware_id = f'{namespace}/orientation_controller'
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._recorder(
-            self.diagnostics, lambda m: next(
-                (s for s in m.status if s.hardware_id == hardware_id), None)), keep)
+        self.diagnostics = self._record(DiagnosticArray, '/diagnostics', lambda m: next(
+            (s for s in m.status if s.hardware_id == hardware_id), None), keep)
 
-    @staticmethod
-    def _recorder(records, value_of):
+    def _record(self, msg_type, topic, value_of, qos):
+        """Return the list of Samples of value_of(msg) on topic that are not None."""
+        records = []
+
         def record(msg, info):
             value = value_of(msg)
             if value is not None:
                 records.append(Sample(info['source_timestamp'], value))
-        return record
+        self.node.create_subscription(msg_type, topic, record, qos)
+        return records
 
     def spin_until(self, condition, timeout=WAIT, check=None):
         """Spin, publishing the target, until condition() or timeout s; return condition()."""

@@ -41,13 +41,6 @@ TOPIC_TYPES = {'pose_stamped': 'geometry_msgs/msg/PoseStamped',
                'odometry': 'nav_msgs/msg/Odometry', 'imu': 'sensor_msgs/msg/Imu'}
 
 
-def orientation_of(msg):
-    """Return the geometry_msgs/Quaternion of a PoseStamped, Odometry or Imu."""
-    if isinstance(msg, Odometry):
-        return msg.pose.pose.orientation
-    return msg.orientation if isinstance(msg, Imu) else msg.pose.orientation
-
-
 def angular_velocity_of(msg):
     """Return the angular velocity (x, y, z) that an Odometry or Imu message carries."""
     v = msg.twist.twist.angular if isinstance(msg, Odometry) else msg.angular_velocity
@@ -102,7 +95,8 @@ class Rig:
         self.reset_client = node.create_client(Trigger, f'{fqn}/reset')
 
     def _on_pose(self, msg):
-        o = orientation_of(msg)
+        o = (msg.pose.pose if isinstance(msg, Odometry)
+             else msg if isinstance(msg, Imu) else msg.pose).orientation
         self.poses.append((stamp_ns(msg.header.stamp), (o.x, o.y, o.z, o.w)))
         self.messages.append(msg)
 
