@@ -62,7 +62,8 @@ class Probe(ProbeNode):
             m.vector.x, m.vector.y, m.vector.z), keep)
         self.poses = self._record(PoseStamped, 'actual_pose', lambda m: (
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-            m.pose.orientation.w), QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+            m.pose.orientation.w), QoSProfile(depth=100,
+                                              reliability=ReliabilityPolicy.BEST_EFFORT))
         hardware_id = f'{namespace}/orientation_controller'
         self.diagnostics = self._record(DiagnosticArray, '/diagnostics', lambda m: next(
             (s for s in m.status if s.hardware_id == hardware_id), None), keep)
