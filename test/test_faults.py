@@ -60,10 +60,10 @@ class Probe(ProbeNode):
         self.commands = self._record(Twist, 'cmd_vel', angular, keep)
         self.errors = self._record(Vector3Stamped, 'orientation_controller/error', lambda m: (
             m.vector.x, m.vector.y, m.vector.z), keep)
+        best_effort = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.poses = self._record(PoseStamped, 'actual_pose', lambda m: (
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-            m.pose.orientation.w), QoSProfile(depth=100,
-                                              reliability=ReliabilityPolicy.BEST_EFFORT))
+            m.pose.orientation.w), best_effort)
         hardware_id = f'{namespace}/orientation_controller'
         self.diagnostics = self._record(DiagnosticArray, '/diagnostics', lambda m: next(
             (s for s in m.status if s.hardware_id == hardware_id), None), keep)
