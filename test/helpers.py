@@ -80,8 +80,6 @@ def stamp_ns(stamp):
 
 
 # Messages ---------------------------------------------------------------------------
-
-
 def stamped_msg(msg_type, frame_id, stamp=None):
     """Return a new msg_type whose header has frame_id and, if given, stamp."""
     msg = msg_type()
@@ -149,8 +147,6 @@ def key_values(status):
 
 
 # Parameters -------------------------------------------------------------------------
-
-
 def parameter_msg(name, value):
     """
     Return the rcl_interfaces/Parameter of a value; an empty list is a double array.
@@ -170,8 +166,6 @@ def write_parameters(path, values):
 
 
 # Nodes ------------------------------------------------------------------------------
-
-
 def call_service(spin_until, client, request, feed=None, repeat=False):
     """
     Call a service once it is there, waiting with spin_until(condition, timeout, feed).
@@ -334,7 +328,6 @@ class Rig:
             'node and probe did not discover each other'
 
     # Clock ------------------------------------------------------------------------------
-
     def now_ns(self):
         """Return the node's clock in ns."""
         return self.node.get_clock().now().nanoseconds
@@ -358,7 +351,6 @@ class Rig:
             f'the node clock reads {self.now_ns()} ns, not {t_ns}, or a timer is still due'
 
     # Diagnostics ------------------------------------------------------------------------
-
     def status_values(self):
         """Return the key/values of the node's current DiagnosticStatus."""
         return key_values(self.controller.diagnostic_status())
@@ -383,7 +375,6 @@ class Rig:
         return found()
 
     # Inputs -----------------------------------------------------------------------------
-
     def _accepted(self, topic):
         inputs = self.controller.core.inputs
         value = {'actual_pose': inputs.actual, 'desired_pose': inputs.desired,
@@ -444,7 +435,6 @@ class Rig:
         assert self.counters() == {**before, key: before[key] + 1}
 
     # Parameters -------------------------------------------------------------------------
-
     def call(self, client, request):
         """Call a parameter service of the node (repeatable), spinning both sides."""
         return call_service(self.spin_until, client, request, repeat=True)

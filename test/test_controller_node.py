@@ -47,8 +47,6 @@ def wait_for_command_at(rig, t_ns):
 
 
 # Wiring and frames -------------------------------------------------------------------------
-
-
 @pytest.mark.parametrize('actual_pose_type, command_frame, values, command_frame_id', [
     ('pose_stamped', 'body', {'stamped_command': False}, None),
     ('pose_stamped', 'body', {}, 'base_link'),
@@ -139,8 +137,6 @@ def test_other_publishers_that_cannot_reach_an_input_are_counted_and_warned(
 
 
 # Live parameters ---------------------------------------------------------------------------
-
-
 def test_live_gain_change_applies_to_the_next_command(make_rig):
     """Gains set through the set_parameters service are used from the next command on."""
     rig = make_rig(EVENT_DRIVEN)
@@ -256,8 +252,6 @@ def test_executor_parameter_chooses_the_executor(make_context, executor, use_sim
 
 
 # The state machine -------------------------------------------------------------------------
-
-
 @pytest.mark.parametrize('received, missing', [
     ('actual_pose', 'desired_pose'), ('desired_pose', 'actual_pose')])
 def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(

@@ -40,7 +40,6 @@ def random_rotations():
 
 
 # Hand-derived values -----------------------------------------------------------------------
-
 def test_skew_of_1_2_3_is_the_corrected_eq_5_matrix_and_vee_inverts_it():
     """skew((1, 2, 3)) is written out by hand, S(v) u = v x u, and vee reads it back."""
     expected = np.array([[0.0, -3.0, 2.0], [3.0, 0.0, -1.0], [-2.0, 1.0, 0.0]])
@@ -80,7 +79,6 @@ def test_wrong_shapes_and_invalid_quaternions_are_rejected(names, value):
 
 
 # log and exp against scipy ----------------------------------------------------------------
-
 def test_log_and_exp_match_scipy_on_random_rotations(random_rotations):
     """The log is scipy's rotation vector (up to sign at pi) and exp(log R) = R, to 1e-14."""
     for rotation in random_rotations[:2000]:
@@ -124,7 +122,6 @@ def test_log_and_exp_near_zero_keep_the_relative_precision(axis, k):
 
 
 # Validation ---------------------------------------------------------------------------------
-
 def test_check_rotation_matrix_returns_the_polar_factor_within_the_tolerance():
     """A matrix off SO(3) by 1e-8 is replaced by its nearest rotation, the polar factor."""
     rng = np.random.default_rng(4)
@@ -163,7 +160,6 @@ def test_quaternions_are_normalised_without_overflow_keeping_the_sign_of_w(scale
 
 
 # Quaternions, rotate and the flat-matrix maps against scipy ------------------------------
-
 def test_quaternion_maps_match_scipy(random_rotations):
     """matrix_from_quaternion, quaternion_from_matrix (w >= 0), rotate, multiply match scipy."""
     rng = np.random.default_rng(6)
@@ -190,7 +186,6 @@ def test_rotation_vector_quaternion_matches_scipy_near_zero_and_beyond():
 
 
 # Properties --------------------------------------------------------------------------------
-
 unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
     lambda q: math.hypot(*q) > 0.1).map(lambda q: tuple(np.divide(q, math.hypot(*q))))
 
