@@ -22,6 +22,15 @@ FRAMES = ('world', 'body')
 # errors that are nowhere near the ambiguity at pi.
 MAX_PI_HYSTERESIS = 0.5
 
+# The eigenvalue ratios of K used by the saturation are floored at this: a condition number
+# above 1e150 is then not met exactly, but the scaled unknowns of the saturation's secular
+# equation stay below 1e150 and their squares below the overflow.
+_SMALLEST_GAIN_RATIO = 1e-150
+# Newton's iteration on the secular equation converges from below and quadratically: one
+# step for a scalar K, at most 9 up to condition number 1e3 and 17 at 1e150 (60000 random
+# commands from 0.3 to 1e8 times the limit).
+_MAX_NEWTON_STEPS = 40
+
 # Relative asymmetry accepted in a 9-number K: what a YAML file that prints its numbers
 # to 10 significant digits can introduce. The accepted K is symmetrised.
 _SYMMETRY_TOLERANCE = 1e-9
@@ -85,6 +94,9 @@ class ControlSettings:
     command_frame: 'world' publishes w, 'body' publishes R^T w.
     desired_twist_frame: 'world' uses w_d as given, 'body' means it is expressed in the
         desired frame and becomes R_d w_d.
+    lambda_max: the largest eigenvalue of K.
+    gain_eigenvectors: an orthonormal eigenbasis Q of K, row-major, the columns the vectors.
+    gain_ratios: the eigenvalues of K over lambda_max, in the order of the columns of Q.
     """
 
     gains: Tuple[float, ...] = (1.0, 1.0, 1.0)
@@ -94,6 +106,8 @@ class ControlSettings:
     command_frame: str = 'world'
     desired_twist_frame: str = 'world'
     lambda_max: float = field(init=False)
+    gain_eigenvectors: Tuple[float, ...] = field(init=False)
+    gain_ratios: Vector3 = field(init=False)
 
     def __post_init__(self):
         """Validate every field; raise ValueError with the reason."""
@@ -118,9 +132,12 @@ class ControlSettings:
             if getattr(self, name) not in FRAMES:
                 raise ValueError(
                     f'{name} must be one of {FRAMES}, got {getattr(self, name)!r}')
-        object.__setattr__(
-            self, 'lambda_max',
-            float(np.linalg.eigvalsh(np.array(gains).reshape(3, 3))[-1]))
+        eigenvalues, eigenvectors = np.linalg.eigh(np.array(gains).reshape(3, 3))
+        lambda_max = float(eigenvalues[-1])
+        object.__setattr__(self, 'lambda_max', lambda_max)
+        object.__setattr__(self, 'gain_eigenvectors', tuple(eigenvectors.ravel().tolist()))
+        object.__setattr__(self, 'gain_ratios', tuple(
+            max(float(v) / lambda_max, _SMALLEST_GAIN_RATIO) for v in eigenvalues))
 
 
 class Command(NamedTuple):
@@ -167,30 +184,54 @@ def _scaled_to(v, length):
     return (x / n * length, y / n * length, z / n * length)
 
 
-def _saturated(w_desired, feedback, limit):
+def _saturated(settings, command):
     """
-    Return the command of norm limit for |w_d + K eps| > limit, see doc/theory.md, Saturation.
+    Return the command within the limit L nearest to c = w_d + K eps in the K^-1 metric.
 
-    With |w_d| < limit it is w_d + s K eps with the s in (0, 1) that gives |w| = limit, so
-    dV/dt = -s eps^T K eps < 0 still holds for V = |eps|^2 / 2. With |w_d| >= limit it is
-    w_d limit / |w_d|: the feedback is dropped, and dV/dt is not guaranteed negative.
+    For |c| > L it is the w with (I + mu K) w = c, mu > 0, |w| = L: the maximiser over
+    |w| <= L of eps^T w - (w - w_d)^T K^-1 (w - w_d) / 2, whose unconstrained maximiser is c
+    (doc/theory.md, Saturation). In the eigenbasis K = Q diag(l) Q^T, with c' = Q^T c, mu is
+    the root of the secular equation sum c'_i^2 / (1 + mu l_i)^2 = L^2.
     """
-    dx, dy, dz = w_desired
-    d = math.hypot(dx, dy, dz)
-    if not d < limit:
-        return _scaled_to(w_desired, limit)
-    # In units of the limit: a = w_d / limit (|a| < 1) and the unit feedback direction h.
-    # |a + t h| = 1 is t^2 + 2 p t - g = 0 with p = a . h and g = 1 - |a|^2 >= 0; its root
-    # t >= 0 is formed without the cancellation of -p + sqrt(p^2 + g) for p > 0. All terms
-    # are at most 2 in magnitude, whatever the size of the command.
-    ax, ay, az = dx / limit, dy / limit, dz / limit
-    hx, hy, hz = _scaled_to(feedback, 1.0)
-    p = ax * hx + ay * hy + az * hz
-    a = d / limit
-    g = (1.0 - a) * (1.0 + a)
-    root = math.sqrt(p * p + g)
-    t = g / (p + root) if p > 0.0 else root - p
-    return ((ax + t * hx) * limit, (ay + t * hy) * limit, (az + t * hz) * limit)
+    limit = settings.max_angular_velocity
+    q = settings.gain_eigenvectors
+    l0, l1, l2 = settings.gain_ratios
+    # Scaled so that no quantity overflows or underflows, whatever |c| / L (up to 1e600 in
+    # the fuzz tests): c / m has components in [-1, 1], and u = Q^T c / (m n) has its largest
+    # component 1. With rho = L / (m n) in [0, sqrt(3)) (0 on underflow, which is the limit
+    # |c| / L -> inf) and tau = rho mu lambda_max, the command is w = L Q z with
+    # z_i = u_i / (rho + tau l_i / lambda_max), and the equation is |z(tau)| = 1.
+    x, y, z = command
+    m = max(abs(x), abs(y), abs(z))
+    x, y, z = x / m, y / m, z / m
+    u0 = q[0] * x + q[3] * y + q[6] * z
+    u1 = q[1] * x + q[4] * y + q[7] * z
+    u2 = q[2] * x + q[5] * y + q[8] * z
+    n = max(abs(u0), abs(u1), abs(u2))
+    u0, u1, u2 = u0 / n, u1 / n, u2 / n
+    rho = limit / m / n
+    # 1 / |z(tau)| is concave and increasing in tau (More and Sorensen's lemma: z is
+    # (A + tau I)^-1 b with A diagonal positive), so Newton's method on 1 / |z| = 1 from a
+    # tau with |z| >= 1 stays below the root and converges to it monotonically; it is exact
+    # in one step for a scalar K. It starts from the largest of the roots of the single terms,
+    # |u_i| / (rho + tau l_i) = 1, each a lower bound of the root; it is >= 1 - rho, so every
+    # d_i >= min(1, l_i) and the z_i stay below 1e150.
+    tau = max(0.0, (abs(u0) - rho) / l0, (abs(u1) - rho) / l1, (abs(u2) - rho) / l2)
+    for _ in range(_MAX_NEWTON_STEPS):
+        d0, d1, d2 = rho + tau * l0, rho + tau * l1, rho + tau * l2
+        z0, z1, z2 = u0 / d0, u1 / d1, u2 / d2
+        g = z0 * z0 + z1 * z1 + z2 * z2
+        # |z| within 5e-15 of 1 is a few roundings of g; rounding can also put it below 1.
+        if not g > 1.0 + 1e-14:
+            break
+        # (1 - 1 / |z|) / (d(1 / |z|) / dtau), with d|z|^2 / dtau = -2 sum z_i^2 l_i / d_i.
+        slope = z0 * z0 * l0 / d0 + z1 * z1 * l1 / d1 + z2 * z2 * l2 / d2
+        tau += g * (math.sqrt(g) - 1.0) / slope
+    # Scaled to the limit exactly, with the care of _scaled_to against underflow of L / |z|.
+    z0, z1, z2 = _scaled_to((z0, z1, z2), limit)
+    return (q[0] * z0 + q[1] * z1 + q[2] * z2,
+            q[3] * z0 + q[4] * z1 + q[5] * z2,
+            q[6] * z0 + q[7] * z1 + q[8] * z2)
 
 
 def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=None):
@@ -206,9 +247,10 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     previous step used in that band, the step keeps the previous side: it uses the same
     rotation the long way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the
     command.
-    Above max_angular_velocity the feedback is scaled down first, so the error keeps
-    decreasing: w = w_d + s K eps, s in (0, 1), while |w_d| is within the limit, and
-    w_d limit / |w_d| otherwise (doc/theory.md, Saturation).
+    Above max_angular_velocity L the command is the one within the limit nearest to
+    c = w_d + K eps in the K^-1 metric, (I + mu K) w = c with |w| = L: continuous in the
+    inputs, and with dV/dt < 0 for V = |eps|^2 / 2 while |w_d| < L (doc/theory.md,
+    Saturation).
     Raises ValueError when the command is not finite (inputs of absurd magnitude).
     """
     ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
@@ -241,7 +283,7 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     limit = settings.max_angular_velocity
     saturated = 0.0 < limit < norm
     if saturated:
-        wx, wy, wz = _saturated((dx, dy, dz), (ux, uy, uz), limit)
+        wx, wy, wz = _saturated(settings, (wx, wy, wz))
 
     w = (wx, wy, wz)
     if settings.command_frame == 'body':

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 import numpy as np
 from orientation_controller import control_law, so3
 import pytest
+from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -171,16 +172,57 @@ def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
 
 # Saturation ---------------------------------------------------------------------------------
 
-def test_saturation_without_feed_forward_scales_the_whole_command_to_the_limit():
-    """With w_d = 0 a command above the limit is K eps scaled as a whole, and flagged."""
+def _oracle_saturated(K, c, limit):
+    """Return (w, mu): (I + mu K) w = c with |w| = limit, mu from scipy's brentq in log mu."""
+    eigenvalues, Q = np.linalg.eigh(K)
+    c_eigen = Q.T @ c
+    log_mu = brentq(lambda x: np.linalg.norm(c_eigen / (1.0 + np.exp(x) * eigenvalues)) - limit,
+                    -60.0, 60.0, xtol=1e-14)
+    return Q @ (c_eigen / (1.0 + np.exp(log_mu) * eigenvalues)), np.exp(log_mu)
+
+
+def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
+    """
+    Above the limit, w solves (I + mu K) w = c = w_d + K eps, mu > 0, |w| = L (the oracle).
+
+    With |w_d| < L, dV/dt = eps . (w_d - w) < 0; for any w_d the decrease falls short of the
+    largest within the limit, L |eps| - eps . w_d, by at most |L eps / |eps| - w_d|^2_K^-1 / 2.
+    """
+    rng = np.random.default_rng(6)
+    checked = 0
+    for q, q_d in _random_pose_pairs(seed=7, count=200):
+        limit = rng.uniform(0.1, 2.0)
+        w_d = rng.uniform(0.0, 2.0) * limit * _unit(rng.standard_normal(3))
+        settings_ = control_law.ControlSettings(gains=tuple(_random_spd(rng).ravel()),
+                                                max_angular_velocity=limit)
+        K, eps = _gain_matrix(settings_), _oracle_error(q_d, q)
+        c = w_d + K @ eps
+        if np.linalg.norm(c) <= limit * (1.0 + 1e-9):
+            continue
+        command = control_law.control_step(settings_, q, q_d, tuple(w_d))
+        w = np.array(command.angular_velocity)
+        expected, mu = _oracle_saturated(K, c, limit)
+        assert command.saturated and mu > 0.0
+        _assert_close(w, expected, 1e-12 * limit)
+        decrease, gap = np.dot(eps, w - w_d), limit * _unit(eps) - w_d
+        largest = limit * np.linalg.norm(eps) - np.dot(eps, w_d)
+        assert decrease >= largest - 0.5 * gap @ np.linalg.solve(K, gap) - 1e-12
+        assert decrease > 0.0 or np.linalg.norm(w_d) >= limit
+        checked += 1
+    assert checked > 150
+
+
+def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
+    """With K = k I the K^-1 metric is Euclidean: w = c L / |c| in the world frame, and flagged."""
     rng = np.random.default_rng(4)
     for q, q_d in _random_pose_pairs(seed=5, count=50):
-        gains = tuple(_random_spd(rng).ravel())
-        free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d)
+        gains = (rng.uniform(0.1, 4.0),) * 3
+        w_d = tuple(rng.uniform(0.0, 2.0) * _unit(rng.standard_normal(3)))
+        free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d, w_d)
         limit = 0.5 * math.hypot(*free.angular_velocity)
         for command_frame in control_law.FRAMES:
             command = control_law.control_step(control_law.ControlSettings(
-                gains=gains, max_angular_velocity=limit, command_frame=command_frame), q, q_d)
+                gains=gains, max_angular_velocity=limit, command_frame=command_frame), q, q_d, w_d)
             assert command.saturated
             assert math.hypot(*command.angular_velocity) == pytest.approx(limit, rel=1e-14)
             expected = np.multiply(free.angular_velocity, 0.5)
@@ -190,39 +232,57 @@ def test_saturation_without_feed_forward_scales_the_whole_command_to_the_limit()
             assert command.error == free.error
 
 
-def test_saturation_scales_the_feedback_and_keeps_the_feed_forward():
-    """With |w_d| < limit the command is w_d + s K eps, s in (0, 1): dV/dt stays negative."""
-    rng = np.random.default_rng(6)
-    checked = 0
-    for q, q_d in _random_pose_pairs(seed=7, count=100):
-        limit = rng.uniform(0.1, 2.0)
-        w_d = rng.uniform(0.0, 0.99) * limit * _unit(rng.standard_normal(3))
-        settings_ = control_law.ControlSettings(gains=tuple(_random_spd(rng).ravel()),
-                                                max_angular_velocity=limit)
-        eps = _oracle_error(q_d, q)
-        feedback = _gain_matrix(settings_) @ eps
-        if np.linalg.norm(w_d + feedback) <= limit * (1.0 + 1e-9):
-            continue
-        command = control_law.control_step(settings_, q, q_d, tuple(w_d))
-        w = np.array(command.angular_velocity)
-        assert command.saturated
-        assert np.linalg.norm(w) == pytest.approx(limit, rel=1e-14)
-        s = np.dot(w - w_d, feedback) / np.dot(feedback, feedback)
-        assert 0.0 < s < 1.0
-        _assert_close(w, w_d + s * feedback, 1e-12 * limit)
-        checked += 1
-    assert checked > 50
+@pytest.mark.parametrize('w_d, eps, decrease', [
+    ((0.999999, 0.0, 0.0), (-1.0, 0.0, 0.0), 1.999999),
+    ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 2.0),
+    ((1.05, 0.0, 0.0), (0.1, 1.0, 0.0), 0.847958),
+])
+def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limit(
+        w_d, eps, decrease):
+    """
+    K = 3 I, L = 1: w = c / |c| on both sides of |w_d| = L, and V decreases.
+
+    w_d = e1 gives -e1 as w_d = 0.999999 e1 does, not w_d itself; with |w_d| = 1.05 the
+    feedback still acts: dV/dt = -0.848, where w_d scaled to the limit gave +0.005 and
+    L eps / |eps|, the largest decrease within the limit, gives -0.900.
+    """
+    settings_ = control_law.ControlSettings(gains=(3.0, 3.0, 3.0), max_angular_velocity=1.0)
+    q_d = so3.quaternion_from_rotation_vector(*eps)
+    w = control_law.control_step(settings_, IDENTITY, q_d, w_d).angular_velocity
+    c = np.add(w_d, np.multiply(3.0, eps))
+    _assert_close(w, c / np.linalg.norm(c), 1e-15)
+    assert np.dot(eps, np.subtract(w, w_d)) == pytest.approx(decrease, abs=1e-6)
 
 
-@pytest.mark.parametrize('scale', [1.0, 1.5, 1e6])
-def test_saturation_with_feed_forward_at_or_above_the_limit_follows_the_feed_forward(scale):
-    """|w_d| >= limit: the command is w_d scaled to the limit, the feedback dropped."""
-    w_d = scale * np.array([0.6, 0.0, 0.8])
-    settings_ = control_law.ControlSettings(max_angular_velocity=1.0)
-    q_d = so3.quaternion_from_rotation_vector(0.0, 0.9, 0.0)
-    command = control_law.control_step(settings_, IDENTITY, q_d, tuple(w_d))
-    assert command.saturated
-    _assert_close(command.angular_velocity, (0.6, 0.0, 0.8), 1e-15)
+@pytest.mark.parametrize('seed', [10, 11])
+def test_saturation_is_lipschitz_in_c_across_the_limit_and_as_w_d_reaches_it(seed):
+    """
+    Pairs of inputs straddling |c| = L or |w_d| = L: |w(a) - w(b)| <= C |c(a) - c(b)|.
+
+    The projection is 1-Lipschitz in the K^-1 norm, so C = sqrt(lambda_max / lambda_min).
+    """
+    rng = np.random.default_rng(seed)
+    K = _random_spd(rng, lambda_max=2.0)
+    lipschitz = math.sqrt(np.linalg.cond(K))
+    # Every eps = K^-1 (c - w_d) is then within 0.4 rad, well away from the pi band.
+    limit = 0.2 * np.linalg.eigvalsh(K)[0]
+    settings_ = control_law.ControlSettings(gains=tuple(K.ravel()), max_angular_velocity=limit)
+    straddles = np.zeros(2)
+    for _ in range(300):
+        w_d0 = limit * _unit(rng.standard_normal(3))
+        eps0 = np.linalg.solve(K, limit * _unit(rng.standard_normal(3)) - w_d0)
+        c, w, sides = [], [], []
+        for _ in range(2):
+            w_d = w_d0 + 1e-3 * limit * rng.standard_normal(3)
+            q_d = so3.quaternion_from_rotation_vector(*(eps0 + 1e-3 * rng.standard_normal(3)))
+            command = control_law.control_step(settings_, IDENTITY, q_d, tuple(w_d))
+            c.append(w_d + K @ command.error)
+            w.append(command.angular_velocity)
+            sides.append([np.linalg.norm(c[-1]) > limit, np.linalg.norm(w_d) > limit])
+        straddles += np.not_equal(*sides)
+        assert (np.linalg.norm(np.subtract(*w))
+                <= lipschitz * np.linalg.norm(np.subtract(*c)) * (1.0 + 1e-9) + 1e-15 * limit)
+    assert straddles.min() > 50
 
 
 def test_saturation_flags_only_a_command_it_changed_and_zero_means_no_limit():
@@ -239,12 +299,14 @@ def test_saturation_flags_only_a_command_it_changed_and_zero_means_no_limit():
 
 
 @settings(deadline=None, max_examples=100, derandomize=True)
-@example(gains=1e67, limit=4e-246, angle=3.0)
-@given(st.floats(1e100, 1e300), st.floats(SMALLEST_NORMAL, 1e-10), st.floats(0.1, math.pi))
-def test_saturation_of_a_command_far_above_the_limit_keeps_the_limit(gains, limit, angle):
-    """A command 1e308 times the limit or more is scaled to the limit, to 1e-12."""
-    settings_ = control_law.ControlSettings(gains=[gains] * 3, max_angular_velocity=limit)
-    q_desired = so3.quaternion_from_rotation_vector(0.0, 0.0, angle)
+@example(gains=1e67, limit=4e-246, angle=3.0, shape=(1.0, 1.0, 1.0))
+@given(st.floats(1e100, 1e300), st.floats(SMALLEST_NORMAL, 1e-10), st.floats(0.1, math.pi),
+       st.sampled_from([(1.0, 1.0, 1.0), COUPLED_GAINS, (1.0, 1e-140, 1e-70)]))
+def test_saturation_of_a_command_far_above_the_limit_keeps_the_limit(gains, limit, angle, shape):
+    """A command 1e308 times the limit or more, for any K, is brought to the limit, to 1e-12."""
+    settings_ = control_law.ControlSettings(gains=np.multiply(gains, shape),
+                                            max_angular_velocity=limit)
+    q_desired = so3.quaternion_from_rotation_vector(0.0, 0.6 * angle, 0.8 * angle)
     command = control_law.control_step(settings_, IDENTITY, q_desired)
     assert command.saturated
     assert math.hypot(*command.angular_velocity) == pytest.approx(limit, rel=1e-12)
