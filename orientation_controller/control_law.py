@@ -18,9 +18,16 @@ from orientation_controller import so3
 
 FRAMES = ('world', 'body')
 
-# The largest pi_hysteresis: a band wider than this would hold the long way round for
-# errors that are nowhere near the ambiguity at pi.
-MAX_PI_HYSTERESIS = 0.5
+# The pi band is a Schmitt band: a side is taken above pi - pi_hysteresis and kept down to
+# pi - PI_EXIT_FACTOR pi_hysteresis, so that noise must move the measured angle by
+# 2 pi_hysteresis, not by any amount, to let go of a side and take one again
+# (doc/theory.md, The pi hysteresis).
+PI_EXIT_FACTOR = 3.0
+# The largest pi_hysteresis: a held error is at most pi + PI_EXIT_FACTOR pi_hysteresis long,
+# here pi + 0.45; an exit edge much further from pi would hold the long way round errors
+# nowhere near the ambiguity there. 0.15 tolerates noise of about 0.09 rad per axis
+# (sigma = 0.6 pi_hysteresis, doc/theory.md).
+MAX_PI_HYSTERESIS = 0.15
 
 # The eigenvalue ratios of K used by the saturation are floored at this: a condition number
 # above 1e150 is then not met exactly, but the scaled unknowns of the saturation's secular
@@ -89,11 +96,14 @@ class ControlSettings:
     gains: K as 3 (diagonal) or 9 (row-major SPD) numbers, stored as a row-major 9-tuple.
     max_angular_velocity: norm limit of the command in rad/s; 0 means none.
     error_deadband: rad; below this error angle the feedback term K eps is zero; it must be
-        below pi - pi_hysteresis.
-    pi_hysteresis: rad; above pi - pi_hysteresis the error axis keeps the previous side.
+        below pi - PI_EXIT_FACTOR pi_hysteresis.
+    pi_hysteresis: rad; the error axis takes a side above pi - pi_hysteresis and keeps it
+        down to pi - PI_EXIT_FACTOR pi_hysteresis.
     command_frame: 'world' publishes w, 'body' publishes R^T w.
     desired_twist_frame: 'world' uses w_d as given, 'body' means it is expressed in the
         desired frame and becomes R_d w_d.
+    pi_entry_angle, pi_exit_angle: pi - pi_hysteresis and pi - PI_EXIT_FACTOR pi_hysteresis,
+        the error angles above which the pi band takes a side and keeps one.
     lambda_max: the largest eigenvalue of K.
     gain_eigenvectors: an orthonormal eigenbasis Q of K, row-major, the columns the vectors.
     gain_ratios: the eigenvalues of K over lambda_max, in the order of the columns of Q.
@@ -105,6 +115,8 @@ class ControlSettings:
     pi_hysteresis: float = 0.05
     command_frame: str = 'world'
     desired_twist_frame: str = 'world'
+    pi_entry_angle: float = field(init=False)
+    pi_exit_angle: float = field(init=False)
     lambda_max: float = field(init=False)
     gain_eigenvectors: Tuple[float, ...] = field(init=False)
     gain_ratios: Vector3 = field(init=False)
@@ -122,12 +134,17 @@ class ControlSettings:
         if hysteresis > MAX_PI_HYSTERESIS:
             raise ValueError(f'pi_hysteresis must be <= {MAX_PI_HYSTERESIS}, got {hysteresis}')
         object.__setattr__(self, 'pi_hysteresis', hysteresis)
-        # A deadband reaching into the band would give feedback to an error held the long way
-        # round (angle 2 pi - alpha > pi) and none to the same rotation the short way.
-        if self.error_deadband >= math.pi - hysteresis:
+        # A deadband reaching into the band, down to its exit edge where a side is still kept,
+        # would give feedback to an error held the long way round (angle 2 pi - alpha > pi)
+        # and none to the same rotation the short way.
+        exit_angle = math.pi - PI_EXIT_FACTOR * hysteresis
+        if self.error_deadband >= exit_angle:
             raise ValueError(
-                f'error_deadband must be below pi - pi_hysteresis = {math.pi - hysteresis:.6g}, '
-                f'got error_deadband = {self.error_deadband} with pi_hysteresis = {hysteresis}')
+                f'error_deadband must be below pi - 3 pi_hysteresis = {exit_angle:.6g}, where '
+                f'the pi band lets go of a held side, got error_deadband = '
+                f'{self.error_deadband} with pi_hysteresis = {hysteresis}')
+        object.__setattr__(self, 'pi_entry_angle', math.pi - hysteresis)
+        object.__setattr__(self, 'pi_exit_angle', exit_angle)
         for name in ('command_frame', 'desired_twist_frame'):
             if getattr(self, name) not in FRAMES:
                 raise ValueError(
@@ -242,11 +259,11 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     w_desired: the feed-forward w_d, in settings.desired_twist_frame.
     axis: Command.axis of the previous step, or None.
 
-    Near pi the log map jumps from eps to -eps (doc/theory.md, The pi hysteresis). When the
-    error angle exceeds pi - pi_hysteresis and the new axis points against the one the
-    previous step used in that band, the step keeps the previous side: it uses the same
-    rotation the long way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the
-    command.
+    Near pi the log map jumps from eps to -eps (doc/theory.md, The pi hysteresis). An error
+    angle above pi - pi_hysteresis takes a side (Command.axis); while the previous step's
+    axis is passed in and the angle stays above pi - PI_EXIT_FACTOR pi_hysteresis, a new axis
+    that points against it is replaced by the previous side: the same rotation the long way
+    round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
     Above max_angular_velocity L the command is the one within the limit nearest to
     c = w_d + K eps in the K^-1 metric, (I + mu K) w = c with |w| = L: continuous in the
     inputs, and with dV/dt < 0 for V = |eps|^2 / 2 while |w_d| < L (doc/theory.md,
@@ -255,7 +272,7 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
     """
     ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
     alpha = math.hypot(ex, ey, ez)
-    if alpha > math.pi - settings.pi_hysteresis:
+    if alpha > (settings.pi_entry_angle if axis is None else settings.pi_exit_angle):
         if axis is not None and ex * axis[0] + ey * axis[1] + ez * axis[2] < 0.0:
             f = (alpha - 2.0 * math.pi) / alpha
             ex, ey, ez = f * ex, f * ey, f * ez

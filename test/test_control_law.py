@@ -105,8 +105,8 @@ def test_gains_become_a_row_major_matrix_symmetrised_within_rounding():
     ('max_angular_velocity', math.inf, 'max_angular_velocity must be finite and >= 0'),
     ('error_deadband', math.nan, 'error_deadband must be finite and >= 0'),
     ('pi_hysteresis', -0.01, 'pi_hysteresis must be finite and >= 0'),
-    ('pi_hysteresis', 0.51, 'pi_hysteresis must be <= 0.5'),
-    ('error_deadband', math.pi - 0.05, 'error_deadband must be below pi - pi_hysteresis'),
+    ('pi_hysteresis', 0.16, 'pi_hysteresis must be <= 0.15'),
+    ('error_deadband', math.pi - 0.15, 'error_deadband must be below pi - 3 pi_hysteresis'),
     ('command_frame', 'map', 'command_frame must be one of'),
     ('desired_twist_frame', 'World', 'desired_twist_frame must be one of'),
 ])
@@ -117,9 +117,9 @@ def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, mes
 
 
 def test_the_widest_deadband_is_accepted_and_settings_are_immutable():
-    """The widest deadband is the float below pi - pi_hysteresis; settings cannot change."""
+    """The widest deadband is the float below pi - 3 pi_hysteresis; settings cannot change."""
     for hysteresis in (0.0, control_law.MAX_PI_HYSTERESIS):
-        widest = math.nextafter(math.pi - hysteresis, 0.0)
+        widest = math.nextafter(math.pi - 3.0 * hysteresis, 0.0)
         settings_ = control_law.ControlSettings(error_deadband=widest, pi_hysteresis=hysteresis)
     with pytest.raises(dataclasses.FrozenInstanceError):
         settings_.error_deadband = 0.0
@@ -383,33 +383,34 @@ def test_without_hysteresis_or_without_a_previous_axis_the_command_follows_the_l
     assert all(c.axis is None for c in off)
 
 
-def test_hysteresis_keeps_the_side_across_pi_and_forgets_it_past_the_band():
+@pytest.mark.parametrize('theta, passed, along, side', [
+    (math.pi - 0.06, None, math.pi - 0.06, None),
+    (math.pi - 0.04, None, math.pi - 0.04, 1.0),
+    (math.pi + 0.04, None, -(math.pi - 0.04), -1.0),
+    (math.pi - 0.14, 1.0, math.pi - 0.14, 1.0),
+    (math.pi + 0.14, 1.0, math.pi + 0.14, 1.0),
+    (math.pi - 0.16, 1.0, math.pi - 0.16, None),
+    (math.pi + 0.16, 1.0, -(math.pi - 0.16), None),
+])
+def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus_3h(
+        theta, passed, along, side):
     """
-    An error pushed through pi about a keeps a's side until past the band (0.05), then not.
+    An error theta about a, h = 0.05: with no side passed, one is taken above pi - h.
 
-    Outside the band an opposite axis is ignored, and a new target in it is taken short.
+    With a's side passed it is kept down to pi - 3 h, the long way round past pi; below, let
+    go, and the error is the log map's, so a new target near pi is taken the short way.
     """
     settings_ = control_law.ControlSettings(gains=(1.0, 2.0, 3.0), pi_hysteresis=0.05)
-    k = _gain_matrix(settings_)
     q_d = _quaternion(Rotation.random(random_state=9))
     a = _unit([0.4, 0.7, -0.6])
-    thetas = [math.pi - 0.04, math.pi - 0.01, math.pi + 0.01, math.pi + 0.04]
-    commands = _run(settings_, q_d, [theta * a for theta in thetas])
-    for theta, command in zip(thetas, commands):
-        _assert_close(command.error, theta * a, 1e-9)
-        _assert_close(command.angular_velocity, k @ (theta * a), 1e-8)
-        _assert_close(command.axis, a, 1e-9)
-    past = control_law.control_step(
-        settings_, _pose_with_error(q_d, (math.pi + 0.06) * a), q_d, axis=commands[-1].axis)
-    _assert_close(past.error, -(math.pi - 0.06) * a, 1e-9)
-    assert past.axis is None
-    outside = control_law.control_step(
-        settings_, _pose_with_error(q_d, -(math.pi - 0.06) * a), q_d, axis=tuple(a))
-    _assert_close(outside.error, -(math.pi - 0.06) * a, 1e-9)
-    new_target = control_law.control_step(
-        settings_, _pose_with_error(q_d, -(math.pi - 0.02) * a), q_d, axis=past.axis)
-    _assert_close(new_target.error, -(math.pi - 0.02) * a, 1e-9)
-    _assert_close(new_target.axis, -a, 1e-9)
+    axis = None if passed is None else tuple(passed * a)
+    command = control_law.control_step(settings_, _pose_with_error(q_d, theta * a), q_d,
+                                       axis=axis)
+    _assert_close(command.error, along * a, 1e-9)
+    _assert_close(command.angular_velocity, _gain_matrix(settings_) @ (along * a), 1e-8)
+    assert (command.axis is None) == (side is None)
+    if side is not None:
+        _assert_close(command.axis, side * a, 1e-9)
 
 
 # Commands that are not finite --------------------------------------------------------------
@@ -464,7 +465,7 @@ def control_settings(draw):
     return control_law.ControlSettings(
         gains=(0.5 * (K + K.T)).ravel().tolist(),
         max_angular_velocity=draw(st.one_of(st.just(0.0), st.floats(1e-3, 1e3))),
-        error_deadband=draw(st.floats(0.0, math.pi - hysteresis - 1e-9)),
+        error_deadband=draw(st.floats(0.0, math.pi - 3.0 * hysteresis - 1e-9)),
         pi_hysteresis=hysteresis,
         command_frame=draw(st.sampled_from(control_law.FRAMES)),
         desired_twist_frame=draw(st.sampled_from(control_law.FRAMES)))
@@ -474,18 +475,18 @@ def control_settings(draw):
 @given(control_settings(), unit_quaternions, unit_quaternions, feed_forwards,
        unit_quaternions, feed_forwards)
 def test_two_steps_in_a_row_give_finite_bounded_commands(settings_, q, q_d, w_d, q_next, w_next):
-    """Commands are finite, within the limit and |w_d| + lambda_max (pi + pi_hysteresis)."""
-    axis = None
+    """Commands are finite, within the limit and |w_d| + lambda_max (pi + 3 pi_hysteresis)."""
+    axis, held = None, math.pi + 3.0 * settings_.pi_hysteresis
     for actual, w in ((q, w_d), (q_next, w_next)):
         command = control_law.control_step(settings_, actual, q_d, w, axis)
         norm = math.hypot(*command.angular_velocity)
         assert all(map(math.isfinite, command.angular_velocity + command.error))
-        assert command.error_angle <= math.pi + settings_.pi_hysteresis
-        bound = math.hypot(*w) + settings_.lambda_max * (math.pi + settings_.pi_hysteresis)
+        assert command.error_angle <= held
+        bound = math.hypot(*w) + settings_.lambda_max * held
         assert norm <= bound * (1.0 + 1e-9)
         if settings_.max_angular_velocity > 0.0:
             assert norm <= settings_.max_angular_velocity * (1.0 + 1e-12)
         if command.axis is not None:
-            assert command.error_angle > math.pi - settings_.pi_hysteresis - 1e-12
+            assert command.error_angle > 2.0 * math.pi - held - 1e-12
             _assert_close(command.axis, np.divide(command.error, command.error_angle), 1e-12)
         axis = command.axis
