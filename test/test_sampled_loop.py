@@ -4,19 +4,27 @@ Tests of the sampled loop: the law in closed loop is the exact model, and its ve
 The closed loop of control_law.control_step with a zero-order hold of period T and a pose
 tau old is checked once against sampled_loop.sampled_error_model, to rounding; the roots,
 the gain limits, loop_behaviour and stability_hint are then checked against that model.
+The model with a longer delay, a rate loop and prediction is checked against the loop
+simulated with its event timing by doc/hint_grid.py, and the hint against a slice of that
+script's grid.
 """
 
 import math
+from pathlib import Path
+import runpy
 
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.sampled_loop import (
-    largest_monotone_gain, largest_stable_gain, loop_behaviour, LoopBehaviour,
-    sampled_error_model, sampled_loop_roots, stability_hint, StabilityHint)
+    delayed_error_model, delayed_loop_behaviour, largest_monotone_gain, largest_stable_gain,
+    loop_behaviour, LoopBehaviour, LoopTiming, sampled_error_model, sampled_loop_roots,
+    stability_hint, StabilityHint)
 import pytest
 
 MONOTONE, OSCILLATORY = LoopBehaviour.MONOTONE, LoopBehaviour.OSCILLATORY
 MARGINAL, UNSTABLE = LoopBehaviour.MARGINAL, LoopBehaviour.UNSTABLE
+GRID = runpy.run_path(str(Path(__file__).resolve().parents[1] / 'doc' / 'hint_grid.py'))
+Case = GRID['Case']
 
 
 def _gains(k):
@@ -98,22 +106,29 @@ def test_gain_limits_closed_forms_at_the_ends():
     assert largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
 
 
-@pytest.mark.parametrize('ratio', [0.0, 0.25, 1.0])
-def test_the_verdict_only_worsens_with_the_gain_and_the_model_shows_it(ratio):
+@pytest.mark.parametrize('ratio, lag, prediction', [
+    (0.0, 0.0, False), (0.25, 0.0, False), (1.0, 0.0, False), (3.4, 0.0, False),
+    (0.0, 0.02, False), (2.5, 0.02, False), (2.5, 0.02, True), (2.5, 0.0, True)])
+def test_the_verdict_only_worsens_with_the_gain_and_the_model_shows_it(ratio, lag, prediction):
     """Along k the severity never falls; the model decays, overshoots or grows as it says."""
     period = 0.01
-    pose_age = ratio * period
-    verdicts = [loop_behaviour(k, period, pose_age) for k in np.linspace(1.0, 600.0, 600)]
+    delay, gains = ratio * period, np.linspace(1.0, 600.0, 600)
+    verdicts = [delayed_loop_behaviour(k, period, delay, lag, prediction) for k in gains]
+    if ratio <= 1.0 and lag == 0.0 and not prediction:
+        assert verdicts == [loop_behaviour(k, period, delay) for k in gains]
+    # Up to the first unstable gain; beyond it prediction with a lag can be stable again.
     severities = [verdict.severity for verdict in verdicts]
-    assert min(np.diff(severities)) >= 0 and severities[0] == 0 and severities[-1] == 3
-    for k, verdict in zip(np.linspace(1.0, 600.0, 600)[::7], verdicts[::7]):
-        y = np.array(sampled_error_model(1.0, k, period, pose_age, 400))
+    unstable = severities.index(3)
+    assert min(np.diff(severities[:unstable + 1])) >= 0 and severities[0] == 0
+    assert min(severities[unstable:]) >= 1
+    for k, verdict in zip(gains[::7], verdicts[::7]):
+        y = np.array(delayed_error_model(1.0, k, period, delay, 400, lag, prediction))
         if verdict is MONOTONE:
-            assert y.min() >= 0.0 and np.diff(y).max() <= 1e-15, k
+            assert y.min() >= -1e-12 and np.diff(y).max() <= 1e-15, k
         elif verdict is OSCILLATORY:
             assert y.min() < 0.0 and abs(y[-1]) < 1.0, k
-        elif verdict is UNSTABLE:
-            assert abs(y[-1]) > 1.0, k
+        elif verdict is UNSTABLE:  # the envelope grows once the faster modes are gone
+            assert abs(y[300:]).max() > abs(y[200:300]).max(), k
 
 
 @pytest.mark.parametrize('args', [
@@ -153,7 +168,7 @@ def test_loop_functions_refuse_invalid_arguments(args):
 def test_the_hint_gives_the_worst_verdict_over_the_pose_age_and_says_why(
         k, control_rate, pose_interval, verdict, worst_age, phrases):
     """The verdict is the model's at the worse end of tau; the message names the numbers."""
-    hint = stability_hint(_gains(k), control_rate, pose_interval)
+    hint = stability_hint(_gains(k), LoopTiming(control_rate, pose_interval))
     assert isinstance(hint, StabilityHint) and hint.verdict is verdict
     assert f'the sampled loop is {verdict.value}' in hint.message
     for phrase in phrases:
@@ -170,33 +185,95 @@ def test_the_hint_without_a_pose_interval_assumes_one_period_of_delay():
     """Two arguments: none to lambda_max T = 1/4, then oscillatory, marginal, unstable."""
     settings = control_law.ControlSettings(gains=(2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 1.0))
     lambda_max = settings.lambda_max
-    assert stability_hint(settings, 4.0 * lambda_max) is None
-    hint = stability_hint(settings, 2.0 * lambda_max)
+    assert stability_hint(settings, LoopTiming(4.0 * lambda_max)) is None
+    hint = stability_hint(settings, LoopTiming(2.0 * lambda_max))
     assert hint.verdict is OSCILLATORY
     assert 'lambda_max(K) = 3 1/s' in hint.message
     assert f'raise control_rate to {4.0 * lambda_max:.3g} Hz' in hint.message
     assert 'tau = T_eff (pose interval not measured)' in hint.message
-    assert stability_hint(settings, lambda_max).verdict is MARGINAL
-    assert stability_hint(settings, 0.5 * lambda_max).verdict is UNSTABLE
+    assert stability_hint(settings, LoopTiming(lambda_max)).verdict is MARGINAL
+    assert stability_hint(settings, LoopTiming(0.5 * lambda_max)).verdict is UNSTABLE
     # The largest eigenvalue (3.0 here) counts, not the largest diagonal entry (2.0).
-    assert stability_hint(control_law.ControlSettings(gains=(2.0, 2.0, 1.0)), 10.0) is None
-    assert stability_hint(settings, 10.0) is not None
+    diagonal = control_law.ControlSettings(gains=(2.0, 2.0, 1.0))
+    assert stability_hint(diagonal, LoopTiming(10.0)) is None
+    assert stability_hint(settings, LoopTiming(10.0)) is not None
 
 
 @pytest.mark.parametrize('k, pose_interval', [(30.0, 0.02), (190.0, 0.005)])
 def test_the_control_rate_the_hint_names_makes_the_loop_monotone(k, pose_interval):
     """At the control_rate the hint names, the hint is gone; 1 % below, it is not."""
-    hint = stability_hint(_gains(k), 10.0, pose_interval)
+    hint = stability_hint(_gains(k), LoopTiming(10.0, pose_interval))
     needed = (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
     assert f'raise control_rate to {needed:.3g} Hz' in hint.message
-    assert stability_hint(_gains(k), needed * (1.0 + 1e-9), pose_interval) is None
-    assert stability_hint(_gains(k), needed * 0.99, pose_interval) is not None
+    assert stability_hint(_gains(k), LoopTiming(needed * (1.0 + 1e-9), pose_interval)) is None
+    assert stability_hint(_gains(k), LoopTiming(needed * 0.99, pose_interval)) is not None
 
 
-@pytest.mark.parametrize('pose_interval', [0.0, -0.01, math.nan, math.inf])
-def test_the_hint_refuses_an_invalid_pose_interval_and_needs_a_rate_or_an_interval(
-        pose_interval):
-    """A pose_interval not finite and > 0 raises; event-driven with none gives no hint."""
-    with pytest.raises(ValueError, match='pose_interval must be finite and > 0'):
-        stability_hint(_gains(1.0), 100.0, pose_interval)
-    assert stability_hint(_gains(1e6), 0.0) is None
+@pytest.mark.parametrize('timing, message', [
+    (LoopTiming(100.0, 0.0), 'pose_interval must be finite and > 0'),
+    (LoopTiming(100.0, -0.01), 'pose_interval must be finite and > 0'),
+    (LoopTiming(100.0, math.nan), 'pose_interval must be finite and > 0'),
+    (LoopTiming(100.0, math.inf), 'pose_interval must be finite and > 0'),
+    (LoopTiming(100.0, 0.01, -1e-3), 'pose_age must be finite and >= 0'),
+    (LoopTiming(100.0, 0.01, 0.0, math.nan), 'rate_loop_lag must be finite and >= 0')])
+def test_the_hint_refuses_an_invalid_timing_and_needs_a_rate_or_an_interval(timing, message):
+    """An interval not > 0, an age or a lag not >= 0 raise; event-driven with none is None."""
+    with pytest.raises(ValueError, match=message):
+        stability_hint(_gains(1.0), timing)
+    assert stability_hint(_gains(1e6), LoopTiming(0.0)) is None
+
+
+# Robot timing: late, uneven and bunched poses, a rate loop, prediction ---------------------
+
+@pytest.mark.parametrize('control_rate, delay, lag, prediction', [
+    (0.0, 0.013, 0.0, False), (0.0, 0.031, 0.02, False), (0.0, 0.013, 0.02, True),
+    (200.0, 0.0123, 0.01, False), (200.0, 0.0123, 0.0, True)])
+def test_the_delayed_model_is_the_loop_simulated_with_its_event_timing(
+        control_rate, delay, lag, prediction):
+    """Poses at 200 Hz delay late, steps 1.5 ms after each: the errors are the model's."""
+    errors = Case(60.0, control_rate, 200.0, delay, lag, prediction=prediction).simulate(
+        0.0, 0.3)[0]
+    age = delay + (1.5e-3 if control_rate else 0.0)
+    model = delayed_error_model(1.0, 60.0, 5e-3, age, len(errors), lag, prediction)
+    # Rounding, relative to the largest error of a run that diverges.
+    np.testing.assert_allclose(errors, model, rtol=0.0, atol=1e-12 * np.abs(model).max())
+
+
+# (k, control_rate, pose_rate, other Case fields, what the simulated loop does, the hint's
+# verdict, a phrase of its advice).
+ROBOT_TIMING = {
+    'event-200Hz-6ms-late-k199': (199.0, 0.0, 200.0, {'latency': 0.006}, 'diverges',
+                                  UNSTABLE, 'prediction'),
+    'event-200Hz-10ms-late-k150': (150.0, 0.0, 200.0, {'latency': 0.01}, 'diverges',
+                                   UNSTABLE, 'prediction'),
+    '100Hz-poses-1kHz-30ms-late-k50': (50.0, 100.0, 1000.0, {'latency': 0.03}, 'diverges',
+                                       UNSTABLE, 'prediction'),
+    'event-200Hz-bunched-k190': (190.0, 0.0, 200.0, {'bunched': True}, 'overshoots',
+                                 OSCILLATORY, 'pose rate'),
+    'event-200Hz-bunched-k250': (250.0, 0.0, 200.0, {'bunched': True}, 'diverges',
+                                 UNSTABLE, 'pose rate'),
+    'event-200Hz-uneven-k300': (300.0, 0.0, 200.0, {'pattern': (0.2, 1.8)}, 'diverges',
+                                UNSTABLE, 'pose rate'),
+    '100Hz-lag-20ms-k40': (40.0, 100.0, 1000.0, {'lag': 0.02}, 'overshoots', OSCILLATORY,
+                           "robot's rate loop limits"),
+    '100Hz-lag-50ms-k55': (55.0, 100.0, 1000.0, {'lag': 0.05}, 'overshoots', OSCILLATORY,
+                           "robot's rate loop limits"),
+}
+
+
+@pytest.mark.parametrize('name', sorted(ROBOT_TIMING))
+def test_the_hint_warns_where_robot_timing_makes_the_loop_overshoot_or_diverge(name):
+    """On the timing a node measures (largest interval, stamped age) the hint is not silent."""
+    k, control_rate, pose_rate, fields, outcome, verdict, phrase = ROBOT_TIMING[name]
+    case = Case(k, control_rate, pose_rate, **fields)
+    simulated, timing = case.outcome()
+    hint = case.hint(timing)
+    assert simulated == outcome and hint.verdict is verdict, (simulated, hint)
+    assert f'the sampled loop is {verdict.value}' in hint.message and phrase in hint.message
+
+
+def test_the_hint_is_never_silent_where_the_simulated_loop_overshoots_on_a_grid_slice():
+    """doc/hint_grid.py --quick: no silent overshoot or divergence, few false alarms."""
+    _, silent, false_alarms = GRID['summary'](rows := GRID['evaluate'](GRID['grid'](True)))
+    assert silent == [] and len(rows) > 150
+    assert len(false_alarms) <= 0.02 * len(rows)
