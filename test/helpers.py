@@ -323,7 +323,6 @@ class Rig:
             return (all(sub.get_publisher_count() >= 1 for sub in endpoints.inputs.values())
                     and all(pub.get_subscription_count() >= 1 for pub in (
                         endpoints.command_publisher, endpoints.error_publisher)))
-
         assert self.spin_until(lambda: self.probe.connected() and node_side()), \
             'node and probe did not discover each other'
 
@@ -345,7 +344,6 @@ class Rig:
         def reached():
             return self.now_ns() == t_ns and all(
                 timer.time_until_next_call() > 0 for timer in self.node.timers)
-
         assert self.spin_until(reached, feed=lambda: self.probe.publish_clock(t_ns),
                                feed_period=CLOCK_REPEAT), \
             f'the node clock reads {self.now_ns()} ns, not {t_ns}, or a timer is still due'
@@ -370,7 +368,6 @@ class Rig:
 
         def found():
             return next((s for t, s in self.probe.diagnostics if t == t_ns), None)
-
         assert self.spin_until(lambda: found() is not None), f'no /diagnostics at {t_ns} ns'
         return found()
 
@@ -390,7 +387,6 @@ class Rig:
             # that stands still the receive time alone cannot tell.
             now_received, now_value = self._accepted(topic)
             return now_received != received or now_value is not value
-
         self.probe.publishers[topic].publish(msg)
         assert self.spin_until(accepted), f'{topic} not received'
 

@@ -214,7 +214,6 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
     """
     def hint(k):
         return sampled_loop.stability_hint(control_settings(gains=[k] * 3), 100.0)
-
     assert hint(30.0) and hint(40.0) and hint(2.0) is None
     rig = make_rig({'control_rate': 100.0, 'pose_timeout': 0.0, 'gains': [30.0] * 3})
     rig.set_clock(ms(1505))
@@ -290,7 +289,6 @@ def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
         rig.set_clock(ms(t))
         for topic in topics:
             rig.send(topic, messages[topic])
-
     feed(1550, ('desired_pose', 'actual_pose'))
     feed(1600, ('desired_pose', 'actual_pose'))
     wait_for_command_at(rig, ms(1600))

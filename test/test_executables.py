@@ -62,7 +62,6 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         if name == 'mock_plant':
             return bool(poses[ns])
         return lifecycle[ns].service_is_ready()
-
     with Executables(ros_env, tmp_path) as executables:
         processes = {ns: executables.start(name, '-r', f'__ns:={ns}') for ns in SIGNALS}
 
@@ -104,7 +103,6 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
 
     def warned():
         return any(key_values(s)['cmd_vel_subscribers_of_other_type'] == '1' for s in statuses())
-
     with Executables(ros_env, tmp_path) as executables:
         process = executables.start('orientation_controller')
         try:

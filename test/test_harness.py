@@ -66,7 +66,6 @@ def foreign(make_context):
     def start(topics=ALL_TOPICS):
         started.append(ForeignTraffic(make_context(), topics))
         return started[-1]
-
     yield start
     for traffic in started:
         traffic.destroy()

@@ -143,7 +143,6 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
     def transition(transition_id):
         assert call(change, ChangeState.Request(transition=Transition(id=transition_id))).success
         return call(get_state, GetState.Request()).current_state.label
-
     with Executables(ros_env, tmp_path) as executables:
         process = executables.start('managed_orientation_controller', '-p',
                                     'stamped_command:=true', '-p', 'pose_timeout:=0.0')

@@ -372,7 +372,6 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
     def step(t_ns):
         rig.set_clock(t_ns)
         truth[t_ns] = rig.plant.orientation_at(t_ns)
-
     t_ns = 0
     while len(rig.poses) < 2:  # the first two poses give the phase of the pattern
         t_ns += ms

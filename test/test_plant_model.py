@@ -123,7 +123,6 @@ def test_body_rate_bias_drifts_at_rest_and_adds_to_a_command_in_the_body_frame(f
         world = w if frame == 'world' else np.zeros(3)
         body_rate = bias + (w if frame == 'body' else 0.0)
         return 0.5 * quaternion_rate(q, world, body_rate)
-
     solution = solve_ivp(derivative, (0.0, 0.25), drift.as_quat(), rtol=1e-12, atol=1e-12)
     expected = Rotation.from_quat(solution.y[:, -1])
     assert (Rotation.from_quat(plant.q) * expected.inv()).magnitude() <= 1e-9

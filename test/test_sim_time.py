@@ -44,7 +44,6 @@ class ClockProbe(Probe):
 
         def running():
             assert self.process.poll() is None, self.process.log()
-
         return super().spin_until(condition, timeout, feed=repeat_clock, feed_period=0.0,
                                   check=running)
 
