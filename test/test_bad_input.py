@@ -317,18 +317,19 @@ def test_the_bad_values_cover_every_parameter():
     assert set(BAD_PARAMETERS) == {spec.name for spec in parameters.CONTROLLER}
 
 
-@pytest.mark.parametrize('name, value', CASES + [('pi_hysteresis', 0.2)])
+@pytest.mark.parametrize('name, value', CASES + [('pi_hysteresis', 0.1)])
 def test_bad_value_through_the_service_is_refused_naming_the_parameter(rig_of, name, value):
     """
     set_parameters refuses the value with a reason that names the parameter; nothing changes.
 
-    pi_hysteresis 0.2 is tried beside an error_deadband of 3.0: the deadband would reach the
-    pi band (as error_deadband pi - 0.05 does beside the default pi_hysteresis).
+    pi_hysteresis 0.1 is tried beside an error_deadband of 2.9: the deadband would reach the
+    pi band, which lets go at pi - 3 pi_hysteresis (as error_deadband pi - 0.05 does beside
+    the default pi_hysteresis).
     """
     rig = rig_of()
     names = [spec.name for spec in parameters.CONTROLLER]
-    if (name, value) == ('pi_hysteresis', 0.2):
-        rig.assert_set(error_deadband=3.0)
+    if (name, value) == ('pi_hysteresis', 0.1):
+        rig.assert_set(error_deadband=2.9)
     try:
         before, config = rig.get_parameters(names), rig.controller.core.config
         [result] = rig.set_parameters(**{name: value})
