@@ -10,14 +10,14 @@
     # Hz of the control step; 0 = one step per actual_pose (lowest latency); the node warns when
     # K is too high for the sampled loop (0.0 to 5000.0)
     control_rate: 100.0
-    # rad/s limit on the norm of the command, met by scaling the feedback K eps alone; 0 = none
-    # (0.0 to 1000.0)
+    # rad/s limit on the norm of the command, met by projecting w_d + K eps onto it in the K^-1
+    # metric; 0 = none (0.0 to 1000.0)
     max_angular_velocity: 0.0
-    # rad; below this error angle the feedback K eps is zero (w_d still applies); below pi -
+    # rad; below this error angle the feedback K eps is zero (w_d still applies); below pi - 3
     # pi_hysteresis (0.0 to pi)
     error_deadband: 0.0
-    # rad; above pi - pi_hysteresis the error axis keeps the side of the previous step (0.0 to
-    # 0.16666666666666666)
+    # rad; the error axis takes a side above pi - pi_hysteresis and keeps it down to pi - 3
+    # pi_hysteresis (0.0 to 0.15)
     pi_hysteresis: 0.05
     # s; an actual_pose older than this stops the controller with one zero command; 0 = never
     # (0.0 to 3600.0)

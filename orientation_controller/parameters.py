@@ -55,17 +55,18 @@ CONTROLLER = (
         (0.0, MAX_CONTROL_RATE)),
     ParameterSpec(
         'max_angular_velocity', 0.0,
-        'rad/s limit on the norm of the command, met by scaling the feedback K eps alone; '
-        '0 = none',
+        'rad/s limit on the norm of the command, met by projecting w_d + K eps onto it in the '
+        'K^-1 metric; 0 = none',
         (0.0, 1000.0)),
     ParameterSpec(
         'error_deadband', 0.0,
         'rad; below this error angle the feedback K eps is zero (w_d still applies); below '
-        'pi - pi_hysteresis',
+        'pi - 3 pi_hysteresis',
         (0.0, math.pi)),
     ParameterSpec(
         'pi_hysteresis', 0.05,
-        'rad; above pi - pi_hysteresis the error axis keeps the side of the previous step',
+        'rad; the error axis takes a side above pi - pi_hysteresis and keeps it down to '
+        'pi - 3 pi_hysteresis',
         (0.0, control_law.MAX_PI_HYSTERESIS)),
     ParameterSpec(
         'pose_timeout', 0.5,
