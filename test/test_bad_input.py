@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from helpers import (
     ACTUAL_MESSAGES, angular, control_settings, imu_msg, ms, pose_msg, quaternion_about,
     stamp_of, twist_msg, unit, write_parameters)
-from orientation_controller import control_law, conversions, core, parameters
+from orientation_controller import control_law, conversions, parameters
 from orientation_controller.controller_node import OrientationController
 import pytest
 from rclpy.node import Node
@@ -184,24 +184,6 @@ def test_valid_edge_cases_are_used_as_they_are(rig_of, topic, actual_pose_type):
             inputs = {'q_desired' if topic == 'desired_pose' else 'w_desired': value}
             assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of(**inputs))
     assert rig.counters() == {**before, 'commands_published': rig.controller.commands_published}
-
-
-def test_diagnostics_count_only_the_reasons_each_input_can_have(rig_of):
-    """An Imu actual_pose has no frame to mismatch, a PoseStamped no no_orientation flag."""
-    def rejected_keys(rig):
-        return {key for key in rig.status_values() if key.startswith('rejected/')}
-
-    common = {'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
-              'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
-              'rejected/desired_twist/frame_mismatch', 'rejected/command/non_finite_command',
-              'rejected/actual_pose/non_finite', 'rejected/actual_pose/zero_norm_quaternion',
-              'rejected/actual_pose/out_of_order'}
-    assert rejected_keys(rig_of('pose_stamped')) == common | {
-        'rejected/actual_pose/frame_mismatch'}
-    assert rejected_keys(rig_of('imu')) == common | {'rejected/actual_pose/no_orientation'}
-    assert rejected_keys(rig_of('pose_stamped', 'stamp')) == common | {
-        'rejected/actual_pose/frame_mismatch'} | {
-        f'rejected/{topic}/future_stamp' for topic in core.INPUT_TOPICS}
 
 
 def test_rejections_since_the_last_status_are_warned_with_the_right_plural(make_rig):

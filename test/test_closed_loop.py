@@ -148,37 +148,29 @@ def test_body_frame_gives_the_same_error_curve_as_world_frame_and_a_mismatch_doe
     assert np.max(np.abs(np.subtract(mismatched, aw))) > 1e-2
 
 
-def reversals(commands):
-    """Return how many consecutive command pairs point against each other."""
-    w = np.array([c for _, c in commands])
-    return int(np.sum(np.einsum('ij,ij->i', w[1:], w[:-1]) < 0.0))
+def reversals_in_a_pass(seed, pi_hysteresis=0.05):
+    """Return the sign changes of w . a in a 1.5 s pass through the pi band, the end angle."""
+    axis = np.array([0.6, 0.0, 0.8])
+    with lockstep(2.0, controller={'max_angular_velocity': 0.2, 'pi_hysteresis': pi_hysteresis},
+                  plant={'orientation_noise': 0.03, 'seed': seed}) as h:
+        h.set_target(quaternion_about(axis, math.pi - 1e-3))
+        h.advance(1.5)
+        along = np.array([np.dot(w, axis) for _, w in h.commands()])
+        return int(np.sum(along[1:] * along[:-1] < 0.0)), true_angle(h)
 
 
-@pytest.mark.parametrize('pi_hysteresis', [0.05, 0.0])
-def test_near_pi_under_noise_only_the_hysteresis_keeps_the_command_from_reversing(
-        pi_hysteresis):
+def test_noise_of_0_6_h_reverses_the_command_at_most_once_in_8_passes_through_the_pi_band():
     """
-    A body held within the band near pi under noise: no command reversal with hysteresis.
+    A body pi - 1e-3 from its target leaves the band at the 0.2 rad/s limit under noise.
 
-    The actuator limit holds the body still (1e-6 rad/s), so the measured error stays near
-    pi and its axis, taken sample by sample, flips with the noise; the hysteresis keeps one
-    side. Without it (pi_hysteresis 0) the same inputs reverse the command.
+    With pi_hysteresis h = 0.05 and noise of 0.6 h per axis every command lies along the
+    axis: at most 1 reversal in 8 passes, each ending past the exit edge pi - 3 h. A band of
+    one edge reversed 18 times in these passes; without a band the first alone reverses.
     """
-    with lockstep(2.0, controller={'pi_hysteresis': pi_hysteresis},
-                  plant={'orientation_noise': 0.01, 'seed': 7,
-                         'max_angular_velocity': 1e-6}) as h:
-        h.set_target(quaternion_about(TILTED, math.pi - 0.005))
-        h.advance(2.0)
-        commands = h.commands()
-        angles = h.error_history()[1]
-    assert len(commands) == 200
-    assert min(angles) > math.pi - 0.05
-    if pi_hysteresis > 0.0:
-        assert reversals(commands) == 0
-        # The side kept is one of the two; the long way round shows as an angle above pi.
-        assert max(angles) > math.pi
-    else:
-        assert reversals(commands) > 20
+    results = [reversals_in_a_pass(seed) for seed in range(8)]
+    assert all(angle < math.pi - 0.15 for _, angle in results)
+    assert sum(count for count, _ in results) <= 1
+    assert reversals_in_a_pass(0, pi_hysteresis=0.0)[0] > 5
 
 
 @pytest.mark.parametrize('mounting', [(0.0, 0.0, 1.0, math.pi / 2), (1.0, 0.0, 0.0, math.pi)],

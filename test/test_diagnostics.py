@@ -59,16 +59,14 @@ def test_rejections_since_the_last_report_warn_in_the_singular_and_the_plural():
     assert key_values(status)['rejected/desired_pose/frame_mismatch'] == '1'
 
 
-@pytest.mark.parametrize('actual_pose_type', ['pose_stamped', 'odometry', 'imu'])
-def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
-    """No twist no_orientation, no incompatible/*/type; actual no_orientation only for imu."""
-    keys = set(key_values(_status(_core(actual_pose_type=actual_pose_type))))
+@pytest.mark.parametrize('actual_pose_type, source', [
+    ('pose_stamped', 'receive'), ('odometry', 'receive'), ('imu', 'receive'),
+    ('pose_stamped', 'stamp')])
+def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type, source):
+    """No incompatible/*/type, no_orientation only for imu, future_stamp only with stamps."""
+    keys = set(key_values(_status(_core(actual_pose_type=actual_pose_type,
+                                        input_age_source=source))))
     imu = actual_pose_type == 'imu'
-    assert ('rejected/actual_pose/no_orientation' in keys) is imu
-    assert ('rejected/actual_pose/frame_mismatch' in keys) is not imu
-    assert 'rejected/desired_pose/no_orientation' not in keys
-    assert {'rejected/desired_twist/no_orientation',
-            'rejected/desired_twist/zero_norm_quaternion'}.isdisjoint(keys)
     assert not [key for key in keys if key.startswith('incompatible/')]
     rejected = {key for key in keys if key.startswith('rejected/')}
     assert rejected == {
@@ -77,7 +75,9 @@ def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type):
         'rejected/actual_pose/out_of_order',
         'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
         'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
-        'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'}
+        'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'} | {
+        f'rejected/{topic}/future_stamp' for topic in ('actual_pose', 'desired_pose',
+                                                        'desired_twist') if source == 'stamp'}
 
 
 def test_the_values_report_the_last_command_the_settings_and_the_pose_interval():
