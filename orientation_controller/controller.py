@@ -137,63 +137,36 @@ class Controller:
             f'{topic}: a publisher offers an incompatible QoS ({policy}), so nothing it sends '
             f'arrives ({count} so far)', throttle_duration_sec=THROTTLE)
 
-    def _accepted(self, topic, msg, now):
-        """Return (q, frame, body frame, taken) of an orientation message on topic, or None."""
+    def _accept(self, topic, msg, now):
+        """Hand a message on topic received at now to the core; count it if rejected."""
         core = self.core
+        zero_stamped = len(core.inputs.zero_stamped)
+        stamp = conversions.nanoseconds_from_stamp(msg.header.stamp)
         try:
-            q, frame, body_frame = conversions.orientation_from_msg(msg)
-            core.inputs.check_frame(topic, frame, core.config.frame_id)
-            taken = self._taken_at(topic, msg.header.stamp, now)
+            if topic == 'desired_twist':
+                w = conversions.angular_velocity_from_twist_msg(msg.twist)
+                core.accept_twist(w, msg.header.frame_id, stamp, now)
+            else:
+                core.accept_orientation(topic, *conversions.orientation_from_msg(msg), stamp, now)
         except conversions.RejectedMessage as error:
             self._reject(topic, error)
-            return None
-        return q, frame, body_frame, taken
-
-    def _taken_at(self, topic, stamp, now):
-        """Return the ns the age of a message counts from; warn once of a zero stamp."""
-        inputs = self.core.inputs
-        warned = topic in inputs.zero_stamped
-        taken = self.core.taken_at(topic, conversions.nanoseconds_from_stamp(stamp), now)
-        if not warned and topic in inputs.zero_stamped:
+            return False
+        if len(core.inputs.zero_stamped) > zero_stamped:
             self._log.warning(f'{topic} has a zero header.stamp: its age counts from its '
                               'arrival (input_age_source stamp)')
-        return taken
+        return True
 
     def _on_actual_pose(self, msg):
         now = self._node.get_clock().now().nanoseconds
-        accepted = self._accepted('actual_pose', msg, now)
-        if accepted is None:
-            return
-        q, frame, body_frame, taken = accepted
-        self.core.accept_actual_pose(q, frame, body_frame, now, taken,
-                                     conversions.nanoseconds_from_stamp(msg.header.stamp))
-        if self.commanding and self.core.config.control_rate == 0.0:
+        if (self._accept('actual_pose', msg, now) and self.commanding
+                and self.core.config.control_rate == 0.0):
             self._step(now)
 
     def _on_desired_pose(self, msg):
-        now = self._node.get_clock().now().nanoseconds
-        accepted = self._accepted('desired_pose', msg, now)
-        if accepted is not None:
-            q, frame, _, taken = accepted
-            self.core.accept_desired_pose(q, frame, now, taken)
+        self._accept('desired_pose', msg, self._node.get_clock().now().nanoseconds)
 
     def _on_desired_twist(self, msg):
-        now = self._node.get_clock().now().nanoseconds
-        core = self.core
-        try:
-            # A body-frame w_d is expressed in the desired frame, the body's.
-            if core.config.control.desired_twist_frame == 'body':
-                conversions.check_frame_id(
-                    msg.header.frame_id, core.body_frame_id(), 'the body frame')
-            else:
-                conversions.check_frame_id(
-                    msg.header.frame_id, core.config.frame_id, 'the frame_id parameter')
-            w = conversions.angular_velocity_from_twist_msg(msg.twist)
-            taken = self._taken_at('desired_twist', msg.header.stamp, now)
-        except conversions.RejectedMessage as error:
-            self._reject('desired_twist', error)
-            return
-        core.inputs.accept_desired_twist(w, now, taken)
+        self._accept('desired_twist', msg, self._node.get_clock().now().nanoseconds)
 
     # Control ----------------------------------------------------------------------------
 

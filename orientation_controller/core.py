@@ -300,6 +300,33 @@ class ControllerCore:
         return self.inputs.taken_at(
             topic, stamp, now, self.config.pose_timeout or OUT_OF_ORDER_WINDOW)
 
+    def accept_orientation(self, topic, q, frame, body_frame, stamp, now):
+        """
+        Check and store an orientation on topic (actual_pose, desired_pose) received at now.
+
+        stamp: its header stamp in ns. Raises conversions.RejectedMessage for a frame that
+        disagrees (InputTracker.check_frame) or a stamp it refuses (taken_at).
+        """
+        self.inputs.check_frame(topic, frame, self.config.frame_id)
+        taken = self.taken_at(topic, stamp, now)
+        if topic == 'actual_pose':
+            self.accept_actual_pose(q, frame, body_frame, now, taken, stamp)
+        else:
+            self.accept_desired_pose(q, frame, now, taken)
+
+    def accept_twist(self, w, frame, stamp, now):
+        """
+        Check and store a desired_twist's w received at now, or raise RejectedMessage.
+
+        A w_d in the desired frame (desired_twist_frame body) names the body frame; one in
+        the world frame is checked against frame_id, as the poses are.
+        """
+        if self.config.control.desired_twist_frame == 'body':
+            conversions.check_frame_id(frame, self.body_frame_id(), 'the body frame')
+        else:
+            conversions.check_frame_id(frame, self.config.frame_id, 'the frame_id parameter')
+        self.inputs.accept_desired_twist(w, now, self.taken_at('desired_twist', stamp, now))
+
     def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0):
         """
         Store a measured orientation: of the body, or of a sensor mounted on it.
