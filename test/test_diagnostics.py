@@ -10,7 +10,8 @@ from unittest.mock import call, Mock
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers import key_values
 from orientation_controller import control_law, parameters, sampled_loop
-from orientation_controller.core import ControllerConfig, ControllerCore, ControllerState
+from orientation_controller.core import (
+    ControllerConfig, ControllerCore, ControllerState, INPUT_TOPICS)
 from orientation_controller.diagnostics import (
     controller_status, GraphCounts, InputCounters, NON_FINITE_COMMAND, StatusReporter)
 import pytest
@@ -76,8 +77,7 @@ def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type, source):
         'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
         'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
         'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'} | {
-        f'rejected/{topic}/future_stamp' for topic in ('actual_pose', 'desired_pose',
-                                                        'desired_twist') if source == 'stamp'}
+        f'rejected/{topic}/future_stamp' for topic in INPUT_TOPICS if source == 'stamp'}
 
 
 def test_the_values_report_the_last_command_the_settings_and_the_pose_interval():
