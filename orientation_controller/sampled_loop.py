@@ -68,9 +68,9 @@ class LoopTiming(NamedTuple):
 # about 1e6 steps, when a double root (at most 1/2) has decayed the error to nothing.
 ROOT_TOLERANCE = 1e-6
 # The model holds at most 32 periods of delay: a state matrix of at most 35 rows, whose
-# eigenvalues take about 0.1 ms, so a verdict over AGE_POINTS ages stays near 1 ms and the
-# gain limits of a warning near 10 ms, once a second. An older pose is judged at a coarser
-# period (model_behaviour).
+# eigenvalues take about 0.5 ms, so a verdict over AGE_POINTS ages takes about 5 ms and the
+# gain limits of a warning about 30 ms, once a second (the two-root loop: about 1 ms). An
+# older pose is judged at a coarser period (model_behaviour).
 MAX_DELAYED_STEPS = 32
 
 
@@ -307,9 +307,10 @@ class LoopModel(NamedTuple):
     age_text: str
 
 
-# The ages a step can see are judged at 9 evenly spaced points: the verdict changes at most
-# twice along them (unstable at the young end when k T_eff > 2, oscillatory or unstable at
-# the old end), and 9 points resolve a window an eighth of the range wide.
+# The ages a step can see are judged at 9 evenly spaced points. For the two-root loop the
+# worst verdict over a range of ages is at one of its ends (doc/theory.md), and on 1500
+# random loops (up to 6 periods of delay, with lags and prediction) the worst over 65 ages
+# was always that of an end too; the 7 inner points are a margin for a window between.
 AGE_POINTS = 9
 
 
