@@ -13,8 +13,9 @@ is classified as monotone (e never below -OVERSHOOT), overshooting, or diverging
 end above 1). The hint sees the case's LoopTiming, measured as a node measures it: the
 largest interval between arrivals and the largest age on arrival.
 
-    python3 doc/hint_grid.py            # the table of doc/theory.md
-    python3 doc/hint_grid.py --quick    # the slice test/test_sampled_loop.py runs
+    python3 doc/hint_grid.py                     # the table of doc/theory.md (3 minutes)
+    python3 doc/hint_grid.py --overshoot 1e-3    # overshoots below 0.1 % count as none
+    python3 doc/hint_grid.py --quick             # the slice test/test_sampled_loop.py runs
 """
 
 import argparse
@@ -30,10 +31,10 @@ except ImportError:  # run from a source checkout without the package installed
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from orientation_controller import control_law, sampled_loop
 
-# An overshoot below 1e-3 of the initial error counts as none: the hint's model calls a loop
-# monotone when its dominant root is real and non-negative, and near that boundary the
-# simulated timing leaves overshoots of that order (a run cannot see them under noise).
-OVERSHOOT = 1e-3
+# An error below -1e-9 of its start overshoots: rounding over a few thousand steps stays
+# below 1e-12, so any overshoot the loop really makes counts. With --overshoot 1e-3 an
+# overshoot a run could not see under noise counts as none.
+OVERSHOOT = 1e-9
 # Bunched poses arrive 1 us before the next one: as good as together, in order.
 BUNCH_GAP = 1e-6
 
@@ -131,8 +132,13 @@ class Case:
             errors.append(e)
         return errors, e, self.timing(poses)
 
-    def outcome(self, phases=(0.0, 0.37, 0.71)):
-        """Return ('monotone' | 'overshoots' | 'diverges', the worst LoopTiming measured)."""
+    def outcome(self, phases=(0.0, 0.37, 0.71), overshoot=OVERSHOOT):
+        """
+        Return ('monotone' | 'overshoots' | 'diverges', the LoopTiming a node measures).
+
+        Over the phases of the pose clock (the control clock's phase follows from each);
+        an error below -overshoot overshoots. The timing is that of the largest interval.
+        """
         worst, timing = 'monotone', None
         for phase in phases:
             errors, final, measured = self.simulate(phase, (phase * 7.3) % 1.0)
@@ -140,7 +146,7 @@ class Case:
                 timing = measured
             if abs(final) > 1.0 or not math.isfinite(final):
                 return 'diverges', timing
-            if min(errors) < -OVERSHOOT:
+            if min(errors) < -overshoot:
                 worst = 'overshoots'
         return worst, timing
 
@@ -183,11 +189,11 @@ def grid(quick=False):
                    (1.0,) if bunched else shape, bunched, prediction)
 
 
-def evaluate(cases):
-    """Return [(case, outcome, hint)] and print the table of shares."""
+def evaluate(cases, overshoot=OVERSHOOT):
+    """Return [(case, its outcome, the hint on its measured timing)]."""
     rows = []
     for case in cases:
-        outcome, timing = case.outcome()
+        outcome, timing = case.outcome(overshoot=overshoot)
         rows.append((case, outcome, case.hint(timing)))
     return rows
 
@@ -213,8 +219,10 @@ def main(argv=None):
     """Print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--quick', action='store_true', help='the slice the test runs')
+    parser.add_argument('--overshoot', type=float, default=OVERSHOOT,
+                        help='share of the initial error below 0 that counts as overshoot')
     args = parser.parse_args(argv)
-    lines, _, _ = summary(evaluate(grid(args.quick)))
+    lines, _, _ = summary(evaluate(grid(args.quick), args.overshoot))
     print('\n'.join(lines))
 
 
