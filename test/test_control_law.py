@@ -70,13 +70,11 @@ def _assert_close(actual, expected, tolerance):
 
 # Validation of the gains and the settings -------------------------------------------------
 
+LENGTH = r'3 \(diagonal\) or 9 \(row-major\) entries, got '
+NOT_NUMBERS = 'must be a list of 3 or 9 numbers'
 INVALID_GAINS = [
-    ([1.0, 2.0], r'3 \(diagonal\) or 9 \(row-major\) entries, got 2'),
-    ([], r'3 \(diagonal\) or 9 \(row-major\) entries, got 0'),
-    (None, 'must be a list of 3 or 9 numbers'),
-    ('1 2 3', 'not a string'),
-    (['a', 'b', 'c'], 'must be a list of 3 or 9 numbers'),
-    ([1.0, math.nan, 1.0], 'gains must be finite'),
+    ([1.0, 2.0], LENGTH + '2'), ([], LENGTH + '0'), (None, NOT_NUMBERS), ('1 2 3', 'not a string'),
+    (['a', 'b', 'c'], NOT_NUMBERS), ([1.0, math.nan, 1.0], 'gains must be finite'),
     ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -math.inf], 'gains must be finite'),
     ([1.0, 0.0, 1.0], 'diagonal gains must be positive'),
     ([1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not symmetric'),
@@ -101,18 +99,17 @@ def test_gains_become_a_row_major_matrix_symmetrised_within_rounding():
 
 
 @pytest.mark.parametrize('name, value, message', [
-    ('max_angular_velocity', -1.0, 'max_angular_velocity must be finite and >= 0'),
-    ('max_angular_velocity', math.inf, 'max_angular_velocity must be finite and >= 0'),
-    ('error_deadband', math.nan, 'error_deadband must be finite and >= 0'),
-    ('pi_hysteresis', -0.01, 'pi_hysteresis must be finite and >= 0'),
-    ('pi_hysteresis', 0.16, 'pi_hysteresis must be <= 0.15'),
-    ('error_deadband', math.pi - 0.15, 'error_deadband must be below pi - 3 pi_hysteresis'),
-    ('command_frame', 'map', 'command_frame must be one of'),
-    ('desired_twist_frame', 'World', 'desired_twist_frame must be one of'),
+    ('max_angular_velocity', -1.0, 'must be finite and >= 0'),
+    ('max_angular_velocity', math.inf, 'must be finite and >= 0'),
+    ('error_deadband', math.nan, 'must be finite and >= 0'),
+    ('pi_hysteresis', -0.01, 'must be finite and >= 0'),
+    ('pi_hysteresis', 0.16, 'must be <= 0.15'),
+    ('error_deadband', math.pi - 0.15, 'must be below pi - 3 pi_hysteresis'),
+    ('command_frame', 'map', 'must be one of'), ('desired_twist_frame', 'World', 'must be one of'),
 ])
 def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, message):
     """Negative or non-finite numbers, a band too wide, a deadband into it, unknown frames."""
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=f'{name} {message}'):
         control_law.ControlSettings(**{name: value})
 
 
@@ -151,23 +148,33 @@ def test_error_and_command_match_scipy_on_random_inputs():
 @pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
 def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
         command_frame, desired_twist_frame):
-    """w_d in the body frame is R_d w_d; a body-frame command is R^T (w_d + K eps)."""
+    """
+    w_d in the body frame is R_d w_d; a body-frame command is R^T (w_d + K eps).
+
+    A w_d of norm 1.41e308 gives its rotated command to 1e-14 too, without overflow.
+    """
     settings_ = control_law.ControlSettings(
         gains=COUPLED_GAINS, command_frame=command_frame,
         desired_twist_frame=desired_twist_frame)
+
+    def expected(q, q_d, w_d, feedback):
+        if desired_twist_frame == 'body':
+            w_d = Rotation.from_quat(q_d).apply(w_d)
+        w = w_d + feedback
+        return Rotation.from_quat(q).inv().apply(w) if command_frame == 'body' else w
     rng = np.random.default_rng(2)
     for q, q_d in _random_pose_pairs(seed=3, count=50):
         w_d = rng.standard_normal(3)
-        if desired_twist_frame == 'body':
-            w_d_world = Rotation.from_quat(q_d).apply(w_d)
-        else:
-            w_d_world = w_d
-        w = w_d_world + _gain_matrix(settings_) @ control_law.control_step(
-            settings_, q, q_d, tuple(w_d)).error
-        if command_frame == 'body':
-            w = Rotation.from_quat(q).inv().apply(w)
         command = control_law.control_step(settings_, q, q_d, tuple(w_d))
-        _assert_close(command.angular_velocity, w, 1e-13)
+        feedback = _gain_matrix(settings_) @ command.error
+        _assert_close(command.angular_velocity, expected(q, q_d, w_d, feedback), 1e-13)
+    q = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+    q_d = _quaternion(Rotation.from_rotvec([0.0, 0.0, 0.6]) * Rotation.from_quat(q))
+    w_d = np.array([1e308, 0.0, 1e308])
+    command = control_law.control_step(settings_, q, q_d, tuple(w_d))
+    # K eps, of order 1, is below the rounding of the 1e308 command.
+    _assert_close(np.divide(command.angular_velocity, 1e307),
+                  expected(q, q_d, w_d / 1e307, 0.0), 1e-14 * 14.2)
 
 
 # Saturation ---------------------------------------------------------------------------------
@@ -213,13 +220,23 @@ def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
 
 
 def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
-    """With K = k I the K^-1 metric is Euclidean: w = c L / |c| in the world frame, and flagged."""
+    """
+    With K = k I the K^-1 metric is Euclidean: w = c L / |c| in the world frame, and flagged.
+
+    Below the limit, or with a limit of 0 (none), w is c, not flagged, for k up to 1e3.
+    """
     rng = np.random.default_rng(4)
     for q, q_d in _random_pose_pairs(seed=5, count=50):
-        gains = (rng.uniform(0.1, 4.0),) * 3
+        gains = (10.0 ** rng.uniform(-1.0, 3.0),) * 3
         w_d = tuple(rng.uniform(0.0, 2.0) * _unit(rng.standard_normal(3)))
         free = control_law.control_step(control_law.ControlSettings(gains=gains), q, q_d, w_d)
+        assert not free.saturated
+        _assert_close(free.angular_velocity, np.add(w_d, np.multiply(gains[0], free.error)),
+                      1e-14 * gains[0])
         limit = 0.5 * math.hypot(*free.angular_velocity)
+        below = control_law.control_step(control_law.ControlSettings(
+            gains=gains, max_angular_velocity=4.0 * limit), q, q_d, w_d)
+        assert not below.saturated and below.angular_velocity == free.angular_velocity
         for command_frame in control_law.FRAMES:
             command = control_law.control_step(control_law.ControlSettings(
                 gains=gains, max_angular_velocity=limit, command_frame=command_frame), q, q_d, w_d)
@@ -283,19 +300,6 @@ def test_saturation_is_lipschitz_in_c_across_the_limit_and_as_w_d_reaches_it(see
         assert (np.linalg.norm(np.subtract(*w))
                 <= lipschitz * np.linalg.norm(np.subtract(*c)) * (1.0 + 1e-9) + 1e-15 * limit)
     assert straddles.min() > 50
-
-
-def test_saturation_flags_only_a_command_it_changed_and_zero_means_no_limit():
-    """A command below the limit is unchanged and not flagged; a limit of 0 is no limit."""
-    q_d = so3.quaternion_from_rotation_vector(0.0, 0.0, 1.0)
-    below = control_law.control_step(
-        control_law.ControlSettings(max_angular_velocity=2.0), IDENTITY, q_d)
-    assert not below.saturated
-    _assert_close(below.angular_velocity, (0.0, 0.0, 1.0), 1e-15)
-    unlimited = control_law.control_step(control_law.ControlSettings(gains=(1e3,) * 3),
-                                         IDENTITY, q_d)
-    assert not unlimited.saturated
-    _assert_close(unlimited.angular_velocity, (0.0, 0.0, 1e3), 1e-12)
 
 
 @settings(deadline=None, max_examples=100, derandomize=True)
@@ -416,10 +420,8 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
 # Commands that are not finite --------------------------------------------------------------
 
 @pytest.mark.parametrize('w_d, kwargs', [
-    ((math.inf, 0.0, 0.0), {}),
-    ((0.0, math.nan, 0.0), {'max_angular_velocity': 1.0}),
-    ((1.3e308, 1.3e308, 0.0), {}),
-    ((1.3e308, 1.3e308, 0.0), {'command_frame': 'body'}),
+    ((math.inf, 0.0, 0.0), {}), ((0.0, math.nan, 0.0), {'max_angular_velocity': 1.0}),
+    ((1.3e308, 1.3e308, 0.0), {}), ((1.3e308, 1.3e308, 0.0), {'command_frame': 'body'}),
     ((1.7e308, 0.0, 0.0), {'gains': (1e308, 1.0, 1.0)}),
     ((math.nan, 0.0, 0.0), {'desired_twist_frame': 'body'}),
 ])
@@ -428,24 +430,6 @@ def test_a_command_that_is_not_finite_is_refused(w_d, kwargs):
     q_d = so3.quaternion_from_rotation_vector(0.6, 0.0, 0.0)
     with pytest.raises(ValueError, match='command is not finite'):
         control_law.control_step(control_law.ControlSettings(**kwargs), IDENTITY, q_d, w_d)
-
-
-@pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
-def test_a_finite_command_near_overflow_is_given_in_every_frame(
-        command_frame, desired_twist_frame):
-    """A w_d of norm 1.41e308 gives its rotated command to 1e-14, in every frame."""
-    settings_ = control_law.ControlSettings(
-        command_frame=command_frame, desired_twist_frame=desired_twist_frame)
-    q = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
-    q_d = _quaternion(Rotation.from_rotvec([0.0, 0.0, 0.6]) * Rotation.from_quat(q))
-    w_d = np.array([1e308, 0.0, 1e308])
-    expected = w_d / 1e307
-    if desired_twist_frame == 'body':
-        expected = Rotation.from_quat(q_d).apply(expected)
-    if command_frame == 'body':
-        expected = Rotation.from_quat(q).inv().apply(expected)
-    command = control_law.control_step(settings_, q, q_d, tuple(w_d))
-    _assert_close(np.divide(command.angular_velocity, 1e307), expected, 1e-14 * 14.2)
 
 
 # Properties ---------------------------------------------------------------------------------

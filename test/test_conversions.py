@@ -10,7 +10,7 @@ from fractions import Fraction
 import math
 
 from helpers import imu_msg, odometry_msg, pose_msg, twist_msg
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 import numpy as np
 from orientation_controller import conversions, so3
@@ -76,16 +76,6 @@ def test_an_imu_without_orientation_is_rejected_by_the_rep_145_flag():
     conversions.orientation_from_msg(unused)
 
 
-@pytest.mark.parametrize('field', ['angular', 'linear'])
-def test_a_non_finite_twist_is_rejected_in_its_angular_and_its_linear_part(field):
-    """A NaN or inf anywhere in a twist, the unused linear part included, is non_finite."""
-    for value in (NAN, INF, -INF):
-        msg = _twist(**{field: (0.0, value, 0.0)})
-        assert _reason(conversions.angular_velocity_from_twist_msg, msg) == NON_FINITE
-    assert conversions.angular_velocity_from_twist_msg(
-        _twist((1.0, -2.0, 3.0), (4.0, 5.0, 6.0))) == (1.0, -2.0, 3.0)
-
-
 def test_a_frame_mismatch_needs_two_different_frames_and_names_the_source():
     """Both frames set and different: frame_mismatch, quoting both and the source."""
     with pytest.raises(RejectedMessage) as caught:
@@ -138,8 +128,10 @@ def test_any_pose_gives_a_unit_quaternion_or_a_documented_rejection(position, q)
 
 @FUZZ
 @given(vectors, vectors)
+@example(linear=(0.0, NAN, 0.0), angular=(1.0, -2.0, 3.0))
+@example(linear=(4.0, 5.0, 6.0), angular=(0.0, -INF, 0.0))
 def test_any_twist_gives_its_angular_part_bit_for_bit_or_non_finite(linear, angular):
-    """The angular floats come back unchanged, or any NaN or inf is non_finite."""
+    """The angular part comes back bit for bit, or a NaN or inf in any field is non_finite."""
     values = tuple(linear) + tuple(angular)
     try:
         w = conversions.angular_velocity_from_twist_msg(_twist(angular, linear))

@@ -16,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 from helpers import angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about
 import numpy as np
+from orientation_controller.core import ZERO
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -40,11 +41,6 @@ def angle_between(p, q):
     """Return the angle of the rotation between the unit quaternions p and q."""
     dot = min(1.0, abs(float(np.dot(p, q))))
     return 2.0 * math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
-
-
-def is_zero(w):
-    """Return whether the angular velocity w is exactly zero."""
-    return all(c == 0.0 for c in w)
 
 
 class Probe(ProbeNode):
@@ -156,7 +152,7 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     # 20 poses at 200 Hz: 100 ms without any change.
     assert probe.spin_until(lambda: probe.at_rest_since(killed_ns, 20)), 'the body did not stop'
     rest = probe.poses[-1]
-    assert not is_zero(probe.commands[-1].value), 'a zero command was sent'
+    assert probe.commands[-1].value != ZERO, 'a zero command was sent'
     assert probe.commands[-1].sent < killed_ns
     # Every command is about TILTED, so the angles between poses add up to the turn: at most
     # the limit for command_timeout (and what was in flight), at least the limit held from
@@ -201,8 +197,7 @@ def test_a_plant_killed_gives_one_zero_command_then_silence_and_doubles_are_repo
     plant.wait()
 
     def first_zero():
-        return next((c for c in probe.commands if c.sent > killed_ns and is_zero(c.value)),
-                    None)
+        return next((c for c in probe.commands if c.sent > killed_ns and c.value == ZERO), None)
     assert probe.spin_until(lambda: first_zero() is not None), 'no zero command'
     zero = first_zero()
     assert probe.spin_until(lambda: bool(probe.reports_after(zero.sent + int(QUIET * 1e9))))

@@ -38,20 +38,6 @@ IDENTITY = (0.0, 0.0, 0.0, 1.0)
 MIB = 1024.0 * 1024.0
 
 
-class LoadProbe(Probe):
-    """A helpers.Probe in namespace that publishes an identity target at 20 Hz while spinning."""
-
-    def __init__(self, namespace, context):
-        """Create the node in context, a Context of its own."""
-        super().__init__(context, namespace, name='load_probe')
-
-    def spin_until(self, condition, timeout):
-        """Spin, publishing the target, until condition() or timeout s; return condition()."""
-        return super().spin_until(condition, timeout, feed=lambda: self.desired_pub.publish(
-            pose_msg(IDENTITY, stamp=self.node.get_clock().now().to_msg())),
-            feed_period=TARGET_PERIOD)
-
-
 def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with_flat_memory(
         make_context, ros_env, tmp_path):
     """
@@ -63,24 +49,29 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     the machine.
     """
     record = tmp_path / 'sent.int64'
-    probe = LoadProbe(NAMESPACE, make_context())
+    probe = Probe(make_context(), NAMESPACE, name='load_probe')
+
+    def spin_until(condition, timeout):
+        return probe.spin_until(condition, timeout, feed=lambda: probe.desired_pub.publish(
+            pose_msg(IDENTITY, stamp=probe.node.get_clock().now().to_msg())),
+            feed_period=TARGET_PERIOD)
     with Executables(ros_env, tmp_path) as executables:
         controller = executables.start('orientation_controller', '-r', f'__ns:={NAMESPACE}',
                                        '-p', f'control_rate:={CONTROL_RATE}')
         t0_ns = time.time_ns()
         publisher = executables.run(load.pose_publisher_arguments(
             NAMESPACE, POSE_RATE, 60, THETA0, OMEGA, t0_ns, record), 'pose-publisher')
-        assert probe.spin_until(lambda: bool(probe.errors), START), 'no ~/error'
-        probe.spin_until(lambda: False, WARM_UP)
+        assert spin_until(lambda: bool(probe.errors), START), 'no ~/error'
+        spin_until(lambda: False, WARM_UP)
         controller_process = psutil.Process(controller.pid)
         warm_rss, warm_errors = controller_process.memory_info().rss, len(probe.errors)
         warm_commands = len(probe.commands)
-        probe.spin_until(lambda: False, LOAD)
+        spin_until(lambda: False, LOAD)
         end_rss, end_commands = controller_process.memory_info().rss, len(probe.commands)
         assert controller.poll() is None and publisher.poll() is None
         # Still commanding under the load: a wait on the commands themselves, which a busy
         # machine can only make longer.
-        assert probe.spin_until(
+        assert spin_until(
             lambda: len(probe.commands) >= end_commands + STILL_COMMANDING, START), (
             f'{len(probe.commands) - end_commands} commands after {LOAD} s of load')
         assert controller.poll() is None

@@ -250,26 +250,26 @@ def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_say
             assert np.max(np.abs(np.subtract(angular_velocity_of(msg), expected))) <= 1e-12
 
 
-def test_command_timeout_stops_the_body_after_exactly_the_timeout(make_rig):
-    """One command held past command_timeout 0.2 s turns the body by 0.5 rad/s * 0.2 s."""
-    rig = make_rig({'command_timeout': 0.2, 'command_frame': 'world'}).connect()
-    rig.send((0.0, 0.0, 0.5))
-    moved = rig.motion_from(IDENTITY, duration_ns=0)[0]
-    expired = rig.poses_after(moved[0] + 200_000_000, 20, 'poses after the expiry')
-    assert {q for _, q in expired} == {expired[0][1]}
-    assert np.linalg.norm(rotation_vector(expired[0]) - (0.0, 0.0, 0.1)) <= EXACT
-
-
 @pytest.mark.parametrize('limit, applied', [(1.0, (0.6, 0.0, 0.8)), (0.0, (6.0, 0.0, 8.0))])
-def test_max_angular_velocity_limits_the_norm_and_keeps_the_direction(make_rig, limit, applied):
-    """A command of norm 10 turns at 1 rad/s about its axis under a limit of 1; 0 is no limit."""
-    rig = make_rig({'max_angular_velocity': limit, 'command_timeout': 0.0,
+def test_max_angular_velocity_keeps_the_direction_and_command_timeout_stops_the_body(
+        make_rig, limit, applied):
+    """
+    A command of norm 10 turns at 1 rad/s about its axis under a limit of 1; 0 is no limit.
+
+    Held past command_timeout 0.2 s, it has turned the body by exactly applied * 0.2 s.
+    """
+    rig = make_rig({'max_angular_velocity': limit, 'command_timeout': 0.2,
                     'command_frame': 'world'}).connect()
     rig.send((6.0, 0.0, 8.0))
     window = rig.motion_from(IDENTITY, duration_ns=50_000_000)
-    # At 10 rad/s the angle passes pi within 0.3 s: pairs of poses stay below it.
+    # At 10 rad/s the angle passes pi within 0.3 s: pairs of poses stay below it, and the
+    # first 50 ms are before the expiry.
+    window = [pose for pose in window if pose[0] <= window[0][0] + 50_000_000]
     for pose1, pose2 in zip(window, window[1:]):
         assert zoh_error(pose1, pose2, applied, 'world') <= EXACT
+    expired = rig.poses_after(window[0][0] + 200_000_000, 20, 'poses after the expiry')
+    assert {q for _, q in expired} == {expired[0][1]}
+    assert np.linalg.norm(rotation_vector(expired[0]) - np.multiply(applied, 0.2)) <= EXACT
 
 
 def test_non_finite_commands_are_rejected_and_leave_the_state_unchanged(make_rig):
@@ -328,8 +328,15 @@ def test_orientation_noise_scatters_the_poses_but_not_the_state(make_rig):
     assert np.max(np.abs(np.subtract(rig.plant.orientation_at(rig.now()), initial))) <= 1e-15
 
 
-def test_live_changes_apply_to_the_held_command_from_the_instant_of_the_change(make_rig):
-    """On /clock, command_frame to body, then a limit, mid-tick: old value up to it, new after."""
+def test_live_changes_apply_from_their_instant_and_a_latency_set_live_queues_poses(make_rig):
+    """
+    On /clock, command_frame to body, then a limit, mid-tick: old value up to it, new after.
+
+    Then pose_latency 12.5 ms: the pose taken at t is published at t + 12.5 ms, three ticks
+    later on /clock stepped by a period. Set back to 0, the queued poses are published at
+    once and the next one a period later (with 1 ms steps, none between). Set to one period,
+    then /clock back to 0: the pose queued is dropped, sampling goes on.
+    """
     rig = make_rig({'use_sim_time': True, 'initial_orientation': list(QUARTER_TURN_X),
                     'command_frame': 'world', 'command_timeout': 0.0})
     rig.start_clock(SECOND)
@@ -345,6 +352,31 @@ def test_live_changes_apply_to_the_held_command_from_the_instant_of_the_change(m
         expected = (first * expected if name == 'command_frame' else expected * first) * (
             Rotation.from_rotvec(np.multiply(after, half * 1e-9)))
         assert (Rotation.from_quat(pose[1]) * expected.inv()).magnitude() <= EXACT, name
+    start = pose[0]
+    assert rig.set_parameter('pose_latency', 0.0125).successful
+    for step in range(1, 6):
+        rig.set_clock(start + step * PERIOD_NS)
+        latest = start + max(0, step - 3) * PERIOD_NS
+        rig.spin_until(lambda: rig.poses[-1][0] >= latest, f'the pose stamped {latest} ns')
+        assert rig.poses[-1][0] == latest, step
+    assert rig.set_parameter('pose_latency', 0.0).successful
+    now = start + 5 * PERIOD_NS
+    rig.spin_until(lambda: rig.poses[-1][0] == now, 'the queued poses')
+    assert [stamp for stamp, _ in rig.poses[-3:]] == [now - 2 * PERIOD_NS, now - PERIOD_NS, now]
+    for t_ns in range(now + 1_000_000, now + PERIOD_NS + 1, 1_000_000):
+        rig.set_clock(t_ns)
+    rig.spin_until(lambda: rig.poses[-1][0] >= now + PERIOD_NS, 'the next pose')
+    assert [stamp for stamp, _ in rig.poses if stamp > now] == [now + PERIOD_NS]
+    later = now + PERIOD_NS
+    assert rig.set_parameter('pose_latency', PERIOD_NS * 1e-9).successful
+    for step in (1, 2):  # the pose taken at step 1 is published at step 2, the next queued
+        rig.set_clock(later + step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == later + PERIOD_NS, 'the late pose')
+    jump = len(rig.poses)
+    for step in range(0, 4):
+        rig.set_clock(step * PERIOD_NS)
+    rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
+    assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
 
 
 # (publish_pattern, pose_latency in ms, actual_pose_type, sensor_mounting)
@@ -394,43 +426,6 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
         if pose_type == 'imu':
             in_sensor = Rotation.from_quat(mounting).inv().apply(W)
             assert np.max(np.abs(np.subtract(angular_velocity_of(msg), in_sensor))) <= 1e-12
-
-
-def test_a_latency_set_live_queues_poses_unset_publishes_them_and_a_jump_back_drops_them(
-        make_rig):
-    """
-    With pose_latency set to 12.5 ms at 1 s, the pose taken at t is published at t + 12.5 ms.
-
-    On /clock stepped by a period, that is three ticks later. Set back to 0, the queued poses
-    are published at once and the next one a period later (with 1 ms steps, none between).
-    Set to one period, then /clock back to 0: the pose queued is dropped, sampling goes on.
-    """
-    rig = make_rig({'use_sim_time': True})
-    rig.start_clock(SECOND)
-    assert rig.set_parameter('pose_latency', 0.0125).successful
-    for step in range(1, 6):
-        rig.set_clock(SECOND + step * PERIOD_NS)
-        latest = SECOND + max(0, step - 3) * PERIOD_NS
-        rig.spin_until(lambda: rig.poses[-1][0] >= latest, f'the pose stamped {latest} ns')
-        assert rig.poses[-1][0] == latest, step
-    assert rig.set_parameter('pose_latency', 0.0).successful
-    now = SECOND + 5 * PERIOD_NS
-    rig.spin_until(lambda: rig.poses[-1][0] == now, 'the queued poses')
-    assert [stamp for stamp, _ in rig.poses[-3:]] == [now - 2 * PERIOD_NS, now - PERIOD_NS, now]
-    for t_ns in range(now + 1_000_000, now + PERIOD_NS + 1, 1_000_000):
-        rig.set_clock(t_ns)
-    rig.spin_until(lambda: rig.poses[-1][0] >= now + PERIOD_NS, 'the next pose')
-    assert [stamp for stamp, _ in rig.poses if stamp > now] == [now + PERIOD_NS]
-    later = now + PERIOD_NS
-    assert rig.set_parameter('pose_latency', PERIOD_NS * 1e-9).successful
-    for step in (1, 2):  # the pose taken at step 1 is published at step 2, the next queued
-        rig.set_clock(later + step * PERIOD_NS)
-    rig.spin_until(lambda: rig.poses[-1][0] == later + PERIOD_NS, 'the late pose')
-    jump = len(rig.poses)
-    for step in range(0, 4):
-        rig.set_clock(step * PERIOD_NS)
-    rig.spin_until(lambda: rig.poses[-1][0] == 2 * PERIOD_NS, 'the poses after the jump')
-    assert [stamp for stamp, _ in rig.poses[jump:]] == [PERIOD_NS, 2 * PERIOD_NS]
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):

@@ -10,7 +10,6 @@ import math
 import numpy as np
 from orientation_controller.plant_model import Body, integrate, RateLoop
 import pytest
-from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
 MS = 1_000_000
@@ -106,7 +105,8 @@ def test_body_rate_bias_drifts_at_rest_and_adds_to_a_command_in_the_body_frame(f
     """
     At rest, R = R0 exp(S(b t)); under a world command w, R' = S(w) R + R S(b).
 
-    The second is checked against an independent integration of the quaternion ODE.
+    That ODE's solution is exp(S(w t)) R0 exp(S(b t)), as d/dt of it shows; under a body
+    command it is R0 exp(S((w + b) t)).
     """
     bias = np.array([0.02, -0.05, 0.03])
     plant = body(frame, body_rate_bias=tuple(bias))
@@ -118,22 +118,11 @@ def test_body_rate_bias_drifts_at_rest_and_adds_to_a_command_in_the_body_frame(f
     plant.hold(tuple(w), 250 * MS)
     for t_ms in EVENTS_MS[1:]:
         plant.advance((250 + t_ms) * MS)
-
-    def derivative(_, q):
-        world = w if frame == 'world' else np.zeros(3)
-        body_rate = bias + (w if frame == 'body' else 0.0)
-        return 0.5 * quaternion_rate(q, world, body_rate)
-    solution = solve_ivp(derivative, (0.0, 0.25), drift.as_quat(), rtol=1e-12, atol=1e-12)
-    expected = Rotation.from_quat(solution.y[:, -1])
-    assert (Rotation.from_quat(plant.q) * expected.inv()).magnitude() <= 1e-9
-
-
-def quaternion_rate(q, world, body_rate):
-    """Return 2 dq/dt for R' = S(world) R + R S(body_rate): world (x) q + q (x) body_rate."""
-    def product(p, r):
-        return np.concatenate([p[3] * r[:3] + r[3] * p[:3] + np.cross(p[:3], r[:3]),
-                               [p[3] * r[3] - np.dot(p[:3], r[:3])]])
-    return product(np.append(world, 0.0), q) + product(q, np.append(body_rate, 0.0))
+    if frame == 'world':
+        expected = Rotation.from_rotvec(w * 0.25) * drift * Rotation.from_rotvec(bias * 0.25)
+    else:
+        expected = drift * Rotation.from_rotvec((w + bias) * 0.25)
+    assert (Rotation.from_quat(plant.q) * expected.inv()).magnitude() <= EXACT
 
 
 def test_command_timeout_hands_the_rate_loop_a_zero_command():
