@@ -140,7 +140,7 @@ class StatusReporter:
         self._throttle = throttle
         self.hint = None
 
-    def update_hint(self, settings, timing, *pose_interval, settings_changed=None):
+    def update_hint(self, settings, timing, settings_changed):
         """
         Recompute the stability hint; log it on a change of settings or of its verdict.
 
@@ -150,11 +150,6 @@ class StatusReporter:
         the message quotes the measured pose interval, which changes with its jitter. A hint
         that clears is logged once.
         """
-        if isinstance(timing, sampled_loop.LoopTiming):
-            if pose_interval:
-                settings_changed, = pose_interval
-        else:
-            timing = sampled_loop.LoopTiming(timing, *pose_interval)
         hint = sampled_loop.stability_hint(settings, timing)
         old_verdict = None if self.hint is None else self.hint.verdict
         if hint is not None and (settings_changed or hint.verdict is not old_verdict):

@@ -458,7 +458,7 @@ def _needed_control_rate(k, pose_interval):
     return (1.0 / math.sqrt(k) - math.sqrt(pose_interval)) ** -2
 
 
-def stability_hint(settings, timing, pose_interval=None):
+def stability_hint(settings, timing):
     """
     Return a StabilityHint when the sampled loop is not monotone, else None.
 
@@ -471,8 +471,6 @@ def stability_hint(settings, timing, pose_interval=None):
     (doc/theory.md, The sampled loop). Raises ValueError for a pose_interval that is not
     finite and > 0 or a pose_age that is not finite and >= 0.
     """
-    if not isinstance(timing, LoopTiming):  # (control_rate, pose_interval) until callers move
-        timing = LoopTiming(float(timing), pose_interval)
     model = loop_model(timing)
     if model is None:
         return None

@@ -213,7 +213,8 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
     of one control period of delay, k T above 0.25 at 100 Hz.
     """
     def hint(k):
-        return sampled_loop.stability_hint(control_settings(gains=[k] * 3), 100.0)
+        return sampled_loop.stability_hint(
+            control_settings(gains=[k] * 3), sampled_loop.LoopTiming(100.0))
     assert hint(30.0) and hint(40.0) and hint(2.0) is None
     rig = make_rig({'control_rate': 100.0, 'pose_timeout': 0.0, 'gains': [30.0] * 3})
     rig.set_clock(ms(1505))

@@ -14,6 +14,7 @@ from orientation_controller.core import (
     ControllerConfig, ControllerCore, ControllerState, INPUT_TOPICS)
 from orientation_controller.diagnostics import (
     controller_status, GraphCounts, InputCounters, NON_FINITE_COMMAND, StatusReporter)
+from orientation_controller.sampled_loop import LoopTiming
 import pytest
 
 DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
@@ -134,19 +135,19 @@ def test_the_reporter_logs_a_hint_on_a_settings_change_or_a_new_verdict_and_its_
     logger = Mock(spec=['warning', 'info'])
     reporter = StatusReporter(logger)
     high = control_law.ControlSettings(gains=(150.0,) * 3)
-    reporter.update_hint(high, 250.0, 0.02, settings_changed=True)
+    reporter.update_hint(high, LoopTiming(250.0, 0.02), settings_changed=True)
     assert reporter.hint.verdict is sampled_loop.LoopBehaviour.UNSTABLE
     unstable = call.warning(reporter.hint.message)
-    reporter.update_hint(high, 250.0, 0.0201, settings_changed=False)
+    reporter.update_hint(high, LoopTiming(250.0, 0.0201), settings_changed=False)
     assert logger.mock_calls == [unstable]
-    reporter.update_hint(high, 250.0, 0.0201, settings_changed=True)
+    reporter.update_hint(high, LoopTiming(250.0, 0.0201), settings_changed=True)
     assert logger.mock_calls == [unstable, call.warning(reporter.hint.message)]
-    reporter.update_hint(high, 250.0, 0.004, settings_changed=False)
+    reporter.update_hint(high, LoopTiming(250.0, 0.004), settings_changed=False)
     assert reporter.hint.verdict is sampled_loop.LoopBehaviour.OSCILLATORY
     assert logger.mock_calls[2:] == [call.warning(reporter.hint.message)]
     low = control_law.ControlSettings(gains=(1.0,) * 3)
-    reporter.update_hint(low, 250.0, 0.004, settings_changed=True)
-    reporter.update_hint(low, 250.0, 0.004, settings_changed=False)
+    reporter.update_hint(low, LoopTiming(250.0, 0.004), settings_changed=True)
+    reporter.update_hint(low, LoopTiming(250.0, 0.004), settings_changed=False)
     assert reporter.hint is None
     assert logger.mock_calls[3:] == [
         call.info('stability hint cleared: the sampled loop is monotone')]
