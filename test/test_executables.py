@@ -36,19 +36,16 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
     """
     probe = ProbeNode(make_context(), 'signal_probe')
     node = probe.node
-    commands = {ns: [] for ns in SIGNALS}
-    poses = {ns: [] for ns in SIGNALS}
-    inputs = []
+    commands, poses, inputs = {ns: [] for ns in SIGNALS}, {ns: [] for ns in SIGNALS}, []
     for ns in SIGNALS:
         node.create_subscription(Twist, f'{ns}/cmd_vel', commands[ns].append, 100)
         if name == 'mock_plant':
             node.create_subscription(PoseStamped, f'{ns}/actual_pose', poses[ns].append,
                                      BEST_EFFORT)
         else:
-            inputs.append((node.create_publisher(
-                PoseStamped, f'{ns}/actual_pose', BEST_EFFORT), Q_ACTUAL))
-            inputs.append((node.create_publisher(PoseStamped, f'{ns}/desired_pose', 10),
-                           Q_DESIRED))
+            inputs += [(node.create_publisher(PoseStamped, f'{ns}/{topic}', qos), q)
+                       for topic, qos, q in (('actual_pose', BEST_EFFORT, Q_ACTUAL),
+                                             ('desired_pose', 10, Q_DESIRED))]
     lifecycle = {ns: node.create_client(GetState, f'{ns}/orientation_controller/get_state')
                  for ns in SIGNALS}
 

@@ -92,11 +92,6 @@ class Probe(ProbeNode):
                 and time.time_ns() - self.errors[-1].sent < CAUGHT_UP * 1e9
                 and self.error_angle() < angle)
 
-    def at_rest_since(self, since_ns, count):
-        """Return whether the last count poses sent after since_ns are all the same."""
-        recent = [p for p in self.poses if p.sent > since_ns][-count:]
-        return len(recent) == count and all(p.value == recent[0].value for p in recent)
-
     def reports_after(self, since_ns):
         """Return the controller's diagnostics sent after since_ns."""
         return [d for d in self.diagnostics if d.sent > since_ns]
@@ -149,8 +144,11 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     first.kill()
     first.wait()
     before = [p for p in probe.poses if p.sent < killed_ns][-1]
-    # 20 poses at 200 Hz: 100 ms without any change.
-    assert probe.spin_until(lambda: probe.at_rest_since(killed_ns, 20)), 'the body did not stop'
+
+    def at_rest():  # 20 poses at 200 Hz, sent after the kill: 100 ms without any change
+        recent = [p.value for p in probe.poses if p.sent > killed_ns][-20:]
+        return len(recent) == 20 and len(set(recent)) == 1
+    assert probe.spin_until(at_rest), 'the body did not stop'
     rest = probe.poses[-1]
     assert probe.commands[-1].value != ZERO, 'a zero command was sent'
     assert probe.commands[-1].sent < killed_ns

@@ -32,11 +32,6 @@ def command_of(q_actual=Q_ACTUAL):
     return control_law.control_step(control_settings(), q_actual, Q_DESIRED).angular_velocity
 
 
-def cmd_vel_publishers(rig):
-    """Return how many cmd_vel publishers the probe sees."""
-    return rig.probe.node.count_publishers('/cmd_vel')
-
-
 @pytest.fixture
 def managed_rig(make_rig):
     """Return a rig of an unconfigured ManagedOrientationController, event-driven."""
@@ -73,7 +68,7 @@ def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_
 
     assert node.trigger_cleanup() == SUCCESS
     assert not rig.controller.endpoints.created and rig.state() == 'unconfigured'
-    assert rig.spin_until(lambda: cmd_vel_publishers(rig) == 0)
+    assert rig.spin_until(lambda: rig.probe.node.count_publishers('/cmd_vel') == 0)
     assert [p for p in node.publishers if p.topic_name == '/cmd_vel'] == []
 
     assert node.trigger_configure() == SUCCESS and node.trigger_activate() == SUCCESS
