@@ -7,6 +7,7 @@ in doc/behaviour.md.
 """
 
 from collections import Counter
+import math
 from typing import Dict, NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -131,6 +132,18 @@ def controller_status(name, hardware_id, core, counters, hint, graph, commands_p
         hardware_id=hardware_id, values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
 
+# The relative step the hint's interval and age are rounded up to: 5 %, within the jitter
+# of a pose stream, so the verdict of a steady stream is computed once.
+TIMING_STEP = 1.05
+
+
+def _rounded_up(seconds):
+    """Return seconds rounded up to a power of TIMING_STEP; None and 0 stay as they are."""
+    if not seconds:
+        return seconds
+    return TIMING_STEP ** math.ceil(math.log(seconds, TIMING_STEP) - 1e-9)
+
+
 class StatusReporter:
     """The stability hint and the graph's warnings of a controller, logged as they change."""
 
@@ -139,6 +152,7 @@ class StatusReporter:
         self._log = logger
         self._throttle = throttle
         self.hint = None
+        self._judged = None
 
     def update_hint(self, settings, timing, settings_changed):
         """
@@ -148,8 +162,16 @@ class StatusReporter:
 
         From the diagnostics timer (settings_changed False) only a new verdict is logged:
         the message quotes the measured pose interval, which changes with its jitter. A hint
-        that clears is logged once.
+        that clears is logged once. The interval and the age are judged rounded up to a step
+        of TIMING_STEP, and the same settings and rounded timing are not judged again: a
+        warning with a long delay takes tens of ms, which would stall the control steps of
+        the same executor once a second.
         """
+        timing = timing._replace(pose_interval=_rounded_up(timing.pose_interval),
+                                 pose_age=_rounded_up(timing.pose_age))
+        if not settings_changed and (settings, timing) == self._judged:
+            return
+        self._judged = (settings, timing)
         hint = sampled_loop.stability_hint(settings, timing)
         old_verdict = None if self.hint is None else self.hint.verdict
         if hint is not None and (settings_changed or hint.verdict is not old_verdict):

@@ -130,6 +130,19 @@ def test_a_stability_hint_warns_and_is_reported_in_full():
     assert _status(_core(ControllerState.FAULT), hint=hint).level == ERROR
 
 
+def test_the_reporter_judges_a_timing_once_within_its_rounding_step(monkeypatch):
+    """Intervals within 5 % of each other are judged once, a settings change always."""
+    judged = []
+    monkeypatch.setattr(sampled_loop, 'stability_hint', lambda s, t: judged.append(t))
+    reporter = StatusReporter(Mock(spec=['warning', 'info']))
+    settings = control_law.ControlSettings()
+    for interval, changed in ((0.02001, False), (0.02002, False), (0.02002, True),
+                              (0.03, False)):
+        reporter.update_hint(settings, LoopTiming(250.0, interval, 0.01), changed)
+    assert [t.pose_interval for t in judged] == pytest.approx([0.0201] * 2 + [0.03], rel=0.05)
+    assert len({t.pose_interval for t in judged}) == 2 and judged[0].pose_age >= 0.01
+
+
 def test_the_reporter_logs_a_hint_on_a_settings_change_or_a_new_verdict_and_its_clearing():
     """A hint is logged when new, on a settings change and on a new verdict; cleared once."""
     logger = Mock(spec=['warning', 'info'])
