@@ -272,33 +272,28 @@ def test_max_angular_velocity_keeps_the_direction_and_command_timeout_stops_the_
     assert np.linalg.norm(rotation_vector(expired[0]) - np.multiply(applied, 0.2)) <= EXACT
 
 
-def test_non_finite_commands_are_rejected_and_leave_the_state_unchanged(make_rig):
+def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_start(make_rig):
     """
     A command with NaN or inf in any field changes neither the orientation nor the motion.
 
     Each would spin the body about z; a valid command about x sent after them (one reliable
     publisher, in order) shows that they were all taken, and the body then turns about x.
+    /mock_plant/reset (std_srvs/Trigger) then holds it at the normalised initial orientation.
     """
-    rig = make_rig({'command_timeout': 0.0}).connect()
+    initial = [0.0, 0.0, 2.0, 2.0]
+    rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}, '/').connect()
+    start = rig.poses[0][1]
     non_finite = (math.nan, math.inf, -math.inf)
     for part, index, value in itertools.product((0, 1), range(3), non_finite):
         fields = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # linear, angular
         fields[part][index] = value
         rig.send(fields[1], fields[0])
     rig.send((0.3, 0.0, 0.0))
-    window = rig.motion_from(IDENTITY, duration_ns=100_000_000)
-    assert all(q == IDENTITY for _, q in rig.poses[:len(rig.poses) - len(window)])
-    for pose in window:
-        rotation = rotation_vector(pose)
+    window = rig.motion_from(start, duration_ns=100_000_000)
+    assert all(q == start for _, q in rig.poses[:len(rig.poses) - len(window)])
+    for _, q in window:
+        rotation = (Rotation.from_quat(start).inv() * Rotation.from_quat(q)).as_rotvec()
         assert rotation[0] > 0.0 and np.linalg.norm(rotation[1:]) <= 1e-12
-
-
-def test_reset_service_at_mock_plant_reset_restores_the_initial_orientation(make_rig):
-    """/mock_plant/reset (std_srvs/Trigger): the next poses are the normalised initial one."""
-    initial = [0.0, 0.0, 2.0, 2.0]
-    rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}, '/').connect()
-    rig.send((0.4, 0.0, 0.0))
-    rig.motion_from(tuple(unit(initial)))
     services = dict(rig.probe.node.get_service_names_and_types())
     assert services.get('/mock_plant/reset') == ['std_srvs/srv/Trigger']
     assert rig.call(rig.reset_client, Trigger.Request()).success

@@ -53,20 +53,6 @@ class ClockProbe(Probe):
         self._clock_sent = time.monotonic()
         self.publish_clock(t_ns)
 
-    def settle(self, t_ns):
-        """
-        Move the clock to t_ns until the node's diagnostics report at it; return that time.
-
-        That report can be lost while the node's writer has not matched the probe, so after
-        a second of wall time the clock moves on by one diagnostics period and tries again.
-        """
-        for _ in range(10):
-            self.set_clock(t_ns)
-            if self.spin_until(lambda: any(t >= t_ns for t, _ in self.diagnostics), 1.0):
-                return t_ns
-            t_ns += 1_000_000_000
-        raise AssertionError('no /diagnostics at the new time')
-
     def step(self, t_ns, pose=True):
         """Move the clock to t_ns (with an actual_pose) and return the command stamped t_ns."""
         self.set_clock(t_ns)
@@ -100,7 +86,15 @@ def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
     The first steps may see one of the two poses only: each waits 0.5 s of wall time for a
     command before the clock moves on. A wall-clock timer would give other stamps.
     """
-    t = probe.settle(10 * 1_000_000_000)
+    # The clock moves to 10 s until the node's diagnostics report at it. That report can be
+    # lost while the node's writer has not matched the probe, so after a second of wall time
+    # the clock moves on by one diagnostics period and tries again.
+    for t in range(10 * 1_000_000_000, 20 * 1_000_000_000, 1_000_000_000):
+        probe.set_clock(t)
+        if probe.spin_until(lambda: any(stamp >= t for stamp, _ in probe.diagnostics), 1.0):
+            break
+    else:
+        raise AssertionError('no /diagnostics at the new time')
     probe.desired_pub.publish(pose_msg(Q_DESIRED, stamp=stamp_of(t)))
     while not probe.commands:
         assert t < 11 * 1_000_000_000, 'the node never commanded'
