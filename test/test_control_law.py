@@ -69,7 +69,6 @@ def _assert_close(actual, expected, tolerance):
 
 
 # Validation of the gains and the settings -------------------------------------------------
-
 LENGTH = r'3 \(diagonal\) or 9 \(row-major\) entries, got '
 NOT_NUMBERS = 'must be a list of 3 or 9 numbers'
 INVALID_GAINS = [
@@ -89,13 +88,22 @@ def test_invalid_gains_are_refused_with_the_reason(values, message):
         control_law.ControlSettings(gains=values)
 
 
-def test_gains_become_a_row_major_matrix_symmetrised_within_rounding():
-    """3 numbers are a diagonal; 9 are K, and an asymmetry of 1e-12 is averaged away."""
+def test_gains_become_a_symmetrised_row_major_matrix_and_the_widest_deadband_is_accepted():
+    """
+    3 numbers are a diagonal; 9 are K, and an asymmetry of 1e-12 is averaged away.
+
+    The widest deadband is the float below pi - 3 pi_hysteresis; settings cannot change.
+    """
     assert control_law.gain_matrix_from_values([1, 2, 3]) == (1, 0, 0, 0, 2, 0, 0, 0, 3)
     almost = list(COUPLED_GAINS)
     almost[1] += 1e-12
     gains = control_law.ControlSettings(gains=almost).gains
     assert gains[1] == gains[3] == pytest.approx(0.5 + 5e-13, abs=1e-16)
+    for hysteresis in (0.0, control_law.MAX_PI_HYSTERESIS):
+        widest = math.nextafter(math.pi - 3.0 * hysteresis, 0.0)
+        settings_ = control_law.ControlSettings(error_deadband=widest, pi_hysteresis=hysteresis)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        settings_.error_deadband = 0.0
 
 
 @pytest.mark.parametrize('name, value, message', [
@@ -113,17 +121,7 @@ def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, mes
         control_law.ControlSettings(**{name: value})
 
 
-def test_the_widest_deadband_is_accepted_and_settings_are_immutable():
-    """The widest deadband is the float below pi - 3 pi_hysteresis; settings cannot change."""
-    for hysteresis in (0.0, control_law.MAX_PI_HYSTERESIS):
-        widest = math.nextafter(math.pi - 3.0 * hysteresis, 0.0)
-        settings_ = control_law.ControlSettings(error_deadband=widest, pi_hysteresis=hysteresis)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        settings_.error_deadband = 0.0
-
-
 # The error vector and the command ----------------------------------------------------------
-
 def test_error_and_command_match_scipy_on_random_inputs():
     """The error is vee(log(R_d R^T)) and w = w_d + K eps, for any K, w_d and quaternion sign."""
     rng = np.random.default_rng(0)
@@ -178,7 +176,6 @@ def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
 
 
 # Saturation ---------------------------------------------------------------------------------
-
 def _oracle_saturated(K, c, limit):
     """Return (w, mu): (I + mu K) w = c with |w| = limit, mu from scipy's brentq in log mu."""
     eigenvalues, Q = np.linalg.eigh(K)
@@ -317,7 +314,6 @@ def test_saturation_of_a_command_far_above_the_limit_keeps_the_limit(gains, limi
 
 
 # Deadband -----------------------------------------------------------------------------------
-
 def test_deadband_drops_the_feedback_below_it_and_keeps_it_at_and_above():
     """Below error_deadband only w_d goes out; at it and above, w_d + K eps."""
     w_d = (0.1, 0.2, 0.3)
@@ -333,7 +329,6 @@ def test_deadband_drops_the_feedback_below_it_and_keeps_it_at_and_above():
 
 
 # The pi hysteresis --------------------------------------------------------------------------
-
 def _noisy_flipping_errors(seed, count, hysteresis=0.05):
     """Return (a, errors): errors within the band about a noisy a, of alternating sign."""
     rng = np.random.default_rng(seed)
@@ -418,7 +413,6 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
 
 
 # Commands that are not finite --------------------------------------------------------------
-
 @pytest.mark.parametrize('w_d, kwargs', [
     ((math.inf, 0.0, 0.0), {}), ((0.0, math.nan, 0.0), {'max_angular_velocity': 1.0}),
     ((1.3e308, 1.3e308, 0.0), {}), ((1.3e308, 1.3e308, 0.0), {'command_frame': 'body'}),
@@ -433,7 +427,6 @@ def test_a_command_that_is_not_finite_is_refused(w_d, kwargs):
 
 
 # Properties ---------------------------------------------------------------------------------
-
 unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
     lambda q: math.hypot(*q) > 0.1).map(lambda q: tuple(np.divide(q, math.hypot(*q))))
 feed_forwards = st.tuples(*[st.floats(-10.0, 10.0)] * 3)
