@@ -12,7 +12,7 @@ import math
 import subprocess
 import sys
 
-from helpers import quaternion_about
+from helpers import key_values, quaternion_about
 import numpy as np
 from orientation_controller import control_law
 from orientation_controller.sampled_loop import sampled_error_model
@@ -277,3 +277,42 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
         context.try_shutdown()
     for ns in targets:
         assert shared[ns] == alone(ns), ns
+
+
+ROBOT_ALPHA0 = 0.05  # rad: small, so a diverging loop stays far from pi in 2 s
+# (k, control_rate, plant {parameter: value}, the verdict the hint gives).
+CASES = {
+    'event-driven-200Hz-6ms-late-k199': (199.0, 0.0, {'rate': 200.0, 'pose_latency': 0.006},
+                                         'unstable'),
+    '100Hz-poses-1kHz-30ms-late-k50': (50.0, 100.0, {'rate': 1000.0, 'pose_latency': 0.03},
+                                       'unstable'),
+    'event-driven-uneven-0.2-1.8-k300': (300.0, 0.0,
+                                         {'rate': 200.0, 'publish_pattern': [0.2, 1.8]},
+                                         'unstable'),
+    'event-driven-paired-k190': (190.0, 0.0, {'rate': 200.0, 'publish_pattern': [1.99, 0.01]},
+                                 'oscillatory'),
+    '100Hz-poses-1kHz-lag-20ms-k40': (40.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.02},
+                                      'oscillatory'),
+    '100Hz-poses-1kHz-lag-50ms-k55': (55.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.05},
+                                      'oscillatory'),
+}
+
+
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_the_hint_warns_where_the_robot_timing_makes_the_loop_overshoot(case):
+    """
+    Late or uneven poses, a rate loop: the diagnostics name the verdict as the error overshoots.
+
+    Ages come from stamps and the robot's rate_loop_lag is declared; 2 simulated s give two
+    diagnostics windows. The pure model of each case is test_sampled_loop.py's.
+    """
+    k, control_rate, plant, verdict = CASES[case]
+    controller = {'control_rate': control_rate, 'input_age_source': 'stamp',
+                  'rate_loop_lag': plant.get('rate_loop_lag', 0.0)}
+    with lockstep(k, controller=controller, plant=plant) as h:
+        h.set_target(quaternion_about(TILTED, ROBOT_ALPHA0))
+        h.advance(2.05)
+        hint = key_values(h.controller.controller.diagnostic_status())['stability_hint']
+        along = [float(np.dot(e, TILTED)) for _, e in h.errors()]
+    assert f'the sampled loop is {verdict}' in hint, hint
+    assert min(along) < -0.05 * ROBOT_ALPHA0

@@ -6,11 +6,12 @@ tau old is checked once against sampled_loop.sampled_error_model, to rounding; t
 the gain limits, loop_behaviour and stability_hint are then checked against that model.
 The model with a longer delay, a rate loop and prediction is checked against the loop
 simulated with its event timing by doc/hint_grid.py, and the hint against a slice of that
-script's grid.
+script's grid; doc/stability_map.py (make stability-map) draws its lockstep runs.
 """
 
 import math
 from pathlib import Path
+import re
 import runpy
 
 import numpy as np
@@ -23,7 +24,8 @@ import pytest
 
 MONOTONE, OSCILLATORY = LoopBehaviour.MONOTONE, LoopBehaviour.OSCILLATORY
 MARGINAL, UNSTABLE = LoopBehaviour.MARGINAL, LoopBehaviour.UNSTABLE
-GRID = runpy.run_path(str(Path(__file__).resolve().parents[1] / 'doc' / 'hint_grid.py'))
+DOC = Path(__file__).resolve().parents[1] / 'doc'
+GRID = runpy.run_path(str(DOC / 'hint_grid.py'))
 Case = GRID['Case']
 
 
@@ -277,3 +279,14 @@ def test_the_hint_is_never_silent_where_the_simulated_loop_overshoots_on_a_grid_
     _, silent, false_alarms = GRID['summary'](rows := GRID['evaluate'](GRID['grid'](True)))
     assert silent == [] and len(rows) > 150
     assert len(false_alarms) <= 0.02 * len(rows)
+
+
+def test_stability_map_draws_the_measured_runs_on_their_model(tmp_path, capfd):
+    """The script writes the PNG, and each run's dots lie on its model line to rounding."""
+    script = runpy.run_path(str(DOC / 'stability_map.py'))
+    out = tmp_path / 'map.png'
+    script['main'](['--out', str(out), '--duration', '0.05', '--products', '0.9'])
+    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    deviations = re.findall(r'largest \|measured - model\| (\S+) rad', capfd.readouterr().out)
+    assert len(deviations) == len(script['CASES'])
+    assert max(float(d) for d in deviations) < 1e-12
