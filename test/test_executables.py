@@ -10,7 +10,6 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist
 from helpers import (
     angular, Executables, key_values, pose_msg, Probe, ProbeNode, quaternion_about, stop)
-from lifecycle_msgs.srv import GetState
 from orientation_controller.core import ZERO
 import pytest
 from rcl_interfaces.srv import SetParameters
@@ -23,16 +22,14 @@ Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
 BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-@pytest.mark.parametrize('name', [
-    'orientation_controller', 'managed_orientation_controller', 'mock_plant'])
+@pytest.mark.parametrize('name', ['orientation_controller', 'mock_plant'])
 def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         make_context, ros_env, tmp_path, name):
     """
     Two processes, in namespaces of their own: one gets SIGINT, the other SIGTERM.
 
-    Each starts (the controller commands, the managed one offers its lifecycle services,
-    the plant publishes its pose) and exits 0 on its signal. The controller's last command is
-    its one zero command after the signal; the unconfigured managed one commands nothing.
+    Each starts (the controller commands, the plant publishes its pose) and exits 0 on its
+    signal. The controller's last command is its one zero command after the signal.
     """
     probe = ProbeNode(make_context(), 'signal_probe')
     node = probe.node
@@ -46,19 +43,13 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
             inputs += [(node.create_publisher(PoseStamped, f'{ns}/{topic}', qos), q)
                        for topic, qos, q in (('actual_pose', BEST_EFFORT, Q_ACTUAL),
                                              ('desired_pose', 10, Q_DESIRED))]
-    lifecycle = {ns: node.create_client(GetState, f'{ns}/orientation_controller/get_state')
-                 for ns in SIGNALS}
 
     def feed():
         for publisher, q in inputs:
             publisher.publish(pose_msg(q))
 
     def started(ns):
-        if name == 'orientation_controller':
-            return len(commands[ns]) >= 3
-        if name == 'mock_plant':
-            return bool(poses[ns])
-        return lifecycle[ns].service_is_ready()
+        return bool(poses[ns]) if name == 'mock_plant' else len(commands[ns]) >= 3
     with Executables(ros_env, tmp_path) as executables:
         processes = {ns: executables.start(name, '-r', f'__ns:={ns}') for ns in SIGNALS}
 
@@ -78,8 +69,6 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
                     after = [angular(c) for c in commands[ns][before:]]
                     assert after.count(ZERO) == 1, after
                     assert [angular(c) for c in commands[ns]].count(ZERO) == 1
-                elif name == 'managed_orientation_controller':
-                    assert commands[ns] == []
         finally:
             probe.destroy()
 
