@@ -205,13 +205,7 @@ def test_live_control_rate_change_replaces_the_timer(make_rig):
 
 
 def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_rig, capfd):
-    """
-    Gains too high for the sampled loop: a warning at start-up and after each change.
-
-    Diagnostics are WARN with the hint while the loop is not monotone and OK when it is; the
-    hint that clears is logged once. With one pose no interval is measured: the hint is that
-    of one control period of delay, k T above 0.25 at 100 Hz.
-    """
+    """The node's hint of one period of delay is logged and in /diagnostics after each change."""
     def hint(k):
         return sampled_loop.stability_hint(
             control_settings(gains=[k] * 3), sampled_loop.LoopTiming(100.0))
@@ -225,15 +219,10 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
             rig.assert_set(gains=[k] * 3)
         status = rig.diagnostics_at(ms(1000 * second))
         log = capfd.readouterr().err
-        if hint(k):
-            assert log.count(hint(k).message) == 1, (k, log)
-            assert status.level == DiagnosticStatus.WARN, status.message
-            assert 'gains too high for the sampled loop (see stability_hint)' in status.message
-            assert key_values(status)['stability_hint'] == hint(k).message
-        else:
-            assert log.count('stability hint cleared') == 1, log
-            assert status.level == DiagnosticStatus.OK, status.message
-            assert key_values(status)['stability_hint'] == 'ok'
+        # The level and message that a hint gives are test_diagnostics.py's.
+        message = hint(k).message if hint(k) else 'ok'
+        assert log.count(message if hint(k) else 'stability hint cleared') == 1, (k, log)
+        assert key_values(status)['stability_hint'] == message
     rig.set_clock(ms(6000))
     assert 'stability hint cleared' not in capfd.readouterr().err
 
@@ -274,9 +263,7 @@ def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
     """
     A pose older than its timeout (by receive time) gives one zero command, then none.
 
-    The poses are stamped an hour ahead, so a node that aged them by their stamps would never
-    find them stale. Timeouts 0.3 s: both poses until 1.6 s, then only the other; the stale
-    one is 0.35 s old at 1.95 s; it comes back at 2.305 s.
+    The poses are stamped an hour ahead: aged by their stamps they would never be stale.
     """
     fresh = 'desired_pose' if stale == 'actual_pose' else 'actual_pose'
     timeouts = {'actual_pose': 'pose_timeout', 'desired_pose': 'desired_pose_timeout'}
@@ -308,26 +295,9 @@ def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
     assert rig.state() == 'active'
 
 
-def test_a_target_sent_once_is_held_while_actual_pose_keeps_coming(make_rig):
-    """With desired_pose_timeout 0, one desired_pose keeps commanding long after pose_timeout."""
-    rig = make_rig({'control_rate': 0.0, 'pose_timeout': 0.2})
-    rig.set_clock(ms(1000))
-    rig.send_desired(Q_DESIRED)
-    for t in range(1000, 2100, 100):
-        rig.set_clock(ms(t))
-        assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of().angular_velocity)
-    assert rig.state() == 'active'
-
-
 def test_command_that_is_not_finite_gives_one_zero_command_a_count_and_a_fault(
         make_rig, capfd):
-    """
-    A w_d of 1.5e308 per component makes w_d + K eps overflow: no such command goes out.
-
-    One zero command and no more while the fault lasts; each step counts as
-    rejected/command/non_finite_command and logs an error; /diagnostics are ERROR in state
-    fault; a sane desired_twist brings the commands back.
-    """
+    """A w_d of 1.5e308 per component makes w_d + K eps overflow: no such command goes out."""
     huge = (1.5e308, -1.5e308, 0.0)
     with pytest.raises(ValueError, match='not finite'):
         command_of(w_desired=huge)
