@@ -31,13 +31,10 @@ class ClockProbe(Probe):
         self._clock_sent = 0.0  # time.monotonic() of the last /clock message
 
     def spin_until(self, condition, timeout=WAIT):
-        """
-        Spin until condition() holds or timeout wall s pass, the process running.
-
-        /clock is best effort, so it is published again CLOCK_REPEAT s after the last copy
-        (the same time again moves nothing), never sooner: the EventsExecutor can run a
-        timer twice on one clock message (runtime.executor_name_for).
-        """
+        """Spin until condition() holds or timeout wall s pass, the process running."""
+        # /clock is best effort: it is published again CLOCK_REPEAT s after the last copy (the
+        # same time moves nothing), never sooner: the EventsExecutor can run a timer twice on
+        # one clock message (runtime.executor_name_for).
         def repeat_clock():
             if self.now_ns and time.monotonic() - self._clock_sent >= CLOCK_REPEAT:
                 self.set_clock(self.now_ns)
@@ -80,15 +77,9 @@ def probe(make_context, ros_env, tmp_path):
 
 
 def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
-    """
-    One command a step, stamped with the step's time; stale pose_timeout of /clock later.
-
-    The first steps may see one of the two poses only: each waits 0.5 s of wall time for a
-    command before the clock moves on. A wall-clock timer would give other stamps.
-    """
-    # The clock moves to 10 s until the node's diagnostics report at it. That report can be
-    # lost while the node's writer has not matched the probe, so after a second of wall time
-    # the clock moves on by one diagnostics period and tries again.
+    """One command a step, stamped with the step's time; stale pose_timeout of /clock later."""
+    # The clock moves to 10 s until the node's diagnostics report at it; that report can be
+    # lost before the writer matched, so a second of wall time later it tries 1 s further.
     for t in range(10 * 1_000_000_000, 20 * 1_000_000_000, 1_000_000_000):
         probe.set_clock(t)
         if probe.spin_until(lambda: any(stamp >= t for stamp, _ in probe.diagnostics), 1.0):
@@ -96,27 +87,22 @@ def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
     else:
         raise AssertionError('no /diagnostics at the new time')
     probe.desired_pub.publish(pose_msg(Q_DESIRED, stamp=stamp_of(t)))
-    while not probe.commands:
+    while not probe.commands:  # the first steps may see one of the two poses only
         assert t < 11 * 1_000_000_000, 'the node never commanded'
         t += PERIOD_NS
         probe.set_clock(t)
         probe.actual_pub.publish(pose_msg(Q_ACTUAL, stamp=stamp_of(t)))
         probe.spin_until(lambda: bool(probe.commands), 0.5)
     first = stamp_ns(probe.commands[0].header.stamp)
-    for i in range(1, 21):
-        assert probe.step(first + i * PERIOD_NS) != ZERO
-    last_pose = first + 20 * PERIOD_NS
+    steps = [first + i * PERIOD_NS for i in range(1, 21)]
+    assert all(probe.step(t) != ZERO for t in steps)
     stamps = [stamp_ns(c.header.stamp) for c in probe.commands]
     assert stamps == sorted(set(stamps)) and all(s % PERIOD_NS == 0 for s in stamps)
-    assert stamps[-20:] == [first + i * PERIOD_NS for i in range(1, 21)]
-    # No more poses: every step commands (the node is active) until the zero command.
-    t = last_pose
-    while True:
+    assert stamps[-20:] == steps
+    # No more poses: every step commands until the zero command. The last pose and the clock
+    # come on two topics: the pose was received at steps[-1] or a period before.
+    timeout, t = int(POSE_TIMEOUT * 1e9), steps[-1] + PERIOD_NS
+    while probe.step(t, pose=False) != ZERO:
+        assert t < steps[-1] + 3 * timeout, 'no zero command'
         t += PERIOD_NS
-        assert t < last_pose + 3 * int(POSE_TIMEOUT * 1e9), 'no zero command'
-        if probe.step(t, pose=False) == ZERO:
-            break
-    # The last pose and the clock reach the node on two topics, so it was received at
-    # last_pose or a period before; stale at the first step past the timeout.
-    timeout = int(POSE_TIMEOUT * 1e9)
-    assert last_pose - PERIOD_NS + timeout < t <= last_pose + timeout + PERIOD_NS
+    assert steps[-1] - PERIOD_NS + timeout < t <= steps[-1] + timeout + PERIOD_NS
