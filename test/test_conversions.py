@@ -16,7 +16,6 @@ import numpy as np
 from orientation_controller import conversions, so3
 from orientation_controller.conversions import (
     FRAME_MISMATCH, NO_ORIENTATION, NON_FINITE, RejectedMessage, ZERO_NORM_QUATERNION)
-from orientation_controller.core import ZERO
 import pytest
 
 NAN, INF = math.nan, math.inf
@@ -28,10 +27,6 @@ def _imu(q=IDENTITY, covariance0=0.0):
     msg = imu_msg(q)
     msg.orientation_covariance[0] = covariance0
     return msg
-
-
-def _twist(angular=ZERO, linear=ZERO):
-    return twist_msg(angular, linear=linear).twist
 
 
 def _reason(function, msg):
@@ -134,7 +129,7 @@ def test_any_twist_gives_its_angular_part_bit_for_bit_or_non_finite(linear, angu
     """The angular part comes back bit for bit, or a NaN or inf in any field is non_finite."""
     values = tuple(linear) + tuple(angular)
     try:
-        w = conversions.angular_velocity_from_twist_msg(_twist(angular, linear))
+        w = conversions.angular_velocity_from_twist_msg(twist_msg(angular, linear=linear).twist)
     except RejectedMessage as error:
         assert error.reason == NON_FINITE and not all(map(math.isfinite, values))
         return

@@ -27,19 +27,14 @@ TEST_ID = re.compile(r'(test_\w+\.py)::(test_\w+)')
 ROS_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
 
-def _table_of(node):
-    """Return the text between the parameter markers of node in the file that shows it."""
+@pytest.mark.parametrize('node', sorted(parameters.TABLES))
+def test_parameter_table_is_the_one_generated_from_the_specs(node):
+    """The table of each node, in the README or doc/, is markdown_table of its specs, exactly."""
     name = parameters.TABLE_FILES[node]
     match = re.search(rf'<!-- parameters of {node} -->\n(.*?)<!-- end of parameters -->',
                       (ROOT / name).read_text(), re.S)
     assert match, f'{name} has no <!-- parameters of {node} --> table; {REGENERATE}'
-    return match.group(1)
-
-
-@pytest.mark.parametrize('node', sorted(parameters.TABLES))
-def test_parameter_table_is_the_one_generated_from_the_specs(node):
-    """The table of each node, in the README or doc/, is markdown_table of its specs, exactly."""
-    assert _table_of(node) == parameters.markdown_table(parameters.TABLES[node]), (
+    assert match.group(1) == parameters.markdown_table(parameters.TABLES[node]), (
         f'the table of {node} differs from parameters.py; {REGENERATE}')
 
 
@@ -69,19 +64,14 @@ def test_generator_makes_the_readme_from_any_table_text():
     assert parameters.with_tables(stale, ['orientation_controller']) == README
 
 
-def _range_of(descriptor):
-    """Return the (low, high) of a descriptor's range, or None; check it has at most one."""
-    ranges = list(descriptor.floating_point_range) + list(descriptor.integer_range)
-    assert len(ranges) <= 1, descriptor.name
-    return (ranges[0].from_value, ranges[0].to_value) if ranges else None
-
-
 def _assert_descriptor_says_what_the_spec_says(descriptor, spec):
     assert descriptor.name == spec.name
     assert descriptor.description == spec.description != ''
     assert descriptor.additional_constraints == spec.constraints, spec.name
     assert descriptor.read_only == spec.read_only, spec.name
-    assert _range_of(descriptor) == spec.value_range, spec.name
+    ranges = list(descriptor.floating_point_range) + list(descriptor.integer_range)
+    assert [(r.from_value, r.to_value) for r in ranges] == (
+        [spec.value_range] if spec.value_range else []), spec.name
     if isinstance(spec.default, float):
         assert not descriptor.integer_range, spec.name
     if isinstance(spec.default, int) and not isinstance(spec.default, bool):
@@ -137,11 +127,6 @@ def test_readme_cites_no_test():
     assert not TEST_ID.findall(README)
 
 
-def _defined_tests(path):
-    """Return the names of the test functions that a test file defines at any depth."""
-    return set(re.findall(r'^\s*(?:async )?def (test_\w+)\(', path.read_text(), re.M))
-
-
 def test_every_test_the_docs_cite_exists():
     """Each test_<file>.py::<test> that a file in doc/ cites is a test of that file."""
     cited = {(doc.name, file, test) for doc in sorted((ROOT / 'doc').glob('*.md'))
@@ -149,8 +134,8 @@ def test_every_test_the_docs_cite_exists():
     assert cited
     missing = sorted(
         f'{doc}: {file}::{test}' for doc, file, test in cited
-        if not (ROOT / 'test' / file).is_file()
-        or test not in _defined_tests(ROOT / 'test' / file))
+        if not (ROOT / 'test' / file).is_file() or not re.search(
+            rf'^\s*(?:async )?def {test}\(', (ROOT / 'test' / file).read_text(), re.M))
     assert not missing, f'doc/ cites tests that do not exist: {missing}'
 
 
