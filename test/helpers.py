@@ -399,11 +399,7 @@ class Rig:
         self.send('desired_twist', twist_msg(w, **fields))
 
     def send_actual(self, q, **fields):
-        """
-        Publish actual_pose to an event-driven node; return the one cmd_vel it caused.
-
-        The ~/error that comes with a command is waited for too (errors[-1]).
-        """
+        """Publish actual_pose to an event-driven node; return the one cmd_vel it caused."""
         commands, errors = len(self.commands), len(self.errors)
         published = self.controller.commands_published
         self.probe.actual_pub.publish(self.probe.actual_msg(q, **fields))
@@ -417,11 +413,7 @@ class Rig:
         return self.commands[-1]
 
     def send_rejected(self, topic, msg, reason):
-        """
-        Publish a message the node must reject; assert that only its counter rises, by one.
-
-        The counter is diagnostics' rejected/<topic>/<reason>; no command is published.
-        """
+        """Publish a message the node must reject; assert that only its counter rises, by one."""
         before = self.counters()
         key = f'rejected/{topic}/{reason}'
         assert key in before, f'diagnostics have no {key}'

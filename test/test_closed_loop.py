@@ -176,11 +176,7 @@ def test_noise_of_0_6_h_reverses_the_command_at_most_once_in_8_passes_through_th
 @pytest.mark.parametrize('mounting', [(0.0, 0.0, 1.0, math.pi / 2), (1.0, 0.0, 0.0, math.pi)],
                          ids=['yawed-90', 'upside-down'])
 def test_a_mounted_sensor_converges_only_when_the_controller_knows_the_mounting(mounting):
-    """
-    An IMU yawed 90 degrees circles, one upside down diverges; with the mounting, exact.
-
-    With sensor_mounting set on both sides, the loop is the fresh sampled model to 1e-9.
-    """
+    """An IMU yawed 90 degrees circles, one upside down diverges; with the mounting, exact."""
     q_mount = list(quaternion_about(mounting[:3], mounting[3]))
     finals = []
     for controller in ({}, {'sensor_mounting': q_mount}):

@@ -113,11 +113,7 @@ class Rig:
             pytest.fail(f'timed out after {WAIT} s waiting for {what}')
 
     def connect(self):
-        """
-        Wait until cmd_vel and actual_pose, and /clock on simulated time, have matched.
-
-        On the wall clock a pose must have arrived too. Return self.
-        """
+        """Wait for cmd_vel, actual_pose and /clock (sim time) or a pose (wall); return self."""
         self.spin_until(lambda: self.cmd_pub.get_subscription_count() >= 1
                         and self.pose_sub.get_publisher_count() >= 1 and (
                             self.clock_pub.get_subscription_count() >= 1 if self.sim_time
@@ -253,11 +249,7 @@ def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_say
 @pytest.mark.parametrize('limit, applied', [(1.0, (0.6, 0.0, 0.8)), (0.0, (6.0, 0.0, 8.0))])
 def test_max_angular_velocity_keeps_the_direction_and_command_timeout_stops_the_body(
         make_rig, limit, applied):
-    """
-    A command of norm 10 turns at 1 rad/s about its axis under a limit of 1; 0 is no limit.
-
-    Held past command_timeout 0.2 s, it has turned the body by exactly applied * 0.2 s.
-    """
+    """A command of norm 10 turns at 1 rad/s about its axis under a limit of 1; 0 is no limit."""
     rig = make_rig({'max_angular_velocity': limit, 'command_timeout': 0.2,
                     'command_frame': 'world'}).connect()
     rig.send((6.0, 0.0, 8.0))
@@ -303,11 +295,7 @@ def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_s
 
 
 def test_orientation_noise_scatters_the_poses_but_not_the_state(make_rig):
-    """
-    With noise 0.01 rad per component the poses scatter with an RMS angle of 0.01 sqrt(3).
-
-    The true orientation, orientation_at(now), stays exactly the initial one at rest.
-    """
+    """With noise 0.01 rad per component the poses scatter with an RMS angle of 0.01 sqrt(3)."""
     initial = unit([0.1, 0.2, 0.3, 0.9])
     rig = make_rig({'orientation_noise': 0.01, 'initial_orientation': list(initial)}).connect()
     poses = rig.poses_after(rig.poses[0][0], 200, 'noisy poses')
@@ -424,11 +412,7 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
-    """
-    /clock back from 100 s to 0 (a simulator reset): the body turns on from where it was.
-
-    A command of 1 rad/s taken at 99.8 s with a 0.5 s timeout expires 0.5 s after the jump.
-    """
+    """/clock back from 100 s to 0 (a simulator reset): the body turns on from where it was."""
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.5})
     rig.start_clock(100 * SECOND - 200_000_000)
     rig.hold((0.0, 0.0, 1.0))
