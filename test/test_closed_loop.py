@@ -15,7 +15,7 @@ import sys
 from helpers import key_values, quaternion_about
 import numpy as np
 from orientation_controller import control_law
-from orientation_controller.sampled_loop import sampled_error_model
+from orientation_controller.sampled_loop import delayed_error_model, sampled_error_model
 from orientation_controller.testing import Harness, isolated_context
 import pytest
 
@@ -312,3 +312,20 @@ def test_the_hint_warns_where_the_robot_timing_makes_the_loop_overshoot(case):
         along = [float(np.dot(e, TILTED)) for _, e in h.errors()]
     assert f'the sampled loop is {verdict}' in hint, hint
     assert min(along) < -0.05 * ROBOT_ALPHA0
+
+
+@pytest.mark.parametrize('latency, lag, prediction', [
+    (0.0, 0.03, False), (0.02, 0.02, False), (0.02, 0.02, True)])
+def test_a_lagging_rate_loop_with_or_without_late_poses_follows_its_exact_model(
+        latency, lag, prediction):
+    """The true error at each step is delayed_error_model's to 1e-12; prediction keeps the lag."""
+    with lockstep(20.0, controller={'input_age_source': 'stamp', 'rate_loop_lag': lag,
+                                    'pose_prediction': prediction},
+                  plant={'pose_latency': latency, 'rate_loop_lag': lag}) as h:
+        h.set_target(quaternion_about(TILTED, 0.1))
+        h.advance(1.0)
+        steps = np.array([t for t, _ in h.errors()])
+        times, along = np.array([[t, np.dot(e, TILTED)] for t, e in h.true_errors()]).T
+    model = delayed_error_model(0.1, 20.0, PERIOD, latency, len(steps), lag, prediction)
+    np.testing.assert_allclose(np.interp(steps, times, along), model, rtol=0.0, atol=1e-12)
+    assert len(steps) >= 95

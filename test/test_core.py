@@ -55,8 +55,7 @@ def test_config_refuses_invalid_values_with_the_reason(name, value, message):
 def test_a_pose_timeout_long_enough_for_an_open_loop_overshoot_is_warned_about(values, warned):
     """lambda_max(K) pose_timeout > 1 without prediction: a dropout would overshoot."""
     warning = ControllerConfig.from_values({**DEFAULTS, **values}).dropout_warning()
-    assert (warning is not None) is warned
-    assert warned is False or warning.startswith('lambda_max(K) * pose_timeout = 1.5 > 1')
+    assert (warning or '').startswith('lambda_max(K) * pose_timeout = 1.5 > 1') is warned
 
 
 # The state machine --------------------------------------------------------------------------
@@ -249,11 +248,9 @@ def test_a_new_target_forgets_the_held_pi_side_when_it_moved_more_than_the_band(
         so3.quaternion_from_rotation_vector(moved, 0.0, 0.0), core.inputs.desired)
     core.accept_desired_pose(nearby, 'world', 0)
     assert (core.held_pi_axis is not None) is kept
-    axis = (1.0, 0.0, -0.1)
-    angle = math.pi - 0.9 * 0.05
-    far = so3.quaternion_from_rotation_vector(*(angle * c / math.hypot(*axis) for c in axis))
-    core.accept_desired_pose(far, 'world', 0)
-    assert core.step(0).error_angle == pytest.approx(angle)
+    far = [c * (math.pi - 0.045) / math.hypot(1.0, -0.1) for c in (1.0, 0.0, -0.1)]
+    core.accept_desired_pose(so3.quaternion_from_rotation_vector(*far), 'world', 0)
+    assert core.step(0).error_angle == pytest.approx(math.pi - 0.045)
 
 
 def test_with_prediction_the_step_uses_the_pose_carried_forward_by_the_commands():
@@ -261,11 +258,10 @@ def test_with_prediction_the_step_uses_the_pose_carried_forward_by_the_commands(
     core = _fed(pose_prediction=True)
     w = core.step(0).angular_velocity
     core.record_command(w, 0)
-    now = S // 100
     moved = so3.quaternion_from_rotation_vector(*(c * 0.01 for c in w))
-    assert core.step(now).error == pytest.approx(control_law.control_step(
+    assert core.step(S // 100).error == pytest.approx(control_law.control_step(
         core.config.control, moved, TARGET).error, abs=1e-15)
-    assert _fed().step(now).error == pytest.approx((0.0, 0.0, 0.5))
+    assert _fed().step(S // 100).error == pytest.approx((0.0, 0.0, 0.5))
 
 
 @pytest.mark.parametrize('topic, frame_id, other, frame, source', [
@@ -287,13 +283,7 @@ def test_a_frame_mismatch_names_where_the_expected_frame_came_from(
     assert str(caught.value) == f"frame_id 'map' is not 'world' ({source})"
     inputs.check_frame(topic, 'world', frame_id)
     inputs.check_frame(topic, '', frame_id)
-
-
-def test_without_a_frame_id_or_an_other_frame_any_frame_is_taken():
-    """No frame_id parameter and no frame on the other pose: nothing to disagree with."""
-    inputs = InputTracker()
-    for topic in ('actual_pose', 'desired_pose', 'desired_twist'):
-        inputs.check_frame(topic, 'map', '')
+    InputTracker().check_frame(topic, 'map', '')  # no frame_id, no other frame: any frame
 
 
 @pytest.mark.parametrize('command_frame, frame_id, body, expected', [
