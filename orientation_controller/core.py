@@ -53,7 +53,11 @@ class Halt(NamedTuple):
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """The validated parameters of the node; control holds those of the control law."""
+    """
+    The validated parameters of the node; control holds those of the control law.
+
+    sensor_mounting_inverse is M^-1 of the sensor_mounting parameter M, None for identity.
+    """
 
     control: control_law.ControlSettings
     control_rate: float
@@ -68,7 +72,7 @@ class ControllerConfig:
     future_stamp_tolerance: float = 0.05
     pose_prediction: bool = False
     rate_loop_lag: float = 0.0
-    sensor_mounting: tuple = None
+    sensor_mounting_inverse: tuple = None
 
     @property
     def stamped(self):
@@ -335,7 +339,7 @@ class ControllerCore:
         the body's q = q_s M^-1 is stored; the frame the message names is then the
         sensor's, so a stamped body-frame command names body_frame_id.
         """
-        inverse = self.config.sensor_mounting
+        inverse = self.config.sensor_mounting_inverse
         if inverse is not None:
             q, body_frame = so3.quaternion_multiply(q, inverse), ''
         self.inputs.accept_actual_pose(q, frame, body_frame, now, taken, stamp)
