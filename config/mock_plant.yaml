@@ -28,7 +28,7 @@
     pose_latency: 0.0
     # pose intervals in periods, cycled (entries > 0)
     publish_pattern: [1.0]
-    # quaternion body -> sensor; poses are the sensor's (norm >= 1e-6)
+    # quaternion body -> sensor; poses are the sensor's (4 entries, norm >= 1e-6)
     sensor_mounting: [0.0, 0.0, 0.0, 1.0]
     # odometry and imu carry w too (pose_stamped, odometry, imu; read-only)
     actual_pose_type: 'pose_stamped'

@@ -40,7 +40,7 @@
     # 10.0)
     rate_loop_lag: 0.0
     # quaternion (x, y, z, w) from the body to the frame actual_pose measures, as a static
-    # transform gives it (norm >= 1e-6)
+    # transform gives it (4 entries, norm >= 1e-6)
     sensor_mounting: [0.0, 0.0, 0.0, 1.0]
     # inputs whose non-empty header.frame_id differs are rejected; when empty, actual_pose and
     # desired_pose must agree

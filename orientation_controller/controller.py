@@ -111,6 +111,8 @@ class Controller:
         old, self.core.config = self.core.config, self._pending_config
         for parameter in changes:
             self.refused_at_startup.pop(parameter.name, None)
+        self._log.info('set ' + ', '.join(
+            f'{p.name} = {parameters.value_text(p.value)}' for p in changes))
         if not self.endpoints.created:
             return
         if self.commanding and old.control_rate != self.core.config.control_rate:
@@ -120,9 +122,7 @@ class Controller:
     def _report_settings(self):
         config = self.core.config
         self.report.update_hint(config.control, self.core.loop_timing(), settings_changed=True)
-        dropout = config.dropout_warning()
-        if dropout is not None:
-            self._log.warning(dropout)
+        self.report.update_dropout_warning(config.dropout_warning())
 
     # Inputs -----------------------------------------------------------------------------
 

@@ -133,6 +133,26 @@ def _mounting_inverse(values):
     return None if (x, y, z) == (0.0, 0.0, 0.0) else (-x, -y, -z, w)
 
 
+def _keep_two_largest(top, value):
+    """Put value among the two largest of this window, top[0] >= top[1]."""
+    if value > top[1]:
+        if value > top[0]:
+            top[0], top[1] = value, top[0]
+        else:
+            top[1] = value
+
+
+def _second_largest(tops):
+    """
+    Return the second largest value of the two windows' [1st, 2nd, 1st, 2nd].
+
+    The largest interval or age that happened twice: a stream that is late, uneven or
+    bunched is so at least twice in two seconds, but one stall of the process (a service
+    client discovering the node stalls it for about 0.3 s) is not the loop's timing.
+    """
+    return sorted(tops)[-2]
+
+
 class InputTracker:
     """
     The latest accepted inputs, the times their ages count from, their frames, the timing.
@@ -140,9 +160,10 @@ class InputTracker:
     Times are ns on the node clock. received holds arrival times; taken the times ages count
     from: the arrival, or with stamped ages the header stamp (the arrival for a zero stamp).
     A clock that steps back (a simulator reset, a bag played in a loop) makes an input count
-    as taken at the jump, so it goes stale a timeout later, never not at all. The largest
-    actual_pose interval, and with stamped ages the largest age on arrival, are kept over
-    the current and the previous window (roll_window, once a second from the node).
+    as taken at the jump, so it goes stale a timeout later, never not at all. The two
+    largest actual_pose intervals, and with stamped ages the two largest ages on arrival,
+    are kept for the current and the previous window (roll_window, once a second from the
+    node); the timing the hint judges is the second largest of each (_second_largest).
     """
 
     def __init__(self, stamped=False, future_stamp_tolerance=0.0):
@@ -155,8 +176,9 @@ class InputTracker:
         self.frames = {'actual_pose': '', 'desired_pose': '', 'body': ''}
         self.zero_stamped = set()
         self._latest_stamp = 0
-        self._intervals = [0.0, 0.0]
-        self._arrival_ages = [0.0, 0.0]
+        # The two largest of this window and of the last: [this 1st, this 2nd, last 1st, 2nd].
+        self._intervals = [0.0] * 4
+        self._arrival_ages = [0.0] * 4
 
     def check_frame(self, topic, frame, frame_id):
         """
@@ -210,12 +232,10 @@ class InputTracker:
         previous = self.received['actual_pose']
         if previous is not None and now > previous:
             interval = (now - previous) * 1e-9
-            if interval > self._intervals[0]:
-                self._intervals[0] = interval
+            _keep_two_largest(self._intervals, interval)
         if self.stamped:
             age = (now - taken) * 1e-9
-            if age > self._arrival_ages[0]:
-                self._arrival_ages[0] = age
+            _keep_two_largest(self._arrival_ages, age)
         if stamp:
             self._latest_stamp = stamp
         self.received['actual_pose'], self.taken['actual_pose'] = now, taken
@@ -242,18 +262,18 @@ class InputTracker:
 
     @property
     def pose_interval(self):
-        """Return the largest actual_pose interval of the last two windows in s, or None."""
-        return max(self._intervals) or None
+        """Return the second largest actual_pose interval of the last two windows, or None."""
+        return _second_largest(self._intervals) or None
 
     @property
     def pose_arrival_age(self):
-        """Return the largest age of an actual_pose on arrival of the last two windows."""
-        return max(self._arrival_ages) if self.stamped else None
+        """Return the second largest age of an actual_pose on arrival of the two windows."""
+        return _second_largest(self._arrival_ages) if self.stamped else None
 
     def roll_window(self):
-        """Start a new window of the largest interval and age: forget the one before last."""
-        self._intervals = [0.0, self._intervals[0]]
-        self._arrival_ages = [0.0, self._arrival_ages[0]]
+        """Start a new window of the largest intervals and ages: forget the one before last."""
+        self._intervals = [0.0, 0.0] + self._intervals[:2]
+        self._arrival_ages = [0.0, 0.0] + self._arrival_ages[:2]
 
     def world_frame_id(self, frame_id):
         """Return the world frame's name: frame_id, else that of actual_pose or desired_pose."""

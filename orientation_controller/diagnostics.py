@@ -153,6 +153,7 @@ class StatusReporter:
         self._throttle = throttle
         self.hint = None
         self._judged = None
+        self._dropout_warning = None
 
     def update_hint(self, settings, timing, settings_changed):
         """
@@ -179,6 +180,12 @@ class StatusReporter:
         elif hint is None and self.hint is not None:
             self._log.info('stability hint cleared: the sampled loop is monotone')
         self.hint = hint
+
+    def update_dropout_warning(self, warning):
+        """Log ControllerConfig.dropout_warning when it appears or changes, not at every set."""
+        if warning is not None and warning != self._dropout_warning:
+            self._log.warning(warning)
+        self._dropout_warning = warning
 
     def warn_about(self, graph):
         """Warn about publishers the inputs cannot hear and cmd_vel readers of another type."""

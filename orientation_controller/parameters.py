@@ -7,6 +7,7 @@ orientation_controller.parameters`` rewrites the last two, and a test fails when
 disagrees with the tables. No rclpy here: the tables are plain data.
 """
 
+import array
 import math
 from pathlib import Path
 import re
@@ -103,7 +104,7 @@ CONTROLLER = (
         'sensor_mounting', [0.0, 0.0, 0.0, 1.0],
         'quaternion (x, y, z, w) from the body to the frame actual_pose measures, as a '
         'static transform gives it',
-        constraints='norm >= 1e-6'),
+        constraints='4 entries, norm >= 1e-6'),
     ParameterSpec(
         'frame_id', '',
         'inputs whose non-empty header.frame_id differs are rejected; when empty, '
@@ -158,7 +159,7 @@ MOCK_PLANT = (
                   constraints='entries > 0'),
     ParameterSpec('sensor_mounting', [0.0, 0.0, 0.0, 1.0],
                   "quaternion body -> sensor; poses are the sensor's",
-                  constraints='norm >= 1e-6'),
+                  constraints='4 entries, norm >= 1e-6'),
     ParameterSpec(
         'actual_pose_type', conversions.POSE_STAMPED, 'odometry and imu carry w too',
         constraints=', '.join(conversions.ORIENTATION_TYPES), read_only=True),
@@ -214,7 +215,7 @@ def value_text(value):
     """Return a parameter value as YAML and the command line write it."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple, array.array)):
         return '[' + ', '.join(map(value_text, value)) + ']'
     if isinstance(value, str):
         return f"'{value}'"

@@ -45,11 +45,12 @@ class LoopTiming(NamedTuple):
     The timing of a node's sampled loop, as the stability hint models it.
 
     control_rate: Hz; 0 means one step per pose received (event-driven).
-    pose_interval: s, the largest recent interval between accepted actual_poses; None until
-    measured. pose_age: s, the largest recent age of an actual_pose when accepted (receive
-    time - header.stamp); None when ages come from receive times. rate_loop_lag: s, the
-    first-order time constant of the robot's rate loop; 0 for none. prediction: whether the
-    controller predicts the pose to the command instant from its own commands.
+    pose_interval: s, the largest recent interval between accepted actual_poses (the core
+    gives the largest that happened twice); None until measured. pose_age: s, the largest
+    recent age of an actual_pose when accepted (receive time - header.stamp); None when ages
+    come from receive times. rate_loop_lag: s, the first-order time constant of the robot's
+    rate loop; 0 for none. prediction: whether the controller predicts the pose to the
+    command instant from its own commands.
     """
 
     control_rate: float

@@ -59,12 +59,7 @@ def good_msg(topic, actual_pose_type, value=None, **fields):
 
 
 def bad_messages(topic, actual_pose_type, stamped=False):
-    """
-    Return {reason: [messages]} that the node must reject on topic.
-
-    An out-of-order actual_pose is stamped before NOW, which the test sends first; a stamp
-    in the future is 0.06 s ahead of NOW, past the default tolerance.
-    """
+    """Return {reason: [messages]} to reject on topic; the stamps are relative to NOW."""
     kind = 'desired_twist' if topic == 'desired_twist' else (
         'pose_stamped' if topic == 'desired_pose' else actual_pose_type)
     non_finite = [with_field(good_msg(topic, actual_pose_type), field, NAN)

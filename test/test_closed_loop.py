@@ -296,12 +296,7 @@ CASES = {
 
 @pytest.mark.parametrize('case', sorted(CASES))
 def test_the_hint_warns_where_the_robot_timing_makes_the_loop_overshoot(case):
-    """
-    Late or uneven poses, a rate loop: the diagnostics name the verdict as the error overshoots.
-
-    Ages come from stamps and the robot's rate_loop_lag is declared; 2 simulated s give two
-    diagnostics windows. The pure model of each case is test_sampled_loop.py's.
-    """
+    """Late or uneven poses, a rate loop: the hint names the verdict as the error overshoots."""
     k, control_rate, plant, verdict = CASES[case]
     controller = {'control_rate': control_rate, 'input_age_source': 'stamp',
                   'rate_loop_lag': plant.get('rate_loop_lag', 0.0)}

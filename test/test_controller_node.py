@@ -222,6 +222,7 @@ def test_stability_hint_is_logged_on_each_change_and_once_when_it_clears(make_ri
         # The level and message that a hint gives are test_diagnostics.py's.
         message = hint(k).message if hint(k) else 'ok'
         assert log.count(message if hint(k) else 'stability hint cleared') == 1, (k, log)
+        assert second == 2 or f'set gains = [{k}, {k}, {k}]' in log
         assert key_values(status)['stability_hint'] == message
     rig.set_clock(ms(6000))
     assert 'stability hint cleared' not in capfd.readouterr().err

@@ -49,15 +49,6 @@ def test_config_refuses_invalid_values_with_the_reason(name, value, message):
         ControllerConfig.from_values({**DEFAULTS, name: value})
 
 
-@pytest.mark.parametrize('values, warned', [
-    ({'gains': [3.0, 3.0, 3.0]}, True), ({'gains': [3.0] * 3, 'pose_prediction': True}, False),
-    ({'gains': [3.0, 3.0, 3.0], 'pose_timeout': 0.3}, False), ({}, False)])
-def test_a_pose_timeout_long_enough_for_an_open_loop_overshoot_is_warned_about(values, warned):
-    """lambda_max(K) pose_timeout > 1 without prediction: a dropout would overshoot."""
-    warning = ControllerConfig.from_values({**DEFAULTS, **values}).dropout_warning()
-    assert (warning or '').startswith('lambda_max(K) * pose_timeout = 1.5 > 1') is warned
-
-
 # The state machine --------------------------------------------------------------------------
 
 def test_waiting_until_both_poses_then_active_with_the_law_command():
@@ -176,18 +167,19 @@ def test_reset_forgets_inputs_side_and_command():
 
 # The inputs ---------------------------------------------------------------------------------
 
-def test_the_pose_interval_is_the_largest_of_this_window_and_the_last():
-    """The largest arrival interval shows until two windows have rolled past it."""
+def test_the_pose_interval_is_the_second_largest_of_this_window_and_the_last():
+    """One long gap is a stall, not the pose timing; two are; both windows roll away."""
     inputs = InputTracker()
-    for now in (0, S // 100, S // 100 + S // 20, S // 100 + S // 20 + S // 100):
-        inputs.accept_actual_pose(IDENTITY, 'world', '', now)
+    for ms in (0, 10, 60, 70, 0):  # intervals of 10, 50 and 10 ms; a step back counts none
+        inputs.accept_actual_pose(IDENTITY, 'world', '', ms * S // 1000)
     inputs.accept_desired_pose(TARGET, 'world', 10 * S)
-    assert inputs.pose_interval == pytest.approx(0.05)
-    inputs.roll_window()
+    assert inputs.pose_interval == pytest.approx(0.01)
+    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 20)
     inputs.accept_actual_pose(IDENTITY, 'world', '', S // 10)
     assert inputs.pose_interval == pytest.approx(0.05)
     inputs.roll_window()
-    assert inputs.pose_interval == pytest.approx(0.03)
+    inputs.accept_actual_pose(IDENTITY, 'world', '', S // 10 + S // 50)
+    assert inputs.pose_interval == pytest.approx(0.05)
     inputs.roll_window()
     assert (inputs.pose_interval, inputs.pose_arrival_age) == (None, None)
 
@@ -197,8 +189,9 @@ def test_stamped_ages_count_from_the_stamp_and_a_zero_stamp_from_the_arrival():
     core = _fed(input_age_source='stamp')
     assert core.taken_at('actual_pose', 0, 5 * S) == 5 * S
     assert core.inputs.zero_stamped == {'actual_pose'}
-    taken = core.taken_at('actual_pose', 5 * S, 5 * S + 4 * S // 10)
-    core.accept_actual_pose(IDENTITY, 'world', '', 5 * S + 4 * S // 10, taken, 5 * S)
+    for stamp in (4 * S, 5 * S):  # the largest age on arrival that happened twice
+        taken = core.taken_at('actual_pose', stamp, stamp + 4 * S // 10)
+        core.accept_actual_pose(IDENTITY, 'world', '', stamp + 4 * S // 10, taken, stamp)
     assert core.inputs.pose_arrival_age == pytest.approx(0.4)
     assert isinstance(core.step(5 * S + S // 2), control_law.Command)
     assert core.step(5 * S + S // 2 + 1).state is ControllerState.STALE

@@ -19,6 +19,8 @@ import pytest
 
 DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
 NO_GRAPH = GraphCounts('/cmd_vel', 1, 0, {})
+DROPOUT_ADVICE = ('a pose dropout runs the loop open long enough to overshoot; lower '
+                  'pose_timeout or set pose_prediction')
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
 
@@ -87,8 +89,8 @@ def test_the_values_report_the_last_command_the_settings_and_the_pose_interval()
     values = key_values(_status(core))
     assert (values['error_angle'], values['saturated'], values['pose_interval']) == (
         'none', 'False', 'none')
-    core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 0)
-    core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', 20_000_000)
+    for now in (0, 20_000_000, 40_000_000):  # the largest interval that happened twice
+        core.inputs.accept_actual_pose((0.0, 0.0, 0.0, 1.0), 'world', '', now)
     core.inputs.accept_desired_pose((0.0, 0.0, 0.6, 0.8), 'world', 20_000_000)
     core.step(20_000_000)
     values = key_values(_status(core))
@@ -141,6 +143,19 @@ def test_the_reporter_judges_a_timing_once_within_its_rounding_step(monkeypatch)
         reporter.update_hint(settings, LoopTiming(250.0, interval, 0.01), changed)
     assert [t.pose_interval for t in judged] == pytest.approx([0.0201] * 2 + [0.03], rel=0.05)
     assert len({t.pose_interval for t in judged}) == 2 and judged[0].pose_age >= 0.01
+
+
+def test_a_pose_timeout_long_enough_for_an_open_loop_overshoot_is_warned_about_once():
+    """lambda_max(K) pose_timeout > 1 without prediction: a dropout would overshoot."""
+    logger = Mock(spec=['warning', 'info'])
+    reporter = StatusReporter(logger)
+    for values in ({'gains': [3.0] * 3}, {'gains': [3.0] * 3, 'control_rate': 50.0},
+                   {'gains': [3.0] * 3, 'pose_prediction': True}, {'pose_timeout': 0.3},
+                   {'gains': [3.0] * 3}, {}):
+        reporter.update_dropout_warning(
+            ControllerConfig.from_values({**DEFAULTS, **values}).dropout_warning())
+    warning = call.warning(f'lambda_max(K) * pose_timeout = 1.5 > 1: {DROPOUT_ADVICE}')
+    assert logger.mock_calls == [warning, warning]
 
 
 def test_the_reporter_logs_a_hint_on_a_settings_change_or_a_new_verdict_and_its_clearing():
