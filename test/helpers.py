@@ -19,6 +19,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, parameters
 from orientation_controller.controller_node import NODE_NAME, OrientationController
+from orientation_controller.conversions import nanoseconds_from_stamp as stamp_ns
 from orientation_controller.core import ZERO
 from orientation_controller.runtime import executor_name_for, make_executor
 from orientation_controller.testing.processes import Executables, stop  # noqa: F401
@@ -72,11 +73,6 @@ def stamp_of(ns):
     """Return the builtin_interfaces/Time of ns nanoseconds."""
     sec, nanosec = divmod(int(ns), 1_000_000_000)
     return Time(sec=sec, nanosec=nanosec)
-
-
-def stamp_ns(stamp):
-    """Return a builtin_interfaces/Time in ns."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 # Messages ---------------------------------------------------------------------------
