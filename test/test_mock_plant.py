@@ -1,11 +1,9 @@
 """
 The mock_plant node: exact integration of the held command, its messages, time and refusals.
 
-The plant and a probe run on two Contexts, in a namespace of their own. Poses are compared
-through their stamps, the times the state was integrated to, so the zero-order hold is
-checked to rounding against exp(S(w dt)) (scipy's Rotation); on simulated time the test
-drives /clock and waits for the pose stamped with each time it sets. The rate loop's own
-imperfections are checked without ROS in test_plant_model.py.
+Poses are compared through their stamps, the times the state was integrated to, so the hold
+is checked to rounding against exp(S(w dt)) (scipy); on /clock the test waits for the pose
+stamped with each time it sets. The rate loop alone is test_plant_model.py's.
 """
 
 import itertools
@@ -13,7 +11,9 @@ import math
 import uuid
 
 from geometry_msgs.msg import Twist, TwistStamped
-from helpers import ProbeNode, spin_until, stamp_ns, stamp_of, twist_msg, unit
+from helpers import (
+    assert_close, call_service, parameter_msg, ProbeNode, spin_until, stamp_ns, stamp_of,
+    twist_msg, unit)
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions
@@ -73,19 +73,18 @@ class Rig:
         """Create the plant, the probe and their executors; nothing is spun yet."""
         values = values or {}
         self.plant = make_plant(plant_context, namespace, **values)
-        namespace = self.plant.get_namespace()
-        self.plant_executor = SingleThreadedExecutor(context=plant_context)
-        self.plant_executor.add_node(self.plant)
-        self.probe = ProbeNode(probe_context, 'probe', namespace)
-        node = self.probe.node
+        plant_executor = SingleThreadedExecutor(context=plant_context)
+        plant_executor.add_node(self.plant)
+        self.probe = ProbeNode(probe_context, 'probe', self.plant.get_namespace())
+        self.executors, node = [plant_executor, self.probe.executor], self.probe.node
         self.stamped = values.get('stamped_command', False)
+        self.sim_time = values.get('use_sim_time', False)
         self.cmd_pub = node.create_publisher(
             TwistStamped if self.stamped else Twist, 'cmd_vel', 10)
         self.poses, self.messages = [], []
-        pose_type = values.get('actual_pose_type', 'pose_stamped')
-        self.sim_time = values.get('use_sim_time', False)
         self.pose_sub = node.create_subscription(
-            conversions.MESSAGE_TYPES[pose_type], 'actual_pose', self._on_pose,
+            conversions.MESSAGE_TYPES[values.get('actual_pose_type', 'pose_stamped')],
+            'actual_pose', self._on_pose,
             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
         # rclpy's TimeSource subscribes to /clock best effort with depth 1.
         self.clock_pub = node.create_publisher(
@@ -103,14 +102,14 @@ class Rig:
     def destroy(self):
         """Destroy the probe and the plant."""
         self.probe.destroy()
-        self.plant_executor.shutdown()
+        self.executors[0].shutdown()
         self.plant.destroy_node()
 
-    def spin_until(self, condition, what, feed=None, feed_period=0.0):
-        """Spin plant and probe until condition() holds; fail after WAIT s."""
-        if not spin_until([self.plant_executor, self.probe.executor], condition, WAIT, feed,
-                          feed_period):
-            pytest.fail(f'timed out after {WAIT} s waiting for {what}')
+    def spin_until(self, condition, what=None, feed=None, feed_period=0.0, timeout=WAIT):
+        """Spin plant and probe until condition() holds; fail after timeout, if what is given."""
+        if not spin_until(self.executors, condition, timeout, feed, feed_period) and what:
+            pytest.fail(f'timed out after {timeout} s waiting for {what}')
+        return condition()
 
     def connect(self):
         """Wait for cmd_vel, actual_pose and /clock (sim time) or a pose (wall); return self."""
@@ -131,31 +130,25 @@ class Rig:
 
     def poses_after(self, t_ns, count, what='poses'):
         """Wait until count poses stamped after t_ns have arrived; return them all."""
-        def after():
-            return [pose for pose in self.poses if pose[0] > t_ns]
-        self.spin_until(lambda: len(after()) >= count, what)
-        return after()
+        self.spin_until(lambda: sum(pose[0] > t_ns for pose in self.poses) >= count, what)
+        return [pose for pose in self.poses if pose[0] > t_ns]
 
     def motion_from(self, reference, duration_ns=HOLD_NS):
         """Wait for the first pose off reference, then poses spanning duration_ns; return them."""
-        def moved():
-            return [pose for pose in self.poses if pose[1] != reference]
-        self.spin_until(moved, 'the orientation to change')
-        start = moved()[0]
-        self.spin_until(lambda: self.poses[-1][0] >= start[0] + duration_ns, 'a held command')
-        return [pose for pose in self.poses if pose[0] >= start[0]]
+        self.spin_until(lambda: any(q != reference for _, q in self.poses),
+                        'the orientation to change')
+        start = next(stamp for stamp, q in self.poses if q != reference)
+        self.spin_until(lambda: self.poses[-1][0] >= start + duration_ns, 'a held command')
+        return [pose for pose in self.poses if pose[0] >= start]
 
     def call(self, client, request):
         """Call a service of the plant and return the response."""
-        self.spin_until(client.service_is_ready, client.srv_name)
-        future = client.call_async(request)
-        self.spin_until(future.done, f'the answer of {client.srv_name}')
-        return future.result()
+        return call_service(lambda c, t, f: self.spin_until(c, timeout=t, feed=f), client, request)
 
     def set_parameter(self, name, value):
         """Set one parameter through the set_parameters service; return the result."""
-        parameters = [Parameter(name, value=value).to_parameter_msg()]
-        return self.call(self.set_client, SetParameters.Request(parameters=parameters)).results[0]
+        request = SetParameters.Request(parameters=[parameter_msg(name, value)])
+        return self.call(self.set_client, request).results[0]
 
     def set_clock(self, t_ns):
         """Publish t_ns on /clock until the plant's clock reads it (use_sim_time)."""
@@ -173,14 +166,11 @@ class Rig:
     def start_clock(self, t_ns):
         """Step /clock from 0 until a pose arrives (the writer matched), then return pose_at."""
         self.connect()
-        step = 0
-        while not self.poses:
-            step += 1
-            assert step < 1000, 'no pose on simulated time'
+        for step in range(1, 1000):
             self.set_clock(step * PERIOD_NS)
-            spin_until([self.plant_executor, self.probe.executor], lambda: bool(self.poses),
-                       0.02)
-        return self.pose_at(t_ns)
+            if self.spin_until(lambda: bool(self.poses), timeout=0.02):
+                return self.pose_at(t_ns)
+        pytest.fail('no pose on simulated time')
 
     def hold(self, angular):
         """Send a command and wait until the plant holds it (its state would move)."""
@@ -208,25 +198,21 @@ MESSAGE_CASES = [('pose_stamped', None, False), ('pose_stamped', 'world', True),
 def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_says(
         make_rig, pose_type, frame, stamped):
     """
-    Between any two poses of a held w the rotation is exp(S(w dt)) in its frame, to 1e-9.
+    Between two poses of a held w the rotation is exp(S(w dt)) in its frame (not the other).
 
-    From a quarter turn about x the other frame's relation fails. actual_pose is best effort,
-    of its type, in order, in frame_id (an Imu, REP-145: the body frame, covariances set);
-    Odometry and Imu carry the body-frame w applied (R^T w for a world-frame command).
+    actual_pose: best effort, of its type, in order, in frame_id (an Imu: the body frame,
+    covariances set, REP-145); Odometry and Imu carry the body-frame w applied.
     """
-    values = {'actual_pose_type': pose_type, 'stamped_command': stamped,
-              'command_timeout': 0.0, 'initial_orientation': list(QUARTER_TURN_X),
-              'frame_id': 'plant_frame', 'child_frame_id': 'plant_body'}
-    if frame is not None:
-        values['command_frame'] = frame
-    rig = make_rig(values).connect()
+    rig = make_rig({'actual_pose_type': pose_type, 'stamped_command': stamped,
+                    'command_timeout': 0.0, 'initial_orientation': list(QUARTER_TURN_X),
+                    'frame_id': 'plant_frame', 'child_frame_id': 'plant_body',
+                    **({'command_frame': frame} if frame else {})}).connect()
     frame = frame or 'body'
     rig.send(W)
     window = rig.motion_from(QUARTER_TURN_X)
     for pose1, pose2 in zip(window, window[1:]):
         assert zoh_error(pose1, pose2, W, frame) <= EXACT
-    other = 'body' if frame == 'world' else 'world'
-    assert zoh_error(window[0], window[-1], W, other) > 1e-3
+    assert zoh_error(window[0], window[-1], W, 'body' if frame == 'world' else 'world') > 1e-3
     stamps = [stamp for stamp, _ in rig.poses]
     assert stamps == sorted(set(stamps))
     infos = rig.probe.node.get_publishers_info_by_topic(rig.pose_sub.topic_name)
@@ -243,7 +229,7 @@ def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_say
         assert angular_velocity_of(rig.messages[0]) == (0.0, 0.0, 0.0)
         for msg, (_, q) in zip(rig.messages[-len(window):], window):
             expected = W if frame == 'body' else Rotation.from_quat(q).inv().apply(W)
-            assert np.max(np.abs(np.subtract(angular_velocity_of(msg), expected))) <= 1e-12
+            assert_close(angular_velocity_of(msg), expected)
 
 
 @pytest.mark.parametrize('limit, applied', [(1.0, (0.6, 0.0, 0.8)), (0.0, (6.0, 0.0, 8.0))])
@@ -266,17 +252,14 @@ def test_max_angular_velocity_keeps_the_direction_and_command_timeout_stops_the_
 
 def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_start(make_rig):
     """
-    A command with NaN or inf in any field changes neither the orientation nor the motion.
+    A command with NaN or inf in any field, each about z, changes nothing; reset restores.
 
-    Each would spin the body about z; a valid command about x sent after them (one reliable
-    publisher, in order) shows that they were all taken, and the body then turns about x.
-    /mock_plant/reset (std_srvs/Trigger) then holds it at the normalised initial orientation.
+    A valid command about x sent after them (in order) shows that they were all taken.
     """
     initial = [0.0, 0.0, 2.0, 2.0]
     rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}, '/').connect()
     start = rig.poses[0][1]
-    non_finite = (math.nan, math.inf, -math.inf)
-    for part, index, value in itertools.product((0, 1), range(3), non_finite):
+    for part, index, value in itertools.product((0, 1), range(3), (math.nan, math.inf, -math.inf)):
         fields = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # linear, angular
         fields[part][index] = value
         rig.send(fields[1], fields[0])
@@ -290,7 +273,7 @@ def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_s
     assert services.get('/mock_plant/reset') == ['std_srvs/srv/Trigger']
     assert rig.call(rig.reset_client, Trigger.Request()).success
     later = rig.poses_after(rig.now(), 20, 'poses after the reset')
-    assert np.max(np.abs(np.subtract(later[0][1], unit(initial)))) <= 1e-12
+    assert_close(later[0][1], unit(initial))
     assert {q for _, q in later} == {later[0][1]}
 
 
@@ -308,17 +291,15 @@ def test_orientation_noise_scatters_the_poses_but_not_the_state(make_rig):
     expected = 0.01 * math.sqrt(3.0)
     assert 0.85 * expected < rms < 1.15 * expected, (rms, expected, len(poses))
     assert np.linalg.norm(np.mean(errors, axis=0)) < 0.005
-    assert np.max(np.abs(np.subtract(rig.plant.orientation_at(rig.now()), initial))) <= 1e-15
+    assert_close(rig.plant.orientation_at(rig.now()), initial, 1e-15)
 
 
 def test_live_changes_apply_from_their_instant_and_a_latency_set_live_queues_poses(make_rig):
     """
-    On /clock, command_frame to body, then a limit, mid-tick: old value up to it, new after.
+    On /clock, command_frame then a limit set mid-tick: old value up to it, new after.
 
-    Then pose_latency 12.5 ms: the pose taken at t is published at t + 12.5 ms, three ticks
-    later on /clock stepped by a period. Set back to 0, the queued poses are published at
-    once and the next one a period later (with 1 ms steps, none between). Set to one period,
-    then /clock back to 0: the pose queued is dropped, sampling goes on.
+    pose_latency 12.5 ms: a pose is published three ticks late; back to 0, the queue at once
+    and the next a period later; one period, then /clock back to 0: the queued pose dropped.
     """
     rig = make_rig({'use_sim_time': True, 'initial_orientation': list(QUARTER_TURN_X),
                     'command_frame': 'world', 'command_timeout': 0.0})
@@ -373,8 +354,8 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
     """
     On /clock stepped by 1 ms, poses are taken at the pattern's intervals, mean one period.
 
-    Each is published pose_latency after it was taken, stamped when taken, with the sensor's
-    orientation at its stamp, q_body q_mounting (and, in an Imu, w in the sensor frame).
+    Each is published pose_latency later, stamped when taken, with q_body q_mounting then
+    (and, in an Imu, w in the sensor frame).
     """
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0, 'publish_pattern': pattern,
                     'pose_latency': latency_ms * 1e-3, 'actual_pose_type': pose_type,
@@ -392,7 +373,7 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
         t_ns += ms
         assert t_ns < SECOND, 'no poses on simulated time'
         step(t_ns)
-        spin_until([rig.plant_executor, rig.probe.executor], lambda: len(rig.poses) > 1, 0.02)
+        rig.spin_until(lambda: len(rig.poses) > 1, timeout=0.02)
     taken = [stamp for stamp, _ in rig.poses[:2]]
     phase = intervals.index(taken[1] - taken[0]) + 1
     for t_ns in range(t_ns + ms, t_ns + 60 * ms, ms):
@@ -407,8 +388,7 @@ def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
         sensor = Rotation.from_quat(truth[stamp]) * Rotation.from_quat(mounting)
         assert (Rotation.from_quat(q) * sensor.inv()).magnitude() <= EXACT, stamp
         if pose_type == 'imu':
-            in_sensor = Rotation.from_quat(mounting).inv().apply(W)
-            assert np.max(np.abs(np.subtract(angular_velocity_of(msg), in_sensor))) <= 1e-12
+            assert_close(angular_velocity_of(msg), Rotation.from_quat(mounting).inv().apply(W))
 
 
 def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_rig):
