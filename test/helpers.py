@@ -15,6 +15,7 @@ import time
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import control_law, parameters
@@ -43,6 +44,11 @@ def unit(q):
     q = np.asarray(q, dtype=float)
     q = q / np.abs(q).max()
     return tuple((q / np.linalg.norm(q)).tolist())
+
+
+# hypothesis: unit quaternions (x, y, z, w), normalised from draws of norm above 0.1.
+unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
+    lambda q: math.hypot(*q) > 0.1).map(lambda q: tuple(np.divide(q, math.hypot(*q))))
 
 
 def assert_close(actual, expected, tolerance=1e-12):

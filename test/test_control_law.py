@@ -1,16 +1,15 @@
 """
-Tests of the control law w = w_d + K eps (control_law.control_step) against scipy.
+The control law w = w_d + K eps (control_law.control_step) on single steps, against scipy.
 
-The error vector, the command, its frames, the saturation, the deadband, the pi hysteresis,
-the validation of the settings and the refusal of non-finite commands, each checked once
-on single steps. scipy.spatial.transform.Rotation is the oracle; the closed loop is
-test_sampled_loop.py's.
+Error, command, frames, saturation, deadband, pi hysteresis, settings and non-finite
+commands; the closed loop is test_sampled_loop.py's.
 """
 
 import dataclasses
 import math
 import sys
 
+from helpers import assert_close as _assert_close, unit_quaternions
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -39,10 +38,6 @@ def _oracle_error(q_desired, q_actual):
     return (Rotation.from_quat(q_desired) * Rotation.from_quat(q_actual).inv()).as_rotvec()
 
 
-def _gain_matrix(settings_):
-    return np.reshape(settings_.gains, (3, 3))
-
-
 def _random_spd(rng, lambda_max=4.0):
     """Return a random symmetric positive definite matrix with the given largest eigenvalue."""
     Q = Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
@@ -53,19 +48,13 @@ def _random_spd(rng, lambda_max=4.0):
 
 def _random_pose_pairs(seed, count):
     rotations = Rotation.random(2 * count, random_state=seed)
-    return [(_quaternion(rotations[2 * n]), _quaternion(rotations[2 * n + 1]))
-            for n in range(count)]
+    return [(_quaternion(a), _quaternion(b)) for a, b in zip(rotations[::2], rotations[1::2])]
 
 
 def _pose_with_error(q_desired, error_rotation_vector):
     """Return q with R_d R^T = exp(error): R = exp(-error) R_d."""
     return _quaternion(Rotation.from_rotvec(-np.asarray(error_rotation_vector))
                        * Rotation.from_quat(q_desired))
-
-
-def _assert_close(actual, expected, tolerance):
-    error = np.max(np.abs(np.asarray(actual, dtype=float) - np.asarray(expected, dtype=float)))
-    assert error <= tolerance, f'{actual} != {expected}: error {error:.3e} > {tolerance:.1e}'
 
 
 # Validation of the gains and the settings -------------------------------------------------
@@ -89,11 +78,7 @@ def test_invalid_gains_are_refused_with_the_reason(values, message):
 
 
 def test_gains_become_a_symmetrised_row_major_matrix_and_the_widest_deadband_is_accepted():
-    """
-    3 numbers are a diagonal; 9 are K, and an asymmetry of 1e-12 is averaged away.
-
-    The widest deadband is the float below pi - 3 pi_hysteresis; settings cannot change.
-    """
+    """3 numbers: a diagonal; 9: K, 1e-12 asymmetry averaged; deadband up to pi - 3 h; frozen."""
     assert control_law.gain_matrix_from_values([1, 2, 3]) == (1, 0, 0, 0, 2, 0, 0, 0, 3)
     almost = list(COUPLED_GAINS)
     almost[1] += 1e-12
@@ -107,14 +92,13 @@ def test_gains_become_a_symmetrised_row_major_matrix_and_the_widest_deadband_is_
 
 
 @pytest.mark.parametrize('name, value, message', [
-    ('max_angular_velocity', -1.0, 'must be finite and >= 0'),
-    ('max_angular_velocity', math.inf, 'must be finite and >= 0'),
-    ('error_deadband', math.nan, 'must be finite and >= 0'),
-    ('pi_hysteresis', -0.01, 'must be finite and >= 0'),
+    *[(name, value, 'must be finite and >= 0') for name, value in (
+        ('max_angular_velocity', -1.0), ('max_angular_velocity', math.inf),
+        ('error_deadband', math.nan), ('pi_hysteresis', -0.01))],
     ('pi_hysteresis', 0.16, 'must be <= 0.15'),
     ('error_deadband', math.pi - 0.15, 'must be below pi - 3 pi_hysteresis'),
-    ('command_frame', 'map', 'must be one of'), ('desired_twist_frame', 'World', 'must be one of'),
-])
+    ('command_frame', 'map', 'must be one of'),
+    ('desired_twist_frame', 'World', 'must be one of')])
 def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, message):
     """Negative or non-finite numbers, a band too wide, a deadband into it, unknown frames."""
     with pytest.raises(ValueError, match=f'{name} {message}'):
@@ -127,7 +111,7 @@ def test_error_and_command_match_scipy_on_random_inputs():
     rng = np.random.default_rng(0)
     for q, q_d in _random_pose_pairs(seed=1, count=300):
         settings_ = control_law.ControlSettings(gains=tuple(_random_spd(rng).ravel()))
-        w_d = rng.standard_normal(3)
+        w_d, K = rng.standard_normal(3), np.reshape(settings_.gains, (3, 3))
         expected_error = _oracle_error(q_d, q)
         if np.linalg.norm(expected_error) > math.pi - settings_.pi_hysteresis:
             continue
@@ -135,8 +119,7 @@ def test_error_and_command_match_scipy_on_random_inputs():
         command = control_law.control_step(settings_, q, q_d, tuple(w_d))
         _assert_close(command.error, expected_error, 1e-14)
         assert command.error_angle == pytest.approx(np.linalg.norm(expected_error), abs=1e-14)
-        _assert_close(command.angular_velocity, w_d + _gain_matrix(settings_) @ expected_error,
-                      1e-13)
+        _assert_close(command.angular_velocity, w_d + K @ expected_error, 1e-13)
         assert not command.saturated and command.axis is None
         flipped = control_law.control_step(settings_, tuple(-np.array(q)), tuple(-np.array(q_d)),
                                            tuple(w_d))
@@ -146,11 +129,7 @@ def test_error_and_command_match_scipy_on_random_inputs():
 @pytest.mark.parametrize('command_frame, desired_twist_frame', FRAME_COMBINATIONS)
 def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
         command_frame, desired_twist_frame):
-    """
-    w_d in the body frame is R_d w_d; a body-frame command is R^T (w_d + K eps).
-
-    A w_d of norm 1.41e308 gives its rotated command to 1e-14 too, without overflow.
-    """
+    """A body-frame w_d is R_d w_d, a body-frame command R^T (w_d + K eps), w_d up to 1e308."""
     settings_ = control_law.ControlSettings(
         gains=COUPLED_GAINS, command_frame=command_frame,
         desired_twist_frame=desired_twist_frame)
@@ -164,7 +143,7 @@ def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
     for q, q_d in _random_pose_pairs(seed=3, count=50):
         w_d = rng.standard_normal(3)
         command = control_law.control_step(settings_, q, q_d, tuple(w_d))
-        feedback = _gain_matrix(settings_) @ command.error
+        feedback = np.reshape(COUPLED_GAINS, (3, 3)) @ command.error
         _assert_close(command.angular_velocity, expected(q, q_d, w_d, feedback), 1e-13)
     q = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
     q_d = _quaternion(Rotation.from_rotvec([0.0, 0.0, 0.6]) * Rotation.from_quat(q))
@@ -189,8 +168,7 @@ def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
     """
     Above the limit, w solves (I + mu K) w = c = w_d + K eps, mu > 0, |w| = L (the oracle).
 
-    With |w_d| < L, dV/dt = eps . (w_d - w) < 0; for any w_d the decrease falls short of the
-    largest within the limit, L |eps| - eps . w_d, by at most |L eps / |eps| - w_d|^2_K^-1 / 2.
+    dV/dt < 0 when |w_d| < L, and it is within |L eps / |eps| - w_d|^2_K^-1 / 2 of the best.
     """
     rng = np.random.default_rng(6)
     checked = 0
@@ -199,7 +177,7 @@ def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
         w_d = rng.uniform(0.0, 2.0) * limit * _unit(rng.standard_normal(3))
         settings_ = control_law.ControlSettings(gains=tuple(_random_spd(rng).ravel()),
                                                 max_angular_velocity=limit)
-        K, eps = _gain_matrix(settings_), _oracle_error(q_d, q)
+        K, eps = np.reshape(settings_.gains, (3, 3)), _oracle_error(q_d, q)
         c = w_d + K @ eps
         if np.linalg.norm(c) <= limit * (1.0 + 1e-9):
             continue
@@ -217,11 +195,7 @@ def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
 
 
 def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
-    """
-    With K = k I the K^-1 metric is Euclidean: w = c L / |c| in the world frame, and flagged.
-
-    Below the limit, or with a limit of 0 (none), w is c, not flagged, for k up to 1e3.
-    """
+    """K = k I: w = c L / |c| (world frame), flagged; below the limit or with none, w = c."""
     rng = np.random.default_rng(4)
     for q, q_d in _random_pose_pairs(seed=5, count=50):
         gains = (10.0 ** rng.uniform(-1.0, 3.0),) * 3
@@ -256,9 +230,7 @@ def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limi
     """
     K = 3 I, L = 1: w = c / |c| on both sides of |w_d| = L, and V decreases.
 
-    w_d = e1 gives -e1 as w_d = 0.999999 e1 does, not w_d itself; with |w_d| = 1.05 the
-    feedback still acts: dV/dt = -0.848, where w_d scaled to the limit gave +0.005 and
-    L eps / |eps|, the largest decrease within the limit, gives -0.900.
+    With |w_d| = 1.05, dV/dt = -0.848 (w_d scaled to L: +0.005; the best within L: -0.900).
     """
     settings_ = control_law.ControlSettings(gains=(3.0, 3.0, 3.0), max_angular_velocity=1.0)
     q_d = so3.quaternion_from_rotation_vector(*eps)
@@ -270,11 +242,7 @@ def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limi
 
 @pytest.mark.parametrize('seed', [10, 11])
 def test_saturation_is_lipschitz_in_c_across_the_limit_and_as_w_d_reaches_it(seed):
-    """
-    Pairs of inputs straddling |c| = L or |w_d| = L: |w(a) - w(b)| <= C |c(a) - c(b)|.
-
-    The projection is 1-Lipschitz in the K^-1 norm, so C = sqrt(lambda_max / lambda_min).
-    """
+    """Inputs straddling |c| = L or |w_d| = L: |dw| <= sqrt(cond K) |dc| (1-Lipschitz in K^-1)."""
     rng = np.random.default_rng(seed)
     K = _random_spd(rng, lambda_max=2.0)
     lipschitz = math.sqrt(np.linalg.cond(K))
@@ -396,8 +364,7 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
     """
     An error theta about a, h = 0.05: with no side passed, one is taken above pi - h.
 
-    With a's side passed it is kept down to pi - 3 h, the long way round past pi; below, let
-    go, and the error is the log map's, so a new target near pi is taken the short way.
+    A side passed is kept down to pi - 3 h, the long way round; below, the log map's error.
     """
     settings_ = control_law.ControlSettings(gains=(1.0, 2.0, 3.0), pi_hysteresis=0.05)
     q_d = _quaternion(Rotation.random(random_state=9))
@@ -406,7 +373,7 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
     command = control_law.control_step(settings_, _pose_with_error(q_d, theta * a), q_d,
                                        axis=axis)
     _assert_close(command.error, along * a, 1e-9)
-    _assert_close(command.angular_velocity, _gain_matrix(settings_) @ (along * a), 1e-8)
+    _assert_close(command.angular_velocity, np.diag([1.0, 2.0, 3.0]) @ (along * a), 1e-8)
     assert (command.axis is None) == (side is None)
     if side is not None:
         _assert_close(command.axis, side * a, 1e-9)
@@ -427,8 +394,6 @@ def test_a_command_that_is_not_finite_is_refused(w_d, kwargs):
 
 
 # Properties ---------------------------------------------------------------------------------
-unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
-    lambda q: math.hypot(*q) > 0.1).map(lambda q: tuple(np.divide(q, math.hypot(*q))))
 feed_forwards = st.tuples(*[st.floats(-10.0, 10.0)] * 3)
 
 

@@ -7,8 +7,8 @@ scipy.spatial.transform.Rotation is the oracle.
 
 import math
 
+from helpers import unit_quaternions
 from hypothesis import given, settings
-from hypothesis import strategies as st
 import numpy as np
 from orientation_controller import so3
 import pytest
@@ -186,8 +186,6 @@ def test_rotation_vector_quaternion_matches_scipy_near_zero_and_beyond():
 
 
 # Properties --------------------------------------------------------------------------------
-unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
-    lambda q: math.hypot(*q) > 0.1).map(lambda q: tuple(np.divide(q, math.hypot(*q))))
 
 
 @PROPERTIES
