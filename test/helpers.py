@@ -37,6 +37,9 @@ import yaml
 # s between two copies of the same /clock message: /clock is best effort, so one can be lost.
 CLOCK_REPEAT = 0.05
 FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable service call before another
+ROOT = Path(__file__).resolve().parents[1]  # the package's source tree
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])  # off every plane
 
 
 def unit(q):
@@ -60,6 +63,14 @@ def quaternion_about(axis, angle):
     """Return the quaternion (x, y, z, w) of a rotation by angle about the unit axis."""
     s = math.sin(0.5 * angle)
     return (s * axis[0], s * axis[1], s * axis[2], math.cos(0.5 * angle))
+
+
+# The inputs of the node tests: a pose, a target 1 rad about another axis, a feed-forward.
+Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
+Q_DESIRED = quaternion_about((2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0), 1.0)
+W_D = (0.1, 0.2, -0.3)
+# A node that steps on each actual_pose and holds its inputs for ever.
+EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0}
 
 
 def control_settings(**values):

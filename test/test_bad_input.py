@@ -1,19 +1,19 @@
 """
-Malformed input messages and refused parameter values, at the node.
+Malformed input messages and refused parameter values, at the node (helpers.Rig).
 
-Every rejection reason of conversions, per input and per actual_pose_type, is sent to a
-node (helpers.Rig) and must be counted once under rejected/<topic>/<reason> of its
-diagnostics, warned about (throttled) and kept from the law. Every refusal the parameter
-specs promise is tried through the set_parameters service and at start-up.
+Every rejection reason of conversions, per input and actual_pose_type, must be counted once
+under rejected/<topic>/<reason>, warned about (throttled) and kept from the law. Every
+refusal the parameter specs promise is tried through set_parameters and at start-up.
 """
 
+import functools
 import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers import (
-    ACTUAL_MESSAGES, angular, control_settings, imu_msg, ms, pose_msg, quaternion_about,
-    stamp_of, twist_msg, unit, write_parameters)
+    ACTUAL_MESSAGES, angular, assert_close, control_settings, imu_msg, ms, pose_msg, Q_ACTUAL,
+    Q_DESIRED, quaternion_about, stamp_of, twist_msg, unit, W_D, write_parameters)
 from orientation_controller import control_law, conversions, parameters
 from orientation_controller.controller_node import OrientationController
 import pytest
@@ -23,9 +23,6 @@ from rclpy.parameter import Parameter
 NAN, INF = float('nan'), float('inf')
 SUBNORMAL = 5e-324
 LONG_FRAME = 'f' * 10_000
-Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
-Q_DESIRED = quaternion_about((2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0), 1.0)
-W_D = (0.1, 0.2, -0.3)
 EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0,
                 'frame_id': 'world'}
 NOW = 10 * 10 ** 9  # the clock of a rig whose ages come from stamps
@@ -42,10 +39,7 @@ FIELDS = {'pose_stamped': ['pose.' + f for f in POSE],
 def with_field(msg, path, value):
     """Return msg with the float field at path ('pose.position.x') set to value."""
     *parents, name = path.split('.')
-    target = msg
-    for parent in parents:
-        target = getattr(target, parent)
-    setattr(target, name, value)
+    setattr(functools.reduce(getattr, parents, msg), name, value)
     return msg
 
 
@@ -91,11 +85,6 @@ def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=W_D):
         control_settings(), unit(q_actual), unit(q_desired), w_desired).angular_velocity
 
 
-def assert_close(actual, expected):
-    """Assert that two vectors agree componentwise to 1e-12."""
-    assert all(abs(a - e) <= 1e-12 for a, e in zip(actual, expected)), (actual, expected)
-
-
 @pytest.fixture(scope='module')
 def rig_of(make_module_rig):
     """Return a function of actual_pose_type: a node of the module, reset, targets sent."""
@@ -118,8 +107,6 @@ def rig_of(make_module_rig):
 
 
 # Rejections --------------------------------------------------------------------------------
-
-
 @pytest.mark.parametrize('topic, actual_pose_type, input_age_source', [
     ('actual_pose', 'pose_stamped', 'receive'), ('actual_pose', 'odometry', 'receive'),
     ('actual_pose', 'imu', 'receive'), ('desired_pose', 'pose_stamped', 'receive'),
@@ -130,8 +117,7 @@ def test_every_rejection_reason_is_counted_once_and_keeps_the_message_from_the_l
     """
     Each reason conversions gives topic is counted under rejected/<topic>/<reason>, alone.
 
-    The non-finite cases set each float field in turn (position and linear parts too). The
-    next valid actual_pose gets the command of the valid inputs.
+    Non-finite: each float field in turn; the next valid actual_pose gets the valid command.
     """
     rig = rig_of(actual_pose_type, input_age_source)
     stamped = input_age_source == 'stamp'
@@ -149,11 +135,7 @@ def test_every_rejection_reason_is_counted_once_and_keeps_the_message_from_the_l
     ('actual_pose', 'pose_stamped'), ('actual_pose', 'odometry'), ('actual_pose', 'imu'),
     ('desired_pose', 'pose_stamped'), ('desired_twist', 'pose_stamped')])
 def test_valid_edge_cases_are_used_as_they_are(rig_of, topic, actual_pose_type):
-    """
-    Norms of 2 and 1e300 are normalised; a subnormal field, an empty frame_id are used.
-
-    An Imu names its sensor frame, not the world: its 'map' is not checked against frame_id.
-    """
+    """Norms 2 and 1e300 are normalised; a subnormal, an empty frame_id, an Imu's 'map' used."""
     rig = rig_of(actual_pose_type)
     before = rig.counters()
     if topic == 'desired_twist':
@@ -215,11 +197,7 @@ def test_rejections_since_the_last_status_are_warned_with_the_right_plural(make_
         'body_frame_twist'])
 def test_frame_mismatch_warning_names_where_the_expected_frame_came_from(
         make_rig, capfd, frame_id, first, topic, msg, expected):
-    """
-    The warning names both frames, shortened to 64 characters, and the expected's source.
-
-    A body-frame desired_twist names the body frame (body_frame_id here), not the world's.
-    """
+    """The warning names both frames (to 64 characters) and the expected's source or body."""
     body_twist = first is not None and first[0] == 'desired_twist'
     rig = make_rig({**EVENT_DRIVEN, 'frame_id': frame_id,
                     'desired_twist_frame': 'body' if body_twist else 'world'})
@@ -256,7 +234,6 @@ def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
 
 
 # Parameters --------------------------------------------------------------------------------
-
 MATRIX = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 BAD_PARAMETERS = {
     'gains': ['fast', [True] * 3, ['1.0'] * 3, [], [1.0], [1.0, 2.0], [1.0] * 4, [1.0] * 8,
@@ -299,9 +276,7 @@ def test_bad_value_through_the_service_is_refused_naming_the_parameter(rig_of, n
     """
     set_parameters refuses the value with a reason that names the parameter; nothing changes.
 
-    pi_hysteresis 0.1 is tried beside an error_deadband of 2.9: the deadband would reach the
-    pi band, which lets go at pi - 3 pi_hysteresis (as error_deadband pi - 0.05 does beside
-    the default pi_hysteresis).
+    pi_hysteresis 0.1 beside error_deadband 2.9: the deadband would reach pi - 3 pi_hysteresis.
     """
     rig = rig_of()
     names = [spec.name for spec in parameters.CONTROLLER]
@@ -326,9 +301,8 @@ def construction_context(make_module_context):
     """
     Return one Context for the failed constructions, held open by a node of its own.
 
-    A node that fails to construct is destroyed at once; were it the last node of its
-    context, Fast DDS could deadlock destroying its participant while another participant
-    of this process exchanges heartbeats with it. The keeper keeps the participant alive.
+    Were a failed node the last of its context, Fast DDS could deadlock destroying its
+    participant while another of this process exchanges heartbeats with it.
     """
     context = make_module_context()
     keeper = Node('construction_keeper', context=context)
@@ -346,8 +320,7 @@ def test_bad_value_in_the_params_file_makes_construction_raise_naming_it(
             context=construction_context, cli_args=['--ros-args', '--params-file', str(path)])
 
 
-INTEGERS = {'control_rate': 500, 'gains': [3, 3, 3], 'pose_timeout': 2,
-            'max_angular_velocity': 2}
+INTEGERS = {'control_rate': 500, 'gains': [3, 3, 3], 'pose_timeout': 2, 'max_angular_velocity': 2}
 
 
 def assert_doubles(node):

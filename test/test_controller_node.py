@@ -1,9 +1,8 @@
 """
-The orientation_controller node in process: wiring, frames, state machine, live parameters.
+The orientation_controller node in process (helpers.Rig): wiring, frames, states, parameters.
 
-Each test runs the node and a probe on two Contexts (helpers.Rig), on the probe's /clock.
-The law itself is test_control_law.py's; here a command equals control_step's on the
-same inputs. Malformed messages and parameters are test_bad_input.py's.
+A command equals control_step's on the same inputs; the law is test_control_law.py's,
+malformed messages and parameters test_bad_input.py's.
 """
 
 import math
@@ -11,8 +10,8 @@ import math
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
 from helpers import (
-    angular, assert_close, control_settings, key_values, linear, ms, pose_msg, quaternion_about,
-    stamp_ns, stamp_of)
+    angular, assert_close, control_settings, EVENT_DRIVEN, key_values, linear, ms, pose_msg,
+    Q_ACTUAL, Q_DESIRED, stamp_ns, stamp_of, W_D)
 from orientation_controller import control_law, sampled_loop
 from orientation_controller.controller_node import OrientationController
 from orientation_controller.core import ZERO
@@ -21,12 +20,6 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-AXIS = (2.0 / 3.0, 1.0 / 3.0, -2.0 / 3.0)
-Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
-Q_DESIRED = quaternion_about(AXIS, 1.0)
-W_D = (0.1, 0.2, -0.3)
-EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0}
 
 
 def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=ZERO, **values):
@@ -59,8 +52,8 @@ def test_command_is_control_steps_and_its_header_names_the_command_frame(
     """
     cmd_vel is control_step's command on the inputs; ~/error its eps, in the world frame.
 
-    A stamped command carries the time of the step and names the body frame (the one the
-    measurement names, else body_frame_id) or the world frame (frame_id, else the poses').
+    A stamped one has the step's time and the body frame (the measurement's, else
+    body_frame_id) or the world frame (frame_id, else the poses').
     """
     values = {'stamped_command': True, 'actual_pose_type': actual_pose_type,
               'command_frame': command_frame, 'gains': [2.0, 3.0, 4.0], **values,
@@ -154,9 +147,8 @@ def test_live_stamped_command_change_switches_cmd_vel_unless_the_process_holds_i
     """
     stamped_command set live changes the type of cmd_vel, both ways, once no other node reads.
 
-    While another node of the node's Context reads cmd_vel as Twist, true is refused: Fast
-    DDS refuses two message types on one topic in one participant; the reason says so, the
-    parameter stays false and Twist commands go on.
+    While a node of the same Context reads Twist, true is refused (Fast DDS allows one type
+    per topic in a participant): the reason says so and Twist commands go on.
     """
     rig = make_rig({**EVENT_DRIVEN, 'frame_id': 'odom', 'command_frame': 'world'})
     rig.send_desired(Q_DESIRED, frame_id='')
@@ -261,11 +253,7 @@ def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
 @pytest.mark.parametrize('stale, control_rate', [('actual_pose', 100.0), ('desired_pose', 0.0)])
 def test_stale_pose_publishes_one_zero_command_then_silence_and_recovers(
         make_rig, stale, control_rate):
-    """
-    A pose older than its timeout (by receive time) gives one zero command, then none.
-
-    The poses are stamped an hour ahead: aged by their stamps they would never be stale.
-    """
+    """A pose older than its timeout by receive time (stamped an hour ahead): one zero, no more."""
     fresh = 'desired_pose' if stale == 'actual_pose' else 'actual_pose'
     timeouts = {'actual_pose': 'pose_timeout', 'desired_pose': 'desired_pose_timeout'}
     rig = make_rig({'control_rate': control_rate, timeouts[stale]: 0.3, timeouts[fresh]: 0.0,
