@@ -1,9 +1,8 @@
 """
 Closed loops of the controller and the mock plant on the lockstep harness.
 
-In lockstep a control step sees a pose of a known age. For K = k I, a target about a fixed
-axis a and a body that starts on it, every command lies along a, so y[n] = eps . a follows
-sampled_loop.sampled_error_model to rounding. The law itself is the pure tests'.
+A step sees a pose of a known age; with K = k I and a target about a fixed axis a, every
+command lies along a, so y[n] = eps . a follows sampled_loop.sampled_error_model to rounding.
 """
 
 import contextlib
@@ -12,7 +11,7 @@ import math
 import subprocess
 import sys
 
-from helpers import key_values, quaternion_about
+from helpers import key_values, quaternion_about, TILTED
 import numpy as np
 from orientation_controller import control_law
 from orientation_controller.sampled_loop import delayed_error_model, sampled_error_model
@@ -21,7 +20,6 @@ import pytest
 
 CONTROL_RATE = 100.0
 PERIOD = 1.0 / CONTROL_RATE
-TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 CONVERGED = 1e-3
 EXACT = 1e-9  # rad: rounding, over a few hundred steps of the loop
 DIVERGED = 1.0  # rad: a run stops there, well before the log map folds the angle at pi
@@ -30,8 +28,7 @@ DIVERGED = 1.0  # rad: a run stops there, well before the log map folds the angl
 def measured_along(h, axis):
     """Return the stamps and eps . axis of each control step's ~/error."""
     errors = h.errors()
-    return (np.array([t for t, _ in errors]),
-            np.array([np.dot(e, axis) for _, e in errors]))
+    return np.array([t for t, _ in errors]), np.array([np.dot(e, axis) for _, e in errors])
 
 
 def true_angle(h):
@@ -79,12 +76,9 @@ def test_the_loop_follows_the_sampled_model_at_every_step(case):
 
 @pytest.mark.parametrize('feed_forward', [True, False])
 def test_tracking_follows_the_sampled_model_with_and_without_feed_forward(feed_forward):
-    """
-    A target turning at w about a: with w_d the error decays as in regulation, else to |w| / k.
-
-    The target publisher ticks with the controller, so its staircase does not show.
-    """
+    """A target turning at w about a: with w_d the error decays as in regulation, else to w / k."""
     k, omega, alpha0 = 2.0, 0.5, 0.4
+    # The target publisher ticks with the controller, so its staircase does not show.
     with lockstep(k, target_rate=CONTROL_RATE) as h:
         h.set_target(quaternion_about(TILTED, alpha0), angular_velocity=omega * TILTED,
                      feed_forward=feed_forward)
@@ -129,12 +123,7 @@ def error_curve(q0, q_target, controller_frame, plant_frame, k=2.0):
 
 
 def test_body_frame_gives_the_same_error_curve_as_world_frame_and_a_mismatch_does_not():
-    """
-    Controller and plant both in the body frame follow the world-frame curve to 1e-12.
-
-    With the controller in the world frame and the plant in the body frame, the curve is
-    another: the frames are told apart.
-    """
+    """Both nodes in the body frame follow the world-frame curve to 1e-12; mismatched, not."""
     q0 = quaternion_about((0.0, 1.0, 0.0), 1.2)
     q_target = quaternion_about(TILTED, 1.5)
     tw, aw = error_curve(q0, q_target, 'world', 'world')
@@ -163,9 +152,8 @@ def test_noise_of_0_6_h_reverses_the_command_at_most_once_in_8_passes_through_th
     """
     A body pi - 1e-3 from its target leaves the band at the 0.2 rad/s limit under noise.
 
-    With pi_hysteresis h = 0.05 and noise of 0.6 h per axis every command lies along the
-    axis: at most 1 reversal in 8 passes, each ending past the exit edge pi - 3 h. A band of
-    one edge reversed 18 times in these passes; without a band the first alone reverses.
+    h = 0.05, noise 0.6 h per axis: at most 1 reversal in 8 passes, each past pi - 3 h;
+    without a band the first pass alone reverses more than 5 times.
     """
     results = [reversals_in_a_pass(seed) for seed in range(8)]
     assert all(angle < math.pi - 0.15 for _, angle in results)
@@ -235,23 +223,15 @@ def test_lockstep_records_are_identical_in_every_run_process_and_executor(tmp_pa
 
 
 def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone():
-    """
-    Loops in /r1 (events) and /r2 (single_threaded) share a context: no crosstalk.
-
-    Each records bit for bit what the same loop records on a graph of its own, reaches its
-    own target, and sees one publisher of its topics.
-    """
+    """Loops in /r1 and /r2 of one context, on either executor, record what each does alone."""
     targets = {'/r1': quaternion_about(TILTED, 1.0), '/r2': quaternion_about((0, 0, 1), -2.0)}
     executors = {'/r1': 'events', '/r2': 'single_threaded'}
-
-    def records(h):
-        return h.errors(), h.commands()
 
     def alone(ns):
         with lockstep(3.0, namespace=ns, executor=executors[ns]) as h:
             h.set_target(targets[ns])
             h.advance(3.0)
-            return records(h)
+            return h.errors(), h.commands()
 
     context = isolated_context()
     try:
@@ -268,7 +248,7 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
                         h.controller.count_publishers(f'{ns}/desired_pose'),
                         h.controller.count_publishers(f'{ns}/actual_pose')) == (1, 1, 1), ns
                 assert true_angle(h) < CONVERGED, ns
-            shared = {ns: records(h) for ns, h in loops.items()}
+            shared = {ns: (h.errors(), h.commands()) for ns, h in loops.items()}
     finally:
         context.try_shutdown()
     for ns in targets:

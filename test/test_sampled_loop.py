@@ -1,12 +1,9 @@
 """
-Tests of the sampled loop: the law in closed loop is the exact model, and its verdicts.
+The sampled loop: control_step held for T on a pose tau old is the exact model; its verdicts.
 
-The closed loop of control_law.control_step with a zero-order hold of period T and a pose
-tau old is checked once against sampled_loop.sampled_error_model, to rounding; the roots,
-the gain limits, loop_behaviour and stability_hint are then checked against that model.
-The model with a longer delay, a rate loop and prediction is checked against the loop
-simulated with its event timing by doc/hint_grid.py, and the hint against a slice of that
-script's grid; doc/stability_map.py (make stability-map) draws its lockstep runs.
+The roots, gain limits, loop_behaviour and stability_hint are checked against that model;
+the delayed model against doc/hint_grid.py's event-timed loop, the hint on a slice of its
+grid; doc/stability_map.py draws the lockstep runs.
 """
 
 import math
@@ -37,8 +34,7 @@ def _closed_loop_errors(k, period, pose_age, steps, y0=0.8, drift=0.0):
     """
     Return eps . a of each control_step of a body turned by its held commands.
 
-    The target, y0 about a from the start, moves drift per period; the step at t_n sees the
-    pose of t_n - tau, its command acts from t_n, the previous one for the tau before.
+    The target, y0 about a, moves drift per period; the step at t_n sees the pose of t_n - tau.
     """
     a = np.array([0.48, -0.6, 0.64])
     start = so3.quaternion_from_rotation_vector(0.3, 1.2, -0.7)
@@ -67,20 +63,14 @@ def test_the_law_in_closed_loop_is_the_exact_sampled_model(kt, ratio, drift):
     np.testing.assert_allclose(errors, model, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize('kt, expected', [
-    (0.1, MONOTONE), (0.25, MONOTONE), (0.25 * (1.0 + 1e-4), OSCILLATORY), (0.9, OSCILLATORY),
-    (1.0, MARGINAL), (1.0 + 1e-4, UNSTABLE)])
-def test_loop_behaviour_with_one_period_of_delay(kt, expected):
-    """With tau = T: monotone to k T = 1/4 (a double root), oscillatory to 1, then marginal."""
-    assert loop_behaviour(kt / 0.01, 0.01, 0.01) is expected
-
-
-@pytest.mark.parametrize('kt, expected', [
-    (0.5, MONOTONE), (1.0, MONOTONE), (1.0 + 1e-4, OSCILLATORY), (2.0 - 1e-4, OSCILLATORY),
-    (2.0, MARGINAL), (2.0 + 1e-4, UNSTABLE)])
-def test_loop_behaviour_without_delay(kt, expected):
-    """With tau = 0: monotone to k T = 1 (dead-beat), alternating to 2, marginal at 2."""
-    assert loop_behaviour(kt / 0.01, 0.01, 0.0) is expected
+@pytest.mark.parametrize('ratio, kt, expected', [
+    (1.0, 0.1, MONOTONE), (1.0, 0.25, MONOTONE), (1.0, 0.25 * (1.0 + 1e-4), OSCILLATORY),
+    (1.0, 0.9, OSCILLATORY), (1.0, 1.0, MARGINAL), (1.0, 1.0 + 1e-4, UNSTABLE),
+    (0.0, 0.5, MONOTONE), (0.0, 1.0, MONOTONE), (0.0, 1.0 + 1e-4, OSCILLATORY),
+    (0.0, 2.0 - 1e-4, OSCILLATORY), (0.0, 2.0, MARGINAL), (0.0, 2.0 + 1e-4, UNSTABLE)])
+def test_loop_behaviour_with_one_period_of_delay_and_without(ratio, kt, expected):
+    """With tau = T monotone to k T = 1/4 (double root), stable to 1; tau = 0: to 1 and 2."""
+    assert loop_behaviour(kt / 0.01, 0.01, ratio * 0.01) is expected
 
 
 @pytest.mark.parametrize('ratio', [0.0, 0.1, 0.25, 0.3, 1.0])
@@ -152,7 +142,6 @@ def test_loop_functions_refuse_invalid_arguments(args):
 
 
 # The stability hint -------------------------------------------------------------------------
-
 @pytest.mark.parametrize('k, control_rate, pose_interval, verdict, worst_age, phrases', [
     # A pose at 50 Hz, control at 1 kHz: k T_eff = 2.4 > 2 + 2 k tau near tau = 0.
     (120.0, 1000.0, 0.02, UNSTABLE, 0.0,
@@ -212,10 +201,8 @@ def test_the_control_rate_the_hint_names_makes_the_loop_monotone(k, pose_interva
 
 
 @pytest.mark.parametrize('timing, message', [
-    (LoopTiming(100.0, 0.0), 'pose_interval must be finite and > 0'),
-    (LoopTiming(100.0, -0.01), 'pose_interval must be finite and > 0'),
-    (LoopTiming(100.0, math.nan), 'pose_interval must be finite and > 0'),
-    (LoopTiming(100.0, math.inf), 'pose_interval must be finite and > 0'),
+    *[(LoopTiming(100.0, interval), 'pose_interval must be finite and > 0')
+      for interval in (0.0, -0.01, math.nan, math.inf)],
     (LoopTiming(100.0, 0.01, -1e-3), 'pose_age must be finite and >= 0'),
     (LoopTiming(100.0, 0.01, 0.0, math.nan), 'rate_loop_lag must be finite and >= 0')])
 def test_the_hint_refuses_an_invalid_timing_and_needs_a_rate_or_an_interval(timing, message):
@@ -226,7 +213,6 @@ def test_the_hint_refuses_an_invalid_timing_and_needs_a_rate_or_an_interval(timi
 
 
 # Robot timing: late, uneven and bunched poses, a rate loop, prediction ---------------------
-
 @pytest.mark.parametrize('control_rate, delay, lag, prediction', [
     (0.0, 0.013, 0.0, False), (0.0, 0.031, 0.02, False), (0.0, 0.013, 0.02, True),
     (200.0, 0.0123, 0.01, False), (200.0, 0.0123, 0.0, True)])
@@ -241,35 +227,29 @@ def test_the_delayed_model_is_the_loop_simulated_with_its_event_timing(
     np.testing.assert_allclose(errors, model, rtol=0.0, atol=1e-12 * np.abs(model).max())
 
 
-# (k, control_rate, pose_rate, other Case fields, what the simulated loop does, the hint's
-# verdict, a phrase of its advice).
+# (k, control_rate, pose_rate, other Case fields, the hint's verdict, a phrase of its
+# advice); the simulated loop diverges where the verdict is unstable, else overshoots.
+RATE_LOOP = "robot's rate loop limits"
 ROBOT_TIMING = {
-    'event-200Hz-6ms-late-k199': (199.0, 0.0, 200.0, {'latency': 0.006}, 'diverges',
-                                  UNSTABLE, 'prediction'),
-    'event-200Hz-10ms-late-k150': (150.0, 0.0, 200.0, {'latency': 0.01}, 'diverges',
-                                   UNSTABLE, 'prediction'),
-    '100Hz-poses-1kHz-30ms-late-k50': (50.0, 100.0, 1000.0, {'latency': 0.03}, 'diverges',
-                                       UNSTABLE, 'prediction'),
-    'event-200Hz-bunched-k190': (190.0, 0.0, 200.0, {'bunched': True}, 'overshoots',
-                                 OSCILLATORY, 'pose rate'),
-    'event-200Hz-bunched-k250': (250.0, 0.0, 200.0, {'bunched': True}, 'diverges',
-                                 UNSTABLE, 'pose rate'),
-    'event-200Hz-uneven-k300': (300.0, 0.0, 200.0, {'pattern': (0.2, 1.8)}, 'diverges',
-                                UNSTABLE, 'pose rate'),
-    '100Hz-lag-20ms-k40': (40.0, 100.0, 1000.0, {'lag': 0.02}, 'overshoots', OSCILLATORY,
-                           "robot's rate loop limits"),
-    '100Hz-lag-50ms-k55': (55.0, 100.0, 1000.0, {'lag': 0.05}, 'overshoots', OSCILLATORY,
-                           "robot's rate loop limits"),
-}
+    'event-200Hz-6ms-late-k199': (199.0, 0.0, 200.0, {'latency': 0.006}, UNSTABLE, 'prediction'),
+    'event-200Hz-10ms-late-k150': (150.0, 0.0, 200.0, {'latency': 0.01}, UNSTABLE, 'prediction'),
+    '100Hz-poses-1kHz-30ms-late-k50': (50.0, 100.0, 1000.0, {'latency': 0.03}, UNSTABLE,
+                                       'prediction'),
+    'event-200Hz-bunched-k190': (190.0, 0.0, 200.0, {'bunched': True}, OSCILLATORY, 'pose rate'),
+    'event-200Hz-bunched-k250': (250.0, 0.0, 200.0, {'bunched': True}, UNSTABLE, 'pose rate'),
+    'event-200Hz-uneven-k300': (300.0, 0.0, 200.0, {'pattern': (0.2, 1.8)}, UNSTABLE, 'pose rate'),
+    '100Hz-lag-20ms-k40': (40.0, 100.0, 1000.0, {'lag': 0.02}, OSCILLATORY, RATE_LOOP),
+    '100Hz-lag-50ms-k55': (55.0, 100.0, 1000.0, {'lag': 0.05}, OSCILLATORY, RATE_LOOP)}
 
 
 @pytest.mark.parametrize('name', sorted(ROBOT_TIMING))
 def test_the_hint_warns_where_robot_timing_makes_the_loop_overshoot_or_diverge(name):
     """On the timing a node measures (largest interval, stamped age) the hint is not silent."""
-    k, control_rate, pose_rate, fields, outcome, verdict, phrase = ROBOT_TIMING[name]
+    k, control_rate, pose_rate, fields, verdict, phrase = ROBOT_TIMING[name]
     case = Case(k, control_rate, pose_rate, **fields)
     simulated, timing = case.outcome()
     hint = case.hint(timing)
+    outcome = 'diverges' if verdict is UNSTABLE else 'overshoots'
     assert simulated == outcome and hint.verdict is verdict, (simulated, hint)
     assert f'the sampled loop is {verdict.value}' in hint.message and phrase in hint.message
 

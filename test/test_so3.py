@@ -186,8 +186,6 @@ def test_rotation_vector_quaternion_matches_scipy_near_zero_and_beyond():
 
 
 # Properties --------------------------------------------------------------------------------
-
-
 @PROPERTIES
 @given(unit_quaternions, unit_quaternions)
 def test_log_is_equivariant_and_odd(conjugator, quaternion):
