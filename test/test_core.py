@@ -1,9 +1,4 @@
-"""
-Tests of the ROS-free controller core: its config, its inputs and its state machine.
-
-No DDS and no node: ControllerCore and InputTracker are driven with times in ns, as the
-nodes drive them from their clocks.
-"""
+"""The ROS-free controller core (config, inputs, state machine), driven with times in ns."""
 
 import math
 
@@ -20,8 +15,8 @@ TARGET = so3.quaternion_from_rotation_vector(0.0, 0.0, 0.5)
 
 def _core(**values):
     """Return a ControllerCore of the default parameters with values changed."""
-    values = {**DEFAULTS, 'command_frame': 'world', **values}
-    return ControllerCore(ControllerConfig.from_values(values))
+    return ControllerCore(ControllerConfig.from_values({**DEFAULTS, 'command_frame': 'world',
+                                                        **values}))
 
 
 def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
@@ -33,16 +28,12 @@ def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
 
 
 # The config ---------------------------------------------------------------------------------
-
 @pytest.mark.parametrize('name, value, message', [
-    ('pose_timeout', -0.1, 'pose_timeout must be >= 0'),
+    ('pose_timeout', -0.1, 'pose_timeout must be >= 0'), ('gains', None, 'gains has no value'),
     ('control_rate', parameters.MAX_CONTROL_RATE * 2, 'control_rate must be <='),
-    ('gains', None, 'gains has no value'),
-    ('twist_timeout', math.nan, 'twist_timeout must be finite'),
-    ('executor', 'fast', 'executor'),
+    ('twist_timeout', math.nan, 'twist_timeout must be finite'), ('executor', 'fast', 'executor'),
     ('actual_pose_type', 'tf', 'actual_pose_type must be one of'),
-    ('pi_hysteresis', 0.6, 'pi_hysteresis must be <='),
-])
+    ('pi_hysteresis', 0.6, 'pi_hysteresis must be <=')])
 def test_config_refuses_invalid_values_with_the_reason(name, value, message):
     """from_values raises ValueError naming what is wrong, law settings included."""
     with pytest.raises(ValueError, match=message):
@@ -50,12 +41,11 @@ def test_config_refuses_invalid_values_with_the_reason(name, value, message):
 
 
 # The state machine --------------------------------------------------------------------------
-
 def test_waiting_until_both_poses_then_active_with_the_law_command():
     """WAITING names the missing poses and asks no zero command; then step gives the law's."""
     core = _core()
-    assert core.step(0) == Halt(ControllerState.WAITING,
-                                'waiting for actual_pose, desired_pose', False)
+    assert core.step(0) == Halt(ControllerState.WAITING, 'waiting for actual_pose, desired_pose',
+                                False)
     core.inputs.accept_desired_pose(TARGET, 'world', 0)
     assert core.step(0) == Halt(ControllerState.WAITING, 'waiting for actual_pose', False)
     core.inputs.accept_actual_pose(IDENTITY, 'world', '', 0)
@@ -161,12 +151,10 @@ def test_reset_forgets_inputs_side_and_command():
     core.reset()
     assert (core.state, core.last_command, core.held_pi_axis) == (
         ControllerState.WAITING, None, None)
-    assert core.inputs.received == dict.fromkeys(('actual_pose', 'desired_pose',
-                                                  'desired_twist'))
+    assert core.inputs.received == dict.fromkeys(('actual_pose', 'desired_pose', 'desired_twist'))
 
 
 # The inputs ---------------------------------------------------------------------------------
-
 def test_the_pose_interval_is_the_second_largest_of_this_window_and_the_last():
     """One long gap is a stall, not the pose timing; two are; both windows roll away."""
     inputs = InputTracker()
@@ -257,21 +245,19 @@ def test_with_prediction_the_step_uses_the_pose_carried_forward_by_the_commands(
     assert _fed().step(S // 100).error == pytest.approx((0.0, 0.0, 0.5))
 
 
-@pytest.mark.parametrize('topic, frame_id, other, frame, source', [
-    ('desired_pose', 'world', '', 'map', 'the frame_id parameter'),
-    ('actual_pose', 'world', '', 'map', 'the frame_id parameter'),
-    ('desired_twist', 'world', '', 'map', 'the frame_id parameter'),
-    ('desired_pose', '', 'world', 'map', 'the frame of actual_pose'),
-    ('actual_pose', '', 'world', 'map', 'the frame of desired_pose'),
-])
+@pytest.mark.parametrize('topic, frame_id, other, source', [
+    *[(topic, 'world', '', 'the frame_id parameter')
+      for topic in ('desired_pose', 'actual_pose', 'desired_twist')],
+    ('desired_pose', '', 'world', 'the frame of actual_pose'),
+    ('actual_pose', '', 'world', 'the frame of desired_pose')])
 def test_a_frame_mismatch_names_where_the_expected_frame_came_from(
-        topic, frame_id, other, frame, source):
+        topic, frame_id, other, source):
     """The frame_id parameter wins; without it, the other pose's frame; the source is named."""
     inputs = InputTracker()
     inputs.accept_actual_pose(IDENTITY, other if topic == 'desired_pose' else '', '', 0)
     inputs.accept_desired_pose(TARGET, other if topic == 'actual_pose' else '', 0)
     with pytest.raises(conversions.RejectedMessage) as caught:
-        inputs.check_frame(topic, frame, frame_id)
+        inputs.check_frame(topic, 'map', frame_id)
     assert caught.value.reason == conversions.FRAME_MISMATCH
     assert str(caught.value) == f"frame_id 'map' is not 'world' ({source})"
     inputs.check_frame(topic, 'world', frame_id)
@@ -281,8 +267,7 @@ def test_a_frame_mismatch_names_where_the_expected_frame_came_from(
 
 @pytest.mark.parametrize('command_frame, frame_id, body, expected', [
     ('body', '', 'imu_link', 'imu_link'), ('body', '', '', 'base_link'),
-    ('world', 'world', 'imu_link', 'world'), ('world', '', '', 'odom'),
-])
+    ('world', 'world', 'imu_link', 'world'), ('world', '', '', 'odom')])
 def test_command_and_world_frame_ids(command_frame, frame_id, body, expected):
     """Body: the measurement's body frame, else body_frame_id; world: frame_id, else the poses'."""
     core = _core(command_frame=command_frame, frame_id=frame_id)
