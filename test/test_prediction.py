@@ -61,10 +61,11 @@ def test_history_is_bounded_and_forgets_only_what_later_poses_cannot_need():
         history.record(MS, (0.0, 0.0, 0.0), 'tool')
 
 
-def lockstep_errors(gains, axis, alpha0, seconds, frame, prediction, plant):
+def lockstep_errors(gains, axis, alpha0, seconds, frame, prediction, plant, **controller):
     """Return the harness, stepped for seconds, and eps . axis of each ~/error from alpha0."""
     with Harness(controller={'gains': gains, 'control_rate': 100.0, 'command_frame': frame,
-                             'pose_prediction': prediction, 'input_age_source': 'stamp'},
+                             'pose_prediction': prediction, 'input_age_source': 'stamp',
+                             **controller},
                  plant={'rate': 100.0, 'command_frame': frame, **plant}, sim_time=True) as h:
         h.set_target(quaternion_about(axis, alpha0))
         h.advance(seconds)
@@ -91,12 +92,16 @@ def test_with_prediction_a_late_or_missing_pose_leaves_the_no_delay_loop(case):
 
 
 def test_prediction_makes_the_one_period_late_body_frame_loop_converge():
-    """Unpredicted, the 10 ms old pose keeps this K swinging between 0.6 and 2.2 rad."""
+    """
+    Unpredicted, the 10 ms old pose keeps this K swinging between 0.6 and 2.2 rad.
+
+    An unstable loop: the divergence watchdog, which would halt it, is off for that run.
+    """
     gains = [86.599, -12.07, 7.033, -12.07, 37.379, 39.261, 7.033, 39.261, 54.557]
     axis = np.array([-0.538, -0.781, -0.317]) / np.linalg.norm([-0.538, -0.781, -0.317])
     for prediction in (True, False):
         h, _ = lockstep_errors(gains, axis, 0.973, 4.0, 'body', prediction,
-                               {'pose_latency': 0.01})
+                               {'pose_latency': 0.01}, divergence_time=1.0 if prediction else 0.0)
         _, angles = h.error_history()
         if prediction:
             assert np.linalg.norm(h.true_errors()[-1][1]) < 1e-6
