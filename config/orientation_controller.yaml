@@ -7,12 +7,26 @@
     # K of w = w_d + K eps, in 1/s: a diagonal (3 numbers) or a row-major matrix (9) (3 entries >
     # 0, or 9 of a symmetric positive definite matrix)
     gains: [1.0, 1.0, 1.0]
+    # axes K acts in: world (K eps) or body (R K R^T eps, gains meant for the body axes) (world
+    # or body)
+    gain_frame: 'world'
+    # Gamma of the body-frame integral dxi/dt = Gamma R^T eps, w += R xi, in 1/s^2, as gains; all
+    # 0 = off (all 0, or as gains)
+    integral_gains: [0.0, 0.0, 0.0]
+    # rad/s limit on the norm of the integral term (0.0 to 1000.0, > 0)
+    max_integral: 0.5
     # Hz of the control step; 0 = one step per actual_pose (lowest latency); the node warns when
     # K is too high for the sampled loop (0.0 to 5000.0)
     control_rate: 100.0
     # rad/s limit on the norm of the command, met by projecting w_d + K eps onto it in the K^-1
     # metric; 0 = none (0.0 to 1000.0)
     max_angular_velocity: 0.0
+    # rad/s limits on the body-frame command per axis, met by scaling the feedback; 0 = none on
+    # that axis (3 entries >= 0)
+    max_body_rates: [0.0, 0.0, 0.0]
+    # rad/s^2; a new target is approached along a reference whose rate changes by at most this; 0
+    # = none (0.0 to 10000.0)
+    max_angular_acceleration: 0.0
     # rad; below this error angle the feedback K eps is zero (w_d still applies); below pi - 3
     # pi_hysteresis (0.0 to pi)
     error_deadband: 0.0
@@ -27,6 +41,17 @@
     desired_pose_timeout: 0.0
     # s; a desired_twist older than this is ignored (w_d = 0); 0 = never (0.0 to 3600.0)
     twist_timeout: 0.5
+    # s the error may grow by divergence_tolerance while the body turns against the commands
+    # before the node halts in FAULT; 0 = never (0.0 to 3600.0)
+    divergence_time: 1.0
+    # rad of growth of the error and of commanded rotation the divergence test needs (0.0 to pi,
+    # > 0)
+    divergence_tolerance: 0.1
+    # rad; ~/goal_reached is true once the error has stayed below this for goal_hold_time; 0 =
+    # never (0.0 to pi)
+    goal_tolerance: 0.0
+    # s the error must stay below goal_tolerance (0.0 to 3600.0)
+    goal_hold_time: 0.5
     # where an input's age counts from: receive (its arrival) or stamp (header.stamp, a zero
     # stamp counting as its arrival) (receive, stamp)
     input_age_source: 'receive'

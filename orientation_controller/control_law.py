@@ -17,6 +17,7 @@ import numpy as np
 from orientation_controller import so3
 
 FRAMES = ('world', 'body')
+GAIN_FRAMES = FRAMES
 
 # The pi band is a Schmitt band: a side is taken above pi - pi_hysteresis and kept down to
 # pi - PI_EXIT_FACTOR pi_hysteresis, so that noise must move the measured angle by
@@ -81,6 +82,13 @@ def gain_matrix_from_values(values):
     return tuple(K.ravel().tolist())
 
 
+def body_rate_limits(values):
+    """Return max_body_rates as a 3-tuple of floats >= 0; raise ValueError why not."""
+    if isinstance(values, str) or len(values) != 3:
+        raise ValueError('max_body_rates must be 3 numbers (x, y, z), 0 for no limit')
+    return tuple(_nonnegative('max_body_rates', v) for v in values)
+
+
 def _nonnegative(name, value):
     value = float(value)
     if not (math.isfinite(value) and value >= 0.0):
@@ -100,6 +108,9 @@ class ControlSettings:
     pi_hysteresis: rad; the error axis takes a side above pi - pi_hysteresis and keeps it
         down to pi - PI_EXIT_FACTOR pi_hysteresis.
     command_frame: 'world' publishes w, 'body' publishes R^T w.
+    gain_frame: 'world' applies K to eps, 'body' applies it in the body axes, R K R^T eps.
+    max_body_rates: rad/s limits on the body-frame components of the command, 0 = none on
+        that axis; met by scaling the feedback as a whole (doc/theory.md, Body-rate limits).
     desired_twist_frame: 'world' uses w_d as given, 'body' means it is expressed in the
         desired frame and becomes R_d w_d.
     pi_entry_angle, pi_exit_angle: pi - pi_hysteresis and pi - PI_EXIT_FACTOR pi_hysteresis,
@@ -107,6 +118,7 @@ class ControlSettings:
     lambda_max: the largest eigenvalue of K.
     gain_eigenvectors: an orthonormal eigenbasis Q of K, row-major, the columns the vectors.
     gain_ratios: the eigenvalues of K over lambda_max, in the order of the columns of Q.
+    body_box: max_body_rates with 0 as infinity, or None when no axis is limited.
     """
 
     gains: Tuple[float, ...] = (1.0, 1.0, 1.0)
@@ -115,11 +127,14 @@ class ControlSettings:
     pi_hysteresis: float = 0.05
     command_frame: str = 'world'
     desired_twist_frame: str = 'world'
+    gain_frame: str = 'world'
+    max_body_rates: Vector3 = (0.0, 0.0, 0.0)
     pi_entry_angle: float = field(init=False)
     pi_exit_angle: float = field(init=False)
     lambda_max: float = field(init=False)
     gain_eigenvectors: Tuple[float, ...] = field(init=False)
     gain_ratios: Vector3 = field(init=False)
+    body_box: Optional[Vector3] = field(init=False)
 
     def __post_init__(self):
         """Validate every field; raise ValueError with the reason."""
@@ -145,7 +160,8 @@ class ControlSettings:
                 f'{self.error_deadband} with pi_hysteresis = {hysteresis}')
         object.__setattr__(self, 'pi_entry_angle', math.pi - hysteresis)
         object.__setattr__(self, 'pi_exit_angle', exit_angle)
-        for name in ('command_frame', 'desired_twist_frame'):
+        object.__setattr__(self, 'max_body_rates', body_rate_limits(self.max_body_rates))
+        for name in ('command_frame', 'desired_twist_frame', 'gain_frame'):
             if getattr(self, name) not in FRAMES:
                 raise ValueError(
                     f'{name} must be one of {FRAMES}, got {getattr(self, name)!r}')
@@ -155,6 +171,9 @@ class ControlSettings:
         object.__setattr__(self, 'gain_eigenvectors', tuple(eigenvectors.ravel().tolist()))
         object.__setattr__(self, 'gain_ratios', tuple(
             max(float(v) / lambda_max, _SMALLEST_GAIN_RATIO) for v in eigenvalues))
+        limits = self.max_body_rates
+        object.__setattr__(self, 'body_box', tuple(
+            b if b > 0.0 else math.inf for b in limits) if any(limits) else None)
 
 
 class Command(NamedTuple):
@@ -165,9 +184,10 @@ class Command(NamedTuple):
     error: eps, the orientation error vector in the world frame; its norm exceeds pi only
         while the hysteresis holds the long way round.
     error_angle: |error|.
-    saturated: whether max_angular_velocity limited the command.
+    saturated: whether a limit (max_angular_velocity, max_body_rates) changed the command.
     axis: the unit error axis used while the error is within pi_hysteresis of pi, to pass
         to the next step; None outside that band.
+    world_velocity: the command in the world frame.
     """
 
     angular_velocity: Vector3
@@ -175,6 +195,7 @@ class Command(NamedTuple):
     error_angle: float
     saturated: bool
     axis: Optional[Vector3]
+    world_velocity: Vector3 = (0.0, 0.0, 0.0)
 
 
 def error_vector_from_quaternions(q_desired, q_actual):
@@ -251,24 +272,15 @@ def _saturated(settings, command):
             q[6] * z0 + q[7] * z1 + q[8] * z2)
 
 
-def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=None):
+def error_with_side(settings, q_desired, q_actual, axis=None):
     """
-    Return the Command w = w_d + K eps of eq. (21) for one control cycle.
+    Return (eps, alpha, axis): the error of q_actual to q_desired with the pi band applied.
 
-    q_actual, q_desired: unit quaternions (x, y, z, w) of R and R_d.
-    w_desired: the feed-forward w_d, in settings.desired_twist_frame.
-    axis: Command.axis of the previous step, or None.
-
-    Near pi the log map jumps from eps to -eps (doc/theory.md, The pi hysteresis). An error
-    angle above pi - pi_hysteresis takes a side (Command.axis); while the previous step's
-    axis is passed in and the angle stays above pi - PI_EXIT_FACTOR pi_hysteresis, a new axis
-    that points against it is replaced by the previous side: the same rotation the long way
-    round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse the command.
-    Above max_angular_velocity L the command is the one within the limit nearest to
-    c = w_d + K eps in the K^-1 metric, (I + mu K) w = c with |w| = L: continuous in the
-    inputs, and with dV/dt < 0 for V = |eps|^2 / 2 while |w_d| < L (doc/theory.md,
-    Saturation).
-    Raises ValueError when the command is not finite (inputs of absurd magnitude).
+    An error angle above pi - pi_hysteresis takes a side (the returned axis); while the
+    previous step's axis is passed in and the angle stays above pi - PI_EXIT_FACTOR
+    pi_hysteresis, a new axis that points against it is replaced by the previous side: the
+    same rotation the long way round, eps' = (alpha - 2 pi) a_hat, so noise cannot reverse
+    the command (doc/theory.md, The pi hysteresis). Outside the band the axis is None.
     """
     ex, ey, ez = error_vector_from_quaternions(q_desired, q_actual)
     alpha = math.hypot(ex, ey, ez)
@@ -277,14 +289,60 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
             f = (alpha - 2.0 * math.pi) / alpha
             ex, ey, ez = f * ex, f * ey, f * ez
             alpha = 2.0 * math.pi - alpha
-        axis = (ex / alpha, ey / alpha, ez / alpha)
-    else:
-        # Outside the band there is no side to keep: a later step that lands near pi from
-        # a small error (a new target) must not be sent the long way round.
-        axis = None
+        return (ex, ey, ez), alpha, (ex / alpha, ey / alpha, ez / alpha)
+    # Outside the band there is no side to keep: a later step that lands near pi from a
+    # small error (a new target) must not be sent the long way round.
+    return (ex, ey, ez), alpha, None
 
-    if settings.desired_twist_frame == 'body':
-        w_desired = so3.rotate(q_desired, w_desired)
+
+def _within_box(box, desired, command):
+    """
+    Return (w, limited): w = d + s (c - d) with the largest s in [0, 1] that fits the box.
+
+    box, desired d and command c are in the body frame. dV/dt is then s times that of c
+    (doc/theory.md, Body-rate limits); a d outside the box leaves s = 0 and is clipped.
+    """
+    s = 1.0
+    for b, d, c in zip(box, desired, command):
+        if abs(c) > b:
+            if abs(d) >= b:
+                s = 0.0
+                break
+            s = min(s, (math.copysign(b, c - d) - d) / (c - d))
+    if s == 1.0:
+        return command, False
+    w = tuple(d + s * (c - d) for d, c in zip(desired, command))
+    return tuple(max(-b, min(b, v)) for b, v in zip(box, w)), True
+
+
+def _limited(settings, command):
+    """Return (w, limited): the command within max_angular_velocity (_saturated)."""
+    wx, wy, wz = command
+    norm = math.hypot(wx, wy, wz)
+    if not math.isfinite(norm):
+        raise ValueError('command is not finite')
+    if 0.0 < settings.max_angular_velocity < norm:
+        return _saturated(settings, command), True
+    return command, False
+
+
+def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integral=None):
+    """
+    Return the Command w = w_d + K eps (+ R xi) for an error eps and a world-frame w_d.
+
+    error, alpha, axis: as error_with_side returns them. integral: xi in the body frame,
+    added to the feedback, or None. The norm limit projects w_d + K eps in the K^-1 metric
+    (_saturated); max_body_rates then scales the feedback as a whole into the body box.
+    With gain_frame body the law is computed in the body axes, R K R^T eps = R (K R^T eps).
+    Raises ValueError when the command is not finite (inputs of absurd magnitude).
+    """
+    ex, ey, ez = error
+    x, y, z, qw = q_actual
+    to_body = (-x, -y, -z, qw)
+    body = settings.gain_frame == 'body'
+    if body:
+        ex, ey, ez = so3.rotate(to_body, error)
+        w_desired = so3.rotate(to_body, w_desired)
     dx, dy, dz = w_desired
     ux = uy = uz = 0.0
     if alpha >= settings.error_deadband:
@@ -292,22 +350,46 @@ def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=
         ux = k[0] * ex + k[1] * ey + k[2] * ez
         uy = k[3] * ex + k[4] * ey + k[5] * ez
         uz = k[6] * ex + k[7] * ey + k[8] * ez
-    wx, wy, wz = dx + ux, dy + uy, dz + uz
-
-    norm = math.hypot(wx, wy, wz)
-    if not math.isfinite(norm):
-        raise ValueError('command is not finite')
-    limit = settings.max_angular_velocity
-    saturated = 0.0 < limit < norm
-    if saturated:
-        wx, wy, wz = _saturated(settings, (wx, wy, wz))
-
-    w = (wx, wy, wz)
+    if integral is not None:
+        ix, iy, iz = integral if body else so3.rotate(q_actual, integral)
+        ux, uy, uz = ux + ix, uy + iy, uz + iz
+    w, saturated = _limited(settings, (dx + ux, dy + uy, dz + uz))
+    w_body, world = (w, None) if body else (None, w)
+    box = settings.body_box
+    if box is not None:
+        if w_body is None:
+            w_body = so3.rotate(to_body, world)
+        desired_body = w_desired if body else so3.rotate(to_body, w_desired)
+        w_body, boxed = _within_box(box, desired_body, w_body)
+        if boxed:
+            world, saturated = None, True
+    if world is None:
+        world = so3.rotate(q_actual, w_body)
+    out = world
     if settings.command_frame == 'body':
-        x, y, z, qw = q_actual
-        w = so3.rotate((-x, -y, -z, qw), w)
-        # The rotation keeps the norm, which is finite, but rounding can carry a component
-        # of a command at the very limit of the doubles past it.
-        if not (math.isfinite(w[0]) and math.isfinite(w[1]) and math.isfinite(w[2])):
-            raise ValueError('command is not finite')
-    return Command(w, (ex, ey, ez), alpha, saturated, axis)
+        out = w_body if w_body is not None else so3.rotate(to_body, world)
+    # The rotations keep the norm, which is finite, but rounding can carry a component of a
+    # command at the very limit of the doubles past it.
+    if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2])):
+        raise ValueError('command is not finite')
+    return Command(out, error, alpha, saturated, axis, world)
+
+
+def control_step(settings, q_actual, q_desired, w_desired=(0.0, 0.0, 0.0), axis=None,
+                 integral=None):
+    """
+    Return the Command w = w_d + K eps of eq. (21) for one control cycle.
+
+    q_actual, q_desired: unit quaternions (x, y, z, w) of R and R_d.
+    w_desired: the feed-forward w_d, in settings.desired_twist_frame.
+    axis: Command.axis of the previous step, or None (error_with_side: the pi band).
+    integral: the integral term xi in the body frame, or None.
+    Above max_angular_velocity L the command is the one within the limit nearest to
+    c = w_d + K eps in the K^-1 metric, (I + mu K) w = c with |w| = L: continuous in the
+    inputs, and with dV/dt < 0 for V = |eps|^2 / 2 while |w_d| < L (doc/theory.md,
+    Saturation). Raises ValueError when the command is not finite.
+    """
+    error, alpha, axis = error_with_side(settings, q_desired, q_actual, axis)
+    if settings.desired_twist_frame == 'body':
+        w_desired = so3.rotate(q_desired, w_desired)
+    return command_for_error(settings, q_actual, error, alpha, axis, w_desired, integral)

@@ -55,8 +55,9 @@ class Controller:
             config.actual_pose_type, config.stamped_command, {
                 'actual_pose': self._on_actual_pose, 'desired_pose': self._on_desired_pose,
                 'desired_twist': self._on_desired_twist, 'diagnostics': self._on_diagnostics},
-            self._on_incompatible_qos)
+            lambda topic, policy: self.counters.warn_incompatible_qos(self._log, topic, policy))
         self._log.info(f'{self.endpoints.summary()} in the {config.control.command_frame} frame')
+        self._goal_published = None
         self._report_settings()
 
     def activate(self):
@@ -120,22 +121,10 @@ class Controller:
         self._report_settings()
 
     def _report_settings(self):
-        config = self.core.config
-        self.report.update_hint(config.control, self.core.loop_timing(), settings_changed=True)
-        self.report.update_dropout_warning(config.dropout_warning())
+        self.report.settings_changed(self.core, self._node.get_clock().now().nanoseconds)
+        self._publish_goal()
 
     # Inputs -----------------------------------------------------------------------------
-
-    def _reject(self, topic, error):
-        count = self.counters.reject(topic, error.reason)
-        self._log.warning(f'rejected {topic}: {error} ({count} so far)',
-                          throttle_duration_sec=THROTTLE)
-
-    def _on_incompatible_qos(self, topic, policy):
-        count = self.counters.count_incompatible_qos(topic)
-        self._log.warning(
-            f'{topic}: a publisher offers an incompatible QoS ({policy}), so nothing it sends '
-            f'arrives ({count} so far)', throttle_duration_sec=THROTTLE)
 
     def _accept(self, topic, msg, now):
         """Hand a message on topic received at now to the core; count it if rejected."""
@@ -149,7 +138,7 @@ class Controller:
             else:
                 core.accept_orientation(topic, *conversions.orientation_from_msg(msg), stamp, now)
         except conversions.RejectedMessage as error:
-            self._reject(topic, error)
+            self.counters.warn_rejected(self._log, topic, error)
             return False
         if len(core.inputs.zero_stamped) > zero_stamped:
             self._log.warning(f'{topic} has a zero header.stamp: its age counts from its '
@@ -166,7 +155,9 @@ class Controller:
         self._accept('desired_pose', msg, self._node.get_clock().now().nanoseconds)
 
     def _on_desired_twist(self, msg):
-        self._accept('desired_twist', msg, self._node.get_clock().now().nanoseconds)
+        now = self._node.get_clock().now().nanoseconds
+        if self._accept('desired_twist', msg, now) and self.core.config.limits_can_exclude:
+            self.report.warn_about_limits(self.core.limit_warning(now))
 
     # Control ----------------------------------------------------------------------------
 
@@ -183,16 +174,26 @@ class Controller:
             return
         self._publish(result.angular_velocity, now)
         self.endpoints.publish_error(result.error, now, self.core.world_frame_id)
+        if self.core.config.goal_tolerance > 0.0:
+            self._publish_goal()
 
     def _apply_halt(self, halt):
         if halt is None:
             return
-        if halt.state is ControllerState.FAULT:
+        if halt.state is ControllerState.FAULT and self.core.divergence is None:
             self.counters.reject('command', NON_FINITE_COMMAND)
             self._log.error(f'no command: {halt.detail}', throttle_duration_sec=THROTTLE)
         if halt.zero_command:
             self._publish_zero()
             self._log.warning(f'halted: {halt.detail}')
+        self._publish_goal()
+
+    def _publish_goal(self):
+        """Publish ~/goal_reached when it changed, while goal_tolerance is set."""
+        reached = self.core.goal_reached
+        if self.core.config.goal_tolerance > 0.0 and reached is not self._goal_published:
+            self.endpoints.publish_goal_reached(reached)
+            self._goal_published = reached
 
     def _publish(self, w, now):
         self.endpoints.publish_command(w, now, self.core.command_frame_id)

@@ -13,7 +13,9 @@ from orientation_controller.core import INPUT_TOPICS
 from orientation_controller.diagnostics import GraphCounts
 from orientation_controller.runtime import without_timer_info
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.qos import HistoryPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (
+    DurabilityPolicy, HistoryPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy)
+from std_msgs.msg import Bool
 
 # In event-driven mode (control_rate 0) a watchdog notices inputs that stop arriving; at
 # 20 Hz the zero command follows the pose timeout within 50 ms.
@@ -49,6 +51,7 @@ class ControllerEndpoints:
         self._node = node
         self.inputs = {}
         self.command_publisher = self.error_publisher = self._diagnostics_publisher = None
+        self.goal_publisher = None
         self._diagnostics_timer = self._control_timer = None
         self._command_msg = self._command_twist = None
         self._error_msg = Vector3Stamped()
@@ -78,6 +81,11 @@ class ControllerEndpoints:
             Vector3Stamped, '~/error', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._diagnostics_publisher = node.create_publisher(
             DiagnosticArray, '/diagnostics', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
+        self.goal_publisher = node.create_publisher(
+            Bool, '~/goal_reached', QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL),
+            event_callbacks=_NO_PUBLISHER_EVENTS)
         self.replace_command_publisher(stamped_command)
         self._diagnostics_timer = node.create_timer(
             DIAGNOSTICS_PERIOD, without_timer_info(callbacks['diagnostics']))
@@ -88,14 +96,15 @@ class ControllerEndpoints:
         self.stop_control_timer()
         for sub in self.inputs.values():
             node.destroy_subscription(sub)
-        for pub in (self.error_publisher, self._diagnostics_publisher, self.command_publisher):
+        for pub in (self.error_publisher, self._diagnostics_publisher, self.command_publisher,
+                    self.goal_publisher):
             if pub is not None:
                 node.destroy_publisher(pub)
         if self._diagnostics_timer is not None:
             node.destroy_timer(self._diagnostics_timer)
         self.inputs = {}
         self.command_publisher = self.error_publisher = self._diagnostics_publisher = None
-        self._diagnostics_timer = None
+        self.goal_publisher = self._diagnostics_timer = None
 
     def summary(self):
         """Return what the endpoints carry: 'commanding Twist on /cmd_vel; Imu on /imu'."""
@@ -152,6 +161,10 @@ class ControllerEndpoints:
             msg.header.frame_id = frame_id_of()
             msg.vector.x, msg.vector.y, msg.vector.z = error
             self.error_publisher.publish(msg)
+
+    def publish_goal_reached(self, reached):
+        """Publish whether the goal is reached on the latched ~/goal_reached."""
+        self.goal_publisher.publish(Bool(data=reached))
 
     def publish_diagnostics(self, status):
         """Publish one DiagnosticStatus on /diagnostics."""

@@ -14,7 +14,8 @@ import enum
 import math
 from typing import NamedTuple
 
-from orientation_controller import control_law, conversions, so3
+from orientation_controller import control_law, conversions, feedback, so3
+from orientation_controller.feedback import FeedbackLoop
 from orientation_controller.parameters import (
     AGE_SOURCES, check_choice, check_present_and_finite, EXECUTOR_NAMES, MAX_CONTROL_RATE)
 from orientation_controller.prediction import CommandHistory
@@ -56,7 +57,8 @@ class ControllerConfig:
     """
     The validated parameters of the node; control holds those of the control law.
 
-    sensor_mounting_inverse is M^-1 of the sensor_mounting parameter M, None for identity.
+    sensor_mounting_inverse is M^-1 of the sensor_mounting parameter M, None for identity;
+    integral_gains is Gamma as a row-major 9-tuple, None when off.
     """
 
     control: control_law.ControlSettings
@@ -73,11 +75,23 @@ class ControllerConfig:
     pose_prediction: bool = False
     rate_loop_lag: float = 0.0
     sensor_mounting_inverse: tuple = None
+    max_angular_acceleration: float = 0.0
+    integral_gains: tuple = None
+    max_integral: float = 0.5
+    divergence_time: float = 0.0
+    divergence_tolerance: float = 0.1
+    goal_tolerance: float = 0.0
+    goal_hold_time: float = 0.0
 
     @property
     def stamped(self):
         """Whether ages count from header stamps."""
         return self.input_age_source == 'stamp'
+
+    @property
+    def limits_can_exclude(self):
+        """Whether a limit is set that a w_d can exceed (max_angular_velocity, the box)."""
+        return self.control.max_angular_velocity > 0.0 or self.control.body_box is not None
 
     def dropout_warning(self):
         """
@@ -104,9 +118,12 @@ class ControllerConfig:
             error_deadband=values['error_deadband'],
             pi_hysteresis=values['pi_hysteresis'],
             command_frame=values['command_frame'],
-            desired_twist_frame=values['desired_twist_frame'])
+            desired_twist_frame=values['desired_twist_frame'],
+            gain_frame=values['gain_frame'],
+            max_body_rates=list(values['max_body_rates']))
         for name in ('control_rate', 'pose_timeout', 'desired_pose_timeout', 'twist_timeout',
-                     'future_stamp_tolerance', 'rate_loop_lag'):
+                     'future_stamp_tolerance', 'rate_loop_lag', 'max_angular_acceleration',
+                     'divergence_time', 'goal_tolerance', 'goal_hold_time'):
             if values[name] < 0.0:
                 raise ValueError(f'{name} must be >= 0, got {values[name]}')
         if values['control_rate'] > MAX_CONTROL_RATE:
@@ -114,12 +131,32 @@ class ControllerConfig:
         check_choice('executor', values['executor'], EXECUTOR_NAMES)
         conversions.check_orientation_type(values['actual_pose_type'])
         check_choice('input_age_source', values['input_age_source'], AGE_SOURCES)
+        for name in ('max_integral', 'divergence_tolerance'):
+            if not values[name] > 0.0:
+                raise ValueError(f'{name} must be > 0, got {values[name]}')
         return cls(control, values['control_rate'], values['pose_timeout'],
                    values['desired_pose_timeout'], values['twist_timeout'], values['frame_id'],
                    values['body_frame_id'], values['stamped_command'],
                    values['actual_pose_type'], values['input_age_source'],
                    values['future_stamp_tolerance'], values['pose_prediction'],
-                   values['rate_loop_lag'], _mounting_inverse(values['sensor_mounting']))
+                   values['rate_loop_lag'], _mounting_inverse(values['sensor_mounting']),
+                   values['max_angular_acceleration'],
+                   _integral_gains(values['integral_gains']), values['max_integral'],
+                   values['divergence_time'], values['divergence_tolerance'],
+                   values['goal_tolerance'], values['goal_hold_time'])
+
+
+def _integral_gains(values):
+    """Return Gamma as a row-major 9-tuple, or None when every entry is 0 (off)."""
+    if isinstance(values, str) or len(values) not in (3, 9):
+        raise ValueError('integral_gains must be 3 or 9 numbers, all 0 for none')
+    if not any(values):
+        return None
+    try:
+        return control_law.gain_matrix_from_values(values)
+    except ValueError as error:
+        raise ValueError(f'integral_{error}' if str(error).startswith('gains') else
+                         f'integral_gains: {error}') from None
 
 
 def _mounting_inverse(values):
@@ -131,6 +168,11 @@ def _mounting_inverse(values):
     except ValueError as error:
         raise ValueError(f'sensor_mounting: {error}') from None
     return None if (x, y, z) == (0.0, 0.0, 0.0) else (-x, -y, -z, w)
+
+
+def _angle_between(p, q):
+    """Return the angle of the rotation between unit quaternions p and q."""
+    return 2.0 * math.acos(min(1.0, abs(sum(a * b for a, b in zip(p, q)))))
 
 
 def _keep_two_largest(top, value):
@@ -275,6 +317,34 @@ class InputTracker:
         self._intervals = [0.0, 0.0] + self._intervals[:2]
         self._arrival_ages = [0.0, 0.0] + self._arrival_ages[:2]
 
+    def problem(self, config, now):
+        """Return None when both poses are fresh under config, else (state, what is wrong)."""
+        missing = [topic for topic in ('actual_pose', 'desired_pose')
+                   if self.received[topic] is None]
+        if missing:
+            return ControllerState.WAITING, 'waiting for ' + ', '.join(missing)
+        stale = []
+        for topic, timeout in (('actual_pose', config.pose_timeout),
+                               ('desired_pose', config.desired_pose_timeout)):
+            if timeout > 0.0:
+                age = self.age(topic, now)
+                if age > timeout:
+                    stale.append(f'{topic} ({age:.3g} s old)')
+        if stale:
+            return ControllerState.STALE, 'stale: ' + ', '.join(stale)
+        return None
+
+    def command_frame_id(self, config):
+        """
+        Return the header.frame_id of a stamped command under config.
+
+        The body frame comes from the measurement when it names one (Odometry, Imu), else
+        body_frame_id; the world frame is frame_id, else the frame of the poses.
+        """
+        if config.control.command_frame == 'body':
+            return self.frames['body'] or config.body_frame_id
+        return self.world_frame_id(config.frame_id)
+
     def world_frame_id(self, frame_id):
         """Return the world frame's name: frame_id, else that of actual_pose or desired_pose."""
         return frame_id or self.frames['actual_pose'] or self.frames['desired_pose']
@@ -292,6 +362,7 @@ class ControllerCore:
     def __init__(self, config):
         """Start WAITING for both poses, with config a ControllerConfig (None until known)."""
         self._config = config
+        self.loop = FeedbackLoop()
         self.reset()
 
     @property
@@ -301,21 +372,34 @@ class ControllerCore:
 
     @config.setter
     def config(self, config):
-        """Use config from the next input and step on; the inputs are kept."""
-        self._config = config
+        """Use config from the next step on; keep the inputs; end a divergence fault."""
+        old, self._config = self._config, config
         self.inputs.stamped = config.stamped
         self.inputs.future_stamp_tolerance = config.future_stamp_tolerance
+        self.divergence = None
+        self.loop.configure(old, config)
 
     def reset(self):
-        """Forget every input, the held pi side, the last command and those sent."""
+        """Forget every input, the loop's state (FeedbackLoop), the commands sent."""
         config = self._config
         self.inputs = InputTracker(config is not None and config.stamped,
                                    0.0 if config is None else config.future_stamp_tolerance)
         self.state = ControllerState.WAITING
         self.detail = 'waiting for actual_pose, desired_pose'
-        self.held_pi_axis = None
+        self.loop.reset()
+        self.divergence = None
         self.last_command = None
         self.commands_sent = CommandHistory()
+
+    @property
+    def held_pi_axis(self):
+        """Return the side the pi band holds, or None."""
+        return self.loop.held_pi_axis
+
+    @property
+    def goal_reached(self):
+        """Return whether the error has stayed within goal_tolerance for goal_hold_time."""
+        return self.loop.goal.reached
 
     # Inputs -------------------------------------------------------------------------------
 
@@ -369,19 +453,26 @@ class ControllerCore:
         Store a target; forget the held pi side when it moved by more than pi_hysteresis.
 
         A target streamed in small steps keeps the side; a new one is not sent the long
-        way round on the strength of a side chosen for the old one.
+        way round on the strength of a side chosen for the old one. One that moved by more
+        than divergence_tolerance from the target of a divergence fault ends the fault.
         """
         previous = self.inputs.desired
-        if previous is not None and self.held_pi_axis is not None:
-            cosine = abs(sum(a * b for a, b in zip(previous, q)))
-            if cosine < math.cos(0.5 * self.config.control.pi_hysteresis):
-                self.held_pi_axis = None
+        if previous is not None and self.loop.held_pi_axis is not None:
+            if _angle_between(previous, q) > self.config.control.pi_hysteresis:
+                self.loop.held_pi_axis = None
+        if self.divergence is not None and _angle_between(
+                self.divergence[1], q) > self.config.divergence_tolerance:
+            self.divergence = None
         self.inputs.accept_desired_pose(q, frame, now, taken)
 
     def record_command(self, w, now):
         """Note a command published at now (in command_frame), for the pose prediction."""
         if self.config.pose_prediction:
             self.commands_sent.record(now, w, self.config.control.command_frame)
+
+    def limit_warning(self, now):
+        """Return why the fresh w_d leaves no room for feedback in the limits, or None."""
+        return feedback.limit_warning(self.config, self.inputs, now)
 
     def loop_timing(self):
         """Return the sampled_loop.LoopTiming of the settings and the measured timing."""
@@ -392,33 +483,20 @@ class ControllerCore:
     # States -------------------------------------------------------------------------------
 
     def set_state(self, state, detail=None):
-        """Enter a state from outside the step (a lifecycle transition); forget the pi side."""
+        """Enter a state from outside the step (a lifecycle transition); reset the loop."""
         self.state, self.detail = state, state.value if detail is None else detail
-        self.held_pi_axis = None
+        self.loop.reset()
 
     def input_problem(self, now):
         """Return None when both poses are fresh, else (state, what is wrong)."""
-        received = self.inputs.received
-        missing = [topic for topic in ('actual_pose', 'desired_pose') if received[topic] is None]
-        if missing:
-            return ControllerState.WAITING, 'waiting for ' + ', '.join(missing)
-        config = self.config
-        stale = []
-        for topic, timeout in (('actual_pose', config.pose_timeout),
-                               ('desired_pose', config.desired_pose_timeout)):
-            if timeout > 0.0:
-                age = self.inputs.age(topic, now)
-                if age > timeout:
-                    stale.append(f'{topic} ({age:.3g} s old)')
-        if stale:
-            return ControllerState.STALE, 'stale: ' + ', '.join(stale)
-        return None
+        return self.inputs.problem(self.config, now)
 
     def halt(self, state, detail):
         """Enter state without output; return the Halt, with a zero command if it left ACTIVE."""
         zero_command = self.state is ControllerState.ACTIVE
         self.state, self.detail = state, detail
-        self.held_pi_axis = None
+        if zero_command or self.loop.step_time is not None:
+            self.loop.reset()
         return Halt(state, detail, zero_command)
 
     def check_inputs(self, now):
@@ -431,6 +509,8 @@ class ControllerCore:
         problem = self.input_problem(now)
         if problem is not None:
             return self.halt(*problem)
+        if self.divergence is not None:
+            return self.halt(ControllerState.FAULT, self.divergence[0])
         inputs, config = self.inputs, self.config
         twist_fresh = inputs.received['desired_twist'] is not None and (
             config.twist_timeout == 0.0
@@ -441,13 +521,15 @@ class ControllerCore:
             self.commands_sent.forget_before(taken)
             actual = self.commands_sent.predict(actual, taken, now)
         try:
-            command = control_law.control_step(
-                config.control, actual, inputs.desired,
-                inputs.twist if twist_fresh else ZERO, self.held_pi_axis)
+            command, divergence = self.loop.command(
+                config, actual, inputs.actual, inputs.desired,
+                inputs.twist if twist_fresh else ZERO, now)
         except ValueError as error:
             return self.halt(ControllerState.FAULT, str(error))
+        if divergence is not None:
+            self.divergence = (divergence, inputs.desired)
+            return self.halt(ControllerState.FAULT, divergence)
         self.state, self.detail = ControllerState.ACTIVE, 'active'
-        self.held_pi_axis = command.axis
         self.last_command = command
         return command
 
@@ -460,12 +542,5 @@ class ControllerCore:
         return self.inputs.frames['body'] or self.config.body_frame_id
 
     def command_frame_id(self):
-        """
-        Return the header.frame_id of a stamped command.
-
-        The body frame comes from the measurement when it names one (Odometry, Imu), else
-        body_frame_id; the world frame is frame_id, else the frame of the poses.
-        """
-        if self.config.control.command_frame == 'body':
-            return self.body_frame_id()
-        return self.world_frame_id()
+        """Return the header.frame_id of a stamped command (InputTracker.command_frame_id)."""
+        return self.inputs.command_frame_id(self.config)

@@ -45,6 +45,18 @@ class InputCounters:
         self.incompatible_qos[topic] += 1
         return self.incompatible_qos[topic]
 
+    def warn_rejected(self, log, topic, error):
+        """Count a conversions.RejectedMessage on topic; warn on log, throttled."""
+        count = self.reject(topic, error.reason)
+        log.warning(f'rejected {topic}: {error} ({count} so far)', throttle_duration_sec=1.0)
+
+    def warn_incompatible_qos(self, log, topic, policy):
+        """Count an incompatible-QoS event of topic's subscription; warn on log, throttled."""
+        count = self.count_incompatible_qos(topic)
+        log.warning(
+            f'{topic}: a publisher offers an incompatible QoS ({policy}), so nothing it sends '
+            f'arrives ({count} so far)', throttle_duration_sec=1.0)
+
     def rejected_since_report(self):
         """Return how many messages were rejected since the last mark_reported()."""
         return sum(self.rejected.values()) - self._reported
@@ -112,7 +124,11 @@ def controller_status(name, hardware_id, core, counters, hint, graph, commands_p
         'command_frame': config.control.command_frame,
         'gains': ', '.join(f'{k:g}' for k in config.control.gains),
         'control_rate': f'{config.control_rate:g}',
-        'stability_hint': 'ok' if hint is None else hint.message,
+        'stability_hint': ('ok' if hint is None else hint.message) + (
+            '' if config.integral_gains is None else ' (the model leaves out the integral)'),
+        'goal_reached': str(core.goal_reached) if config.goal_tolerance > 0.0 else 'off',
+        'integral': 'off' if config.integral_gains is None else ', '.join(
+            f'{v:.6g}' for v in core.loop.integral.value),
         'pose_interval': 'none' if pose_interval is None else f'{pose_interval:.6g}',
         'commands_published': str(commands_published),
         'cmd_vel_publishers': str(graph.command_publishers),
@@ -180,6 +196,20 @@ class StatusReporter:
         elif hint is None and self.hint is not None:
             self._log.info('stability hint cleared: the sampled loop is monotone')
         self.hint = hint
+
+    def settings_changed(self, core, now):
+        """Judge the new settings of core (a ControllerCore) at now and log what is risky."""
+        config = core.config
+        self.update_hint(config.control, core.loop_timing(), settings_changed=True)
+        self.update_dropout_warning(config.dropout_warning())
+        if config.integral_gains is not None:
+            self._log.info('the stability hint models the loop without its integral action')
+        self.warn_about_limits(core.limit_warning(now))
+
+    def warn_about_limits(self, warning):
+        """Log why w_d leaves no room for feedback (ControllerCore.limit_warning), throttled."""
+        if warning is not None:
+            self._log.warning(warning, throttle_duration_sec=self._throttle)
 
     def update_dropout_warning(self, warning):
         """Log ControllerConfig.dropout_warning when it appears or changes, not at every set."""

@@ -1,7 +1,7 @@
 """
 Every parameter of the package's nodes, declared once: name, default, range, one line.
 
-The nodes' ParameterDescriptors (ros_parameters), the README's parameter tables and the
+The nodes' ParameterDescriptors (ros_parameters), the tables of doc/parameters.md and the
 commented YAML files in config/ are all made from these tables; ``python -m
 orientation_controller.parameters`` rewrites the last two, and a test fails when any of them
 disagrees with the tables. No rclpy here: the tables are plain data.
@@ -50,6 +50,19 @@ CONTROLLER = (
         'K of w = w_d + K eps, in 1/s: a diagonal (3 numbers) or a row-major matrix (9)',
         constraints='3 entries > 0, or 9 of a symmetric positive definite matrix'),
     ParameterSpec(
+        'gain_frame', 'world',
+        'axes K acts in: world (K eps) or body (R K R^T eps, gains meant for the body axes)',
+        constraints='world or body'),
+    ParameterSpec(
+        'integral_gains', [0.0, 0.0, 0.0],
+        'Gamma of the body-frame integral dxi/dt = Gamma R^T eps, w += R xi, in 1/s^2, as '
+        'gains; all 0 = off',
+        constraints='all 0, or as gains'),
+    ParameterSpec(
+        'max_integral', 0.5,
+        'rad/s limit on the norm of the integral term',
+        (0.0, 1000.0), constraints='> 0'),
+    ParameterSpec(
         'control_rate', 100.0,
         'Hz of the control step; 0 = one step per actual_pose (lowest latency); the node '
         'warns when K is too high for the sampled loop',
@@ -59,6 +72,16 @@ CONTROLLER = (
         'rad/s limit on the norm of the command, met by projecting w_d + K eps onto it in the '
         'K^-1 metric; 0 = none',
         (0.0, 1000.0)),
+    ParameterSpec(
+        'max_body_rates', [0.0, 0.0, 0.0],
+        'rad/s limits on the body-frame command per axis, met by scaling the feedback; '
+        '0 = none on that axis',
+        constraints='3 entries >= 0'),
+    ParameterSpec(
+        'max_angular_acceleration', 0.0,
+        'rad/s^2; a new target is approached along a reference whose rate changes by at '
+        'most this; 0 = none',
+        (0.0, 10000.0)),
     ParameterSpec(
         'error_deadband', 0.0,
         'rad; below this error angle the feedback K eps is zero (w_d still applies); below '
@@ -81,6 +104,24 @@ CONTROLLER = (
     ParameterSpec(
         'twist_timeout', 0.5,
         's; a desired_twist older than this is ignored (w_d = 0); 0 = never',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'divergence_time', 1.0,
+        's the error may grow by divergence_tolerance while the body turns against the '
+        'commands before the node halts in FAULT; 0 = never',
+        (0.0, 3600.0)),
+    ParameterSpec(
+        'divergence_tolerance', 0.1,
+        'rad of growth of the error and of commanded rotation the divergence test needs',
+        (0.0, math.pi), constraints='> 0'),
+    ParameterSpec(
+        'goal_tolerance', 0.0,
+        'rad; ~/goal_reached is true once the error has stayed below this for goal_hold_time; '
+        '0 = never',
+        (0.0, math.pi)),
+    ParameterSpec(
+        'goal_hold_time', 0.5,
+        's the error must stay below goal_tolerance',
         (0.0, 3600.0)),
     ParameterSpec(
         'input_age_source', 'receive',
@@ -171,14 +212,14 @@ MOCK_PLANT = (
 )
 
 # The node of each table (its parameter file is config/<node>.yaml) and the markdown file
-# that shows the table: the controller's in the README, the mock plant's in doc/.
+# that shows the table.
 TABLES = {
     'orientation_controller': CONTROLLER,
     'mock_plant': MOCK_PLANT,
 }
 TABLE_FILES = {
-    'orientation_controller': 'README.md',
-    'mock_plant': 'doc/behaviour.md',
+    'orientation_controller': 'doc/parameters.md',
+    'mock_plant': 'doc/parameters.md',
 }
 
 
@@ -231,7 +272,8 @@ def range_text(spec):
     """Return the range column: 'low to high', the constraints, or ''."""
     if spec.value_range is not None:
         low, high = spec.value_range
-        return f'{_bound_text(spec, low)} to {_bound_text(spec, high)}'
+        bounds = f'{_bound_text(spec, low)} to {_bound_text(spec, high)}'
+        return f'{bounds}, {spec.constraints}' if spec.constraints else bounds
     return spec.constraints
 
 

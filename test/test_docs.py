@@ -1,8 +1,8 @@
 """
 The docs say what the code does.
 
-The README's parameter tables, config/*.yaml and the nodes' ParameterDescriptors are made
-from the specs in orientation_controller/parameters.py; the README's harness example runs;
+The parameter tables of doc/parameters.md, config/*.yaml and the nodes' ParameterDescriptors
+are made from the specs in orientation_controller/parameters.py; the README's harness example runs;
 the README stays short and cites no test; every test that doc/ cites exists.
 """
 
@@ -29,7 +29,7 @@ ROS_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
 @pytest.mark.parametrize('node', sorted(parameters.TABLES))
 def test_parameter_table_is_the_one_generated_from_the_specs(node):
-    """The table of each node, in the README or doc/, is markdown_table of its specs, exactly."""
+    """The table of each node in doc/parameters.md is markdown_table of its specs, exactly."""
     name = parameters.TABLE_FILES[node]
     match = re.search(rf'<!-- parameters of {node} -->\n(.*?)<!-- end of parameters -->',
                       (ROOT / name).read_text(), re.S)
@@ -57,11 +57,12 @@ def test_yaml_file_sets_every_parameter_to_its_default_with_its_type(node):
         name: repr(value) for name, value in defaults.items()}
 
 
-def test_generator_makes_the_readme_from_any_table_text():
+def test_generator_makes_the_tables_from_any_table_text():
     """with_tables replaces a stale table between the markers and leaves the rest."""
-    stale = re.sub(r'\| `gains` \|[^\n]*\n', '', README)
-    assert stale != README
-    assert parameters.with_tables(stale, ['orientation_controller']) == README
+    text = (ROOT / 'doc' / 'parameters.md').read_text()
+    stale = re.sub(r'\| `(gains|rate)` \|[^\n]*\n', '', text)
+    assert stale.count('\n') == text.count('\n') - 2
+    assert parameters.with_tables(stale, ['orientation_controller', 'mock_plant']) == text
 
 
 def _assert_descriptor_says_what_the_spec_says(descriptor, spec):
