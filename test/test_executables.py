@@ -1,15 +1,11 @@
-"""
-The installed executables as ros2 run starts them: start, signals, exit status, the graph.
-
-Each runs as a process (testing.processes.Executables) beside a probe node in this process.
-"""
+"""The installed executables as ros2 run starts them: start, signals, exit status, the graph."""
 
 import signal
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist
 from helpers import (
-    angular, Executables, key_values, pose_msg, Probe, ProbeNode, quaternion_about, stop)
+    angular, Executables, IDENTITY, key_values, pose_msg, Probe, ProbeNode, Q_ACTUAL, stop)
 from orientation_controller.core import ZERO
 import pytest
 from rcl_interfaces.srv import SetParameters
@@ -17,8 +13,6 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 SIGNALS = {'/sigint': signal.SIGINT, '/sigterm': signal.SIGTERM}
-Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
-Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
 BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
@@ -26,10 +20,9 @@ BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         make_context, ros_env, tmp_path, name):
     """
-    Two processes, in namespaces of their own: one gets SIGINT, the other SIGTERM.
+    Two processes in namespaces of their own start and exit 0, one on SIGINT, one on SIGTERM.
 
-    Each starts (the controller commands, the plant publishes its pose) and exits 0 on its
-    signal. The controller's last command is its one zero command after the signal.
+    The controller's last command is its one zero command after the signal.
     """
     probe = ProbeNode(make_context(), 'signal_probe')
     node = probe.node
@@ -42,7 +35,7 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         else:
             inputs += [(node.create_publisher(PoseStamped, f'{ns}/{topic}', qos), q)
                        for topic, qos, q in (('actual_pose', BEST_EFFORT, Q_ACTUAL),
-                                             ('desired_pose', 10, Q_DESIRED))]
+                                             ('desired_pose', 10, IDENTITY))]
 
     def feed():
         for publisher, q in inputs:
@@ -78,9 +71,8 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
     """
     After stamped_command true, a Twist reader of cmd_vel hears nothing: it is warned about.
 
-    Diagnostics count it (cmd_vel_subscribers_of_other_type, WARN, the message names it) and
-    the log says so. Fast DDS refuses two types of one topic in one process, hence the
-    controller is the installed executable.
+    Diagnostics count it and WARN, the log says so. (Fast DDS refuses two types of one topic
+    in one process, hence the executable.)
     """
     probe = Probe(make_context(), name='twist_reader')
 

@@ -1,9 +1,8 @@
 """
 Process-level faults: the installed executables killed mid-manoeuvre and doubled up.
 
-The executables run with the shipped YAML in a namespace of their own; a probe publishes
-desired_pose and records cmd_vel, ~/error, actual_pose and /diagnostics with each message's
-DDS source timestamp, so order is judged on the publishers' clock. No assertion is on time.
+A probe records the loop's traffic with each message's DDS source timestamp, so order is
+judged on the publishers' clock. No assertion is on time.
 """
 
 from collections import namedtuple
@@ -14,7 +13,8 @@ import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
-from helpers import angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about
+from helpers import (
+    angular, Executables, key_values, pose_msg, ProbeNode, quaternion_about, TILTED)
 import numpy as np
 from orientation_controller.core import ZERO
 import pytest
@@ -22,7 +22,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 pytestmark = pytest.mark.slow
 
-TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 FAST = 'gains:=[3.0,3.0,3.0]'
 COMMAND_TIMEOUT = 0.5  # s, the plant's in the shipped YAML
 TARGET_PERIOD = 0.05
@@ -57,9 +56,8 @@ class Probe(ProbeNode):
         self.errors = self._record(Vector3Stamped, 'orientation_controller/error', lambda m: (
             m.vector.x, m.vector.y, m.vector.z), keep)
         best_effort = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.poses = self._record(PoseStamped, 'actual_pose', lambda m: (
-            m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-            m.pose.orientation.w), best_effort)
+        self.poses = self._record(PoseStamped, 'actual_pose', lambda m: tuple(
+            getattr(m.pose.orientation, c) for c in 'xyzw'), best_effort)
         hardware_id = f'{namespace}/orientation_controller'
         self.diagnostics = self._record(DiagnosticArray, '/diagnostics', lambda m: next(
             (s for s in m.status if s.hardware_id == hardware_id), None), keep)
@@ -102,9 +100,8 @@ def loop(ros_env, tmp_path, make_context):
     """
     Return start(target, *overrides) -> (probe, plant, controller, start_process).
 
-    start_process(executable, *overrides) starts another one in the loop's namespace, which
-    has the process id in it: another test run that drew the same ROS_DOMAIN_ID stays off
-    the topics. Whatever still runs at the end is killed.
+    start_process(executable, *overrides) starts another one in the loop's namespace (named
+    by the process id, so another run on the same ROS_DOMAIN_ID stays off the topics).
     """
     namespace = f'/faults_{os.getpid()}_{uuid.uuid4().hex[:8]}'
     with Executables(ros_env, tmp_path) as executables:
@@ -130,9 +127,8 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     """
     SIGKILL of the controller in a saturated step: no zero command, the plant stops the body.
 
-    The plant holds the last command for command_timeout, then stops; a new controller
-    starts from the orientation the body rests at, saturated along the old axis, and no
-    command of either exceeds max_angular_velocity or jumps by more than it.
+    A new controller starts from the rest, saturated along the old axis; no command of
+    either exceeds max_angular_velocity or jumps by more.
     """
     # At 0.5 rad/s the body needs 4.6 s from 2.8 rad to 0.5 rad, above limit / k: the probe
     # may see the 2.8 rad up to 4 s late and the kill still comes mid-manoeuvre, saturated.
@@ -184,9 +180,7 @@ def test_a_plant_killed_gives_one_zero_command_then_silence_and_doubles_are_repo
     """
     SIGKILL of mock_plant: one zero command, then silence; a new plant is driven on.
 
-    Stale from the zero command to a report QUIET s later, no command counted meanwhile.
-    A second controller on the same topics then makes the diagnostics WARN of 2 publishers
-    on cmd_vel.
+    Stale for QUIET s, nothing counted; a second controller makes the diagnostics WARN.
     """
     probe, plant, controller, start_process = loop(quaternion_about(TILTED, 2.0), FAST)
     assert probe.spin_until(lambda: probe.reached(1.0))

@@ -1,10 +1,9 @@
 """
 The harness's own contract: isolated from the shell's ROS graph, and loud on a refusal.
 
-A foreign node on this test run's domain (conftest's ROS_DOMAIN_ID, the graph a user's
-shell is on) publishes a marker on cmd_vel, orientation_controller/error and actual_pose
-from a thread of its own. A default Harness must neither record nor be moved by it;
-Harness(isolated=False) joins that graph and must see it.
+A foreign node on this run's domain (the graph a user's shell is on) publishes a marker on
+the loop's topics: a default Harness must neither record nor be moved by it;
+Harness(isolated=False) must see it.
 """
 
 import math
@@ -14,8 +13,6 @@ from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
 from helpers import ProbeNode, quaternion_about
 from orientation_controller.testing import Harness, ParameterRefused
 import pytest
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 
 FOREIGN_RATE = 200.0  # Hz, of each foreign message
 MARKER = (7.0, -7.0, 7.0)  # the foreign error and command: no loop of the harness gives it
@@ -25,12 +22,12 @@ TOPIC_TYPES = {'cmd_vel': Twist, 'orientation_controller/error': Vector3Stamped,
 ALL_TOPICS = tuple(TOPIC_TYPES)
 
 
-class ForeignTraffic:
+class ForeignTraffic(ProbeNode):
     """A node of the shell's graph publishing MARKER on the loop's topics, spun in a thread."""
 
     def __init__(self, context, topics):
         """Create the node and its publishers on topics, and start publishing."""
-        self.node = Node('foreign_loop', context=context, start_parameter_services=False)
+        super().__init__(context, 'foreign_loop')
         self.published = 0
         # MARKER as error and command, and a body turned half a turn.
         command, error, pose = Twist(), Vector3Stamped(), PoseStamped()
@@ -41,9 +38,7 @@ class ForeignTraffic:
         self._publishers = [(self.node.create_publisher(TOPIC_TYPES[t], t, 10), messages[t])
                             for t in topics]
         self.node.create_timer(1.0 / FOREIGN_RATE, self._publish)
-        self._executor = SingleThreadedExecutor(context=context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()
 
     def _publish(self):
@@ -53,7 +48,7 @@ class ForeignTraffic:
 
     def destroy(self):
         """Stop the thread and destroy the node."""
-        self._executor.shutdown()
+        self.executor.shutdown()
         self._thread.join(timeout=5.0)
         self.node.destroy_node()
 
@@ -85,11 +80,7 @@ def wait_until_heard(context, topics=ALL_TOPICS):
 
 
 def lockstep_records(witness_context=None):
-    """
-    Run one noisy lockstep scenario; return its error, command and true-error records.
-
-    With witness_context, simulated time starts once foreign traffic is heard there.
-    """
+    """Return the records of a noisy lockstep run, started once witness_context hears traffic."""
     with Harness(controller={'gains': [3.0] * 3}, plant={'orientation_noise': 1e-3},
                  sim_time=True) as h:
         if witness_context is not None:

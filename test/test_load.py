@@ -1,15 +1,14 @@
 """
-Load: the installed controller at 1 kHz under a 5 kHz pose stream.
+Load: the installed controller at 1 kHz under a 5 kHz pose stream (testing.load).
 
-orientation_controller.testing.load sends actual_pose as a rotation about z whose angle
-encodes the send time, so each ~/error tells which pose was behind it. No assertion is on
-time: the lag is printed; rates and the long soak are the benchmarks' (make soak).
+Each pose's angle about z encodes its send time, so each ~/error tells which pose was behind
+it. No assertion is on time: the lag is printed; rates and the soak are the benchmarks'.
 """
 
 import os
 import time
 
-from helpers import Executables, pose_msg, Probe, stamp_ns, stop
+from helpers import Executables, IDENTITY, pose_msg, Probe, stamp_ns, stop
 import numpy as np
 from orientation_controller.testing import load
 import psutil
@@ -34,7 +33,6 @@ STILL_COMMANDING = 100
 MAX_GROWTH = 3 * 1024 * 1024
 START = 30.0
 TARGET_PERIOD = 0.05
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
 MIB = 1024.0 * 1024.0
 
 
@@ -43,10 +41,8 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
     """
     Under 5 kHz of actual_pose the controller keeps commanding on poses sent, and holds RSS.
 
-    The pose behind each ~/error (its angle encodes its send time) is one the publisher
-    sent; after LOAD s the controller is alive and still commands. How far behind the newest
-    pose sent each step was is printed, not asserted: on a loaded machine it is a figure of
-    the machine.
+    How far behind the newest pose each step was is printed, not asserted: on a loaded
+    machine it is a figure of the machine.
     """
     record = tmp_path / 'sent.int64'
     probe = Probe(make_context(), NAMESPACE, name='load_probe')

@@ -1,17 +1,16 @@
 """
 The managed (lifecycle) controller: its transitions in process, then once through services.
 
-In process the transitions are triggered on the node (trigger_configure() and so on, as
-rclpy's own test_lifecycle.py does) beside a probe (helpers.Rig on simulated time). The
-installed managed_orientation_controller is then driven once through ~/change_state, as a
-lifecycle manager drives it.
+In process the node's trigger_*() are called (as rclpy's test_lifecycle.py does) beside a
+helpers.Rig; the installed executable is then driven through ~/change_state.
 """
 
 import math
 import time
 
 from helpers import (
-    angular, assert_close, control_settings, Executables, pose_msg, Probe, quaternion_about, stop)
+    angular, assert_close, control_settings, EVENT_DRIVEN, Executables, IDENTITY, pose_msg, Probe,
+    Q_ACTUAL, quaternion_about, stop)
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from orientation_controller import control_law
@@ -21,10 +20,8 @@ import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
-Q_DESIRED = (0.0, 0.0, 0.0, 1.0)
-Q_ACTUAL = quaternion_about((0.0, 0.6, 0.8), 0.4)
+Q_DESIRED = IDENTITY
 Q_NEAR_PI = quaternion_about((0.0, 0.0, 1.0), math.pi - 0.01)
-EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0}
 
 
 def command_of(q_actual=Q_ACTUAL):
@@ -43,8 +40,8 @@ def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_
     """
     Unconfigured: no endpoint. Inactive: inputs taken, no command. Active: commands.
 
-    Deactivate sends exactly one zero command and forgets the side held near pi; cleanup
-    destroys the endpoints; shutdown from active sends one zero command first.
+    Deactivate: one zero command, the pi side forgotten; cleanup: no endpoints; shutdown
+    from active: one zero command.
     """
     rig, node = managed_rig, managed_rig.node
     assert not rig.controller.endpoints.created and rig.state() == 'unconfigured'
@@ -94,12 +91,7 @@ def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_
 ], ids=['negative_gain', 'control_rate_out_of_range', 'unknown_read_only_executor'])
 def test_an_invalid_start_up_value_fails_configure_until_it_is_set(
         make_rig, capfd, start_up, fix, reason):
-    """
-    Configure fails, saying why, and the node stays unconfigured without endpoints.
-
-    Once the parameter is set to a valid value configure succeeds; a read-only one cannot
-    be set, so only a restart fixes it.
-    """
+    """Configure fails, saying why, until the value is set (a read-only one: until a restart)."""
     rig = make_rig({**EVENT_DRIVEN, **start_up}, node_class=ManagedOrientationController)
     assert rig.node.trigger_configure() == FAILURE
     assert rig.state() == 'unconfigured' and not rig.controller.endpoints.created
@@ -118,11 +110,7 @@ def test_an_invalid_start_up_value_fails_configure_until_it_is_set(
 
 
 def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_env, tmp_path):
-    """
-    Through ~/change_state: configure, activate (commands), deactivate (one zero), shutdown.
-
-    ~/get_state follows; SIGINT in finalized exits 0 with no command after the zero one.
-    """
+    """~/change_state: configure, activate, deactivate (one zero), shutdown; SIGINT exits 0."""
     probe = Probe(make_context(), stamped=True, name='lifecycle_manager')
     change = probe.node.create_client(ChangeState, '/orientation_controller/change_state')
     get_state = probe.node.create_client(GetState, '/orientation_controller/get_state')

@@ -1,8 +1,8 @@
 """
 The mock plant's body without ROS: each imperfection of its rate loop against its exact model.
 
-The body is advanced through uneven event times; a single-axis motion is exact whatever the
-events, so each state is compared to the closed form to rounding.
+Advanced through uneven event times, a single-axis motion is exact: each state is compared
+to the closed form to rounding.
 """
 
 import math
@@ -50,11 +50,7 @@ def test_integrate_is_the_exponential_composed_on_the_frame_side(frame):
 
 @pytest.mark.parametrize('frame', ['world', 'body'])
 def test_rate_loop_lag_is_the_first_order_step_response(frame):
-    """
-    With lag tau, w = W (1 - exp(-t / tau)) and the angle W (t - tau (1 - exp(-t / tau))).
-
-    At 0.1 s the command is replaced by 0.5 W, and from then w decays toward it likewise.
-    """
+    """Lag tau: w = W (1 - exp(-t / tau)), angle W (t - tau (1 - exp(-t / tau))); then 0.5 W."""
     tau, speed = 0.04, 2.0
     plant = body(frame, rate_loop_lag=tau)
     plant.hold(tuple(speed * AXIS), 0)
@@ -79,8 +75,7 @@ def test_max_angular_acceleration_ramps_w_and_then_the_lag_takes_over(lag):
     """
     From rest to W = 3 rad/s at most 20 rad/s^2: w = 20 t, then W once there (no lag).
 
-    With lag 0.05 s the ramp ends where the gap is 20 * 0.05 = 1 rad/s (at 0.1 s), and the
-    gap then decays as exp(-t / lag): the acceleration is continuous at the switch.
+    With lag 0.05 s the ramp ends at a gap of 20 * 0.05 = 1 rad/s, which decays as exp(-t / lag).
     """
     accel, speed = 20.0, 3.0
     plant = body(max_angular_acceleration=accel, rate_loop_lag=lag)
@@ -105,8 +100,7 @@ def test_body_rate_bias_drifts_at_rest_and_adds_to_a_command_in_the_body_frame(f
     """
     At rest, R = R0 exp(S(b t)); under a world command w, R' = S(w) R + R S(b).
 
-    That ODE's solution is exp(S(w t)) R0 exp(S(b t)), as d/dt of it shows; under a body
-    command it is R0 exp(S((w + b) t)).
+    Its solution is exp(S(w t)) R0 exp(S(b t)); under a body command R0 exp(S((w + b) t)).
     """
     bias = np.array([0.02, -0.05, 0.03])
     plant = body(frame, body_rate_bias=tuple(bias))
