@@ -8,6 +8,7 @@ the event; its timeout only bounds a failure. Tests read the node through its to
 services and its public ``node.controller``.
 """
 
+import ast
 import math
 from pathlib import Path
 import time
@@ -38,6 +39,7 @@ import yaml
 CLOCK_REPEAT = 0.05
 FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable service call before another
 ROOT = Path(__file__).resolve().parents[1]  # the package's source tree
+PNG = b'\x89PNG\r\n\x1a\n'  # the signature a PNG file starts with
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])  # off every plane
 
@@ -169,6 +171,19 @@ def parameter_msg(name, value):
     if isinstance(value, list) and not value:
         return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
     return Parameter(name, value=value).to_parameter_msg()
+
+
+def setup_keywords():
+    """Return the keyword nodes of the setup() call in setup.py, by name."""
+    call = next(node for node in ast.walk(ast.parse((ROOT / 'setup.py').read_text()))
+                if isinstance(node, ast.Call) and getattr(node.func, 'id', '') == 'setup')
+    return {keyword.arg: keyword.value for keyword in call.keywords}
+
+
+def console_scripts():
+    """Return the names of the console scripts that setup.py declares."""
+    scripts = ast.literal_eval(setup_keywords()['entry_points'])['console_scripts']
+    return [script.split('=')[0].strip() for script in scripts]
 
 
 def write_parameters(path, values):

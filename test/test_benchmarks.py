@@ -1,15 +1,14 @@
 """The benchmarks run (run.py --smoke, a short soak), and results.md is what run.py wrote."""
 
 import json
-from pathlib import Path
 import re
 import subprocess
 import sys
 
+from helpers import ROOT
 from orientation_controller import parameters
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / 'benchmarks' / 'run.py'
 RESULTS = ROOT / 'benchmarks' / 'results.md'
 SOAK = ROOT / 'benchmarks' / 'soak.py'

@@ -1,13 +1,11 @@
 """The demo behind make demo: it converges with room for a stall, plots, and says when not."""
 
 import math
-from pathlib import Path
 import re
 
+from helpers import PNG, ROOT
 from orientation_controller import demo
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
 
 # What a loaded machine can take from the demo. A phase's verdict is the median error of its
 # last 0.5 s, so the error must be below CONVERGED about MEDIAN_LEAD s before the phase ends.
@@ -44,7 +42,7 @@ def test_make_demo_writes_its_plot_into_an_ignored_directory():
     recipe = re.search(r'^demo:.*\n\t(.*)$', (ROOT / 'Makefile').read_text(), re.M).group(1)
     plot = re.search(r'--plot (\S+)', recipe).group(1)
     assert plot.split('/')[0] + '/' in (ROOT / '.gitignore').read_text().split(), plot
-    assert (ROOT / 'doc' / 'demo.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert (ROOT / 'doc' / 'demo.png').read_bytes().startswith(PNG)
 
 
 @pytest.mark.slow
@@ -56,4 +54,4 @@ def test_demo_converges_every_phase_and_writes_the_plot(tmp_path, capsys):
     assert status == 0, out
     assert all(f'{phase.name}: converged' in out for phase in demo.PHASES), out
     assert 'every phase converged' in out
-    assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert plot.read_bytes().startswith(PNG)

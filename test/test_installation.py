@@ -4,35 +4,21 @@ The tests exercise the installed package: from the ament index when it is there.
 Under make colcon-test these check what colcon installed; under make venv, the editable one.
 """
 
-import ast
 from pathlib import Path
 import sys
 
+from helpers import console_scripts, ROOT
 import orientation_controller
 from orientation_controller.installation import config_path, executable_path, package_prefix
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = ['managed_orientation_controller', 'mock_plant', 'orientation_controller']
-
-
-def declared_console_scripts():
-    """Return the console script names that setup.py declares."""
-    tree = ast.parse((ROOT / 'setup.py').read_text(), 'setup.py')
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call) and getattr(node.func, 'id', None) == 'setup':
-            for keyword in node.keywords:
-                if keyword.arg == 'entry_points':
-                    entry_points = ast.literal_eval(keyword.value)
-                    return [spec.split('=')[0].strip()
-                            for spec in entry_points['console_scripts']]
-    raise AssertionError('setup.py declares no entry_points')
 
 
 @pytest.mark.parametrize('name', EXECUTABLES)
 def test_each_executable_is_declared_and_comes_from_the_index_when_it_has_the_package(name):
     """setup.py declares the three the docs run; in a workspace in lib/ of the prefix, else bin."""
-    assert sorted(declared_console_scripts()) == EXECUTABLES
+    assert sorted(console_scripts()) == EXECUTABLES
     prefix = package_prefix()
     if prefix is None:
         assert executable_path(name) == Path(sys.executable).parent / name

@@ -6,7 +6,8 @@ from pathlib import Path
 import re
 import xml.etree.ElementTree as ET
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import console_scripts, ROOT, setup_keywords
+
 PACKAGE = 'orientation_controller'
 LAUNCH_FILE = Path('launch', 'closed_loop.launch.xml')
 # $(name argument), the form of every substitution of launch_xml.
@@ -16,14 +17,6 @@ SUBSTITUTION = re.compile(r'\$\((\S+)\s+([^)]*)\)')
 def _launch():
     """Return the root element of the launch file."""
     return ET.parse(ROOT / LAUNCH_FILE).getroot()
-
-
-def _setup_keywords():
-    """Return the keyword nodes of the setup() call in setup.py, by name."""
-    tree = ast.parse((ROOT / 'setup.py').read_text())
-    call = next(node for node in ast.walk(tree)
-                if isinstance(node, ast.Call) and getattr(node.func, 'id', '') == 'setup')
-    return {keyword.arg: keyword.value for keyword in call.keywords}
 
 
 def _declared_defaults():
@@ -44,11 +37,9 @@ def _resolve(text, defaults):
 
 def test_every_node_runs_a_console_script_of_the_package():
     """Each node is an executable that setup.py installs; together they close the loop."""
-    scripts = ast.literal_eval(_setup_keywords()['entry_points'])['console_scripts']
-    executables = {script.split('=')[0].strip() for script in scripts}
     nodes = list(_launch().iter('node'))
     assert {node.get('pkg') for node in nodes} == {PACKAGE}
-    assert {node.get('exec') for node in nodes} <= executables
+    assert {node.get('exec') for node in nodes} <= set(console_scripts())
     assert sorted(node.get('exec') for node in nodes) == ['mock_plant', PACKAGE]
 
 
@@ -71,6 +62,6 @@ def test_every_substituted_argument_is_declared_and_used():
 
 def test_setup_py_installs_the_launch_file():
     """A glob of setup.py's data_files matches the launch file, so colcon installs it."""
-    patterns = [call.args[0].value for call in ast.walk(_setup_keywords()['data_files'])
+    patterns = [call.args[0].value for call in ast.walk(setup_keywords()['data_files'])
                 if isinstance(call, ast.Call) and getattr(call.func, 'id', '') == 'glob']
     assert any(fnmatch(str(LAUNCH_FILE), pattern) for pattern in patterns), patterns

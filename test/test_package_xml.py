@@ -1,12 +1,12 @@
 """package.xml declares every import by rosdep key; what ros2 run starts needs no matplotlib."""
 
 import ast
-from pathlib import Path
 import re
 import sys
 import xml.etree.ElementTree as ET
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
+
 PACKAGE = 'orientation_controller'
 LOCAL = {PACKAGE} | {path.stem for path in ROOT.glob('[bt]*/*.py')}  # imported by file
 

@@ -7,10 +7,10 @@ grid; doc/stability_map.py draws the lockstep runs.
 """
 
 import math
-from pathlib import Path
 import re
 import runpy
 
+from helpers import PNG, ROOT
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.sampled_loop import (
@@ -21,7 +21,7 @@ import pytest
 
 MONOTONE, OSCILLATORY = LoopBehaviour.MONOTONE, LoopBehaviour.OSCILLATORY
 MARGINAL, UNSTABLE = LoopBehaviour.MARGINAL, LoopBehaviour.UNSTABLE
-DOC = Path(__file__).resolve().parents[1] / 'doc'
+DOC = ROOT / 'doc'
 GRID = runpy.run_path(str(DOC / 'hint_grid.py'))
 Case = GRID['Case']
 
@@ -266,7 +266,7 @@ def test_stability_map_draws_the_measured_runs_on_their_model(tmp_path, capfd):
     script = runpy.run_path(str(DOC / 'stability_map.py'))
     out = tmp_path / 'map.png'
     script['main'](['--out', str(out), '--duration', '0.05', '--products', '0.9'])
-    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert out.read_bytes().startswith(PNG)
     deviations = re.findall(r'largest \|measured - model\| (\S+) rad', capfd.readouterr().out)
     assert len(deviations) == len(script['CASES'])
     assert max(float(d) for d in deviations) < 1e-12
