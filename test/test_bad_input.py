@@ -1,10 +1,4 @@
-"""
-Malformed input messages and refused parameter values, at the node (helpers.Rig).
-
-Every rejection reason of conversions, per input and actual_pose_type, must be counted once
-under rejected/<topic>/<reason>, warned about (throttled) and kept from the law. Every
-refusal the parameter specs promise is tried through set_parameters and at start-up.
-"""
+"""Malformed inputs counted, warned and kept from the law; refused parameter values."""
 
 import functools
 import math
@@ -114,11 +108,7 @@ def rig_of(make_module_rig):
     ('desired_pose', 'pose_stamped', 'stamp'), ('desired_twist', 'pose_stamped', 'stamp')])
 def test_every_rejection_reason_is_counted_once_and_keeps_the_message_from_the_law(
         rig_of, topic, actual_pose_type, input_age_source):
-    """
-    Each reason conversions gives topic is counted under rejected/<topic>/<reason>, alone.
-
-    Non-finite: each float field in turn; the next valid actual_pose gets the valid command.
-    """
+    """Each reason (non-finite: in each field) is counted alone; the next pose gets the law's."""
     rig = rig_of(actual_pose_type, input_age_source)
     stamped = input_age_source == 'stamp'
     bad = bad_messages(topic, actual_pose_type, stamped)
@@ -273,11 +263,7 @@ def test_the_bad_values_cover_every_parameter():
 
 @pytest.mark.parametrize('name, value', CASES + [('pi_hysteresis', 0.1)])
 def test_bad_value_through_the_service_is_refused_naming_the_parameter(rig_of, name, value):
-    """
-    set_parameters refuses the value with a reason that names the parameter; nothing changes.
-
-    pi_hysteresis 0.1 beside error_deadband 2.9: the deadband would reach pi - 3 pi_hysteresis.
-    """
+    """set_parameters refuses the value naming it; nothing changes (pi_hysteresis 0.1: by 2.9)."""
     rig = rig_of()
     names = [spec.name for spec in parameters.CONTROLLER]
     if (name, value) == ('pi_hysteresis', 0.1):

@@ -149,12 +149,7 @@ def reversals_in_a_pass(seed, pi_hysteresis=0.05):
 
 
 def test_noise_of_0_6_h_reverses_the_command_at_most_once_in_8_passes_through_the_pi_band():
-    """
-    A body pi - 1e-3 from its target leaves the band at the 0.2 rad/s limit under noise.
-
-    h = 0.05, noise 0.6 h per axis: at most 1 reversal in 8 passes, each past pi - 3 h;
-    without a band the first pass alone reverses more than 5 times.
-    """
+    """From pi - 1e-3 at 0.2 rad/s, noise 0.6 h: at most 1 reversal in 8 passes; no band: many."""
     results = [reversals_in_a_pass(seed) for seed in range(8)]
     assert all(angle < math.pi - 0.15 for _, angle in results)
     assert sum(count for count, _ in results) <= 1

@@ -1,9 +1,4 @@
-"""
-The control law w = w_d + K eps (control_law.control_step) on single steps, against scipy.
-
-Error, command, frames, saturation, deadband, pi hysteresis, settings and non-finite
-commands; the closed loop is test_sampled_loop.py's.
-"""
+"""The control law w = w_d + K eps (control_law.control_step) on single steps, vs scipy."""
 
 import dataclasses
 import math
@@ -227,11 +222,7 @@ def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
 ])
 def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limit(
         w_d, eps, decrease):
-    """
-    K = 3 I, L = 1: w = c / |c| on both sides of |w_d| = L, and V decreases.
-
-    With |w_d| = 1.05, dV/dt = -0.848 (w_d scaled to L: +0.005; the best within L: -0.900).
-    """
+    """K = 3 I, L = 1: w = c / |c| on both sides of |w_d| = L; at 1.05, dV/dt = -0.848, not +."""
     settings_ = control_law.ControlSettings(gains=(3.0, 3.0, 3.0), max_angular_velocity=1.0)
     q_d = so3.quaternion_from_rotation_vector(*eps)
     w = control_law.control_step(settings_, IDENTITY, q_d, w_d).angular_velocity
@@ -361,11 +352,7 @@ def test_without_hysteresis_or_without_a_previous_axis_the_command_follows_the_l
 ])
 def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus_3h(
         theta, passed, along, side):
-    """
-    An error theta about a, h = 0.05: with no side passed, one is taken above pi - h.
-
-    A side passed is kept down to pi - 3 h, the long way round; below, the log map's error.
-    """
+    """A side is taken above pi - h (h = 0.05) and kept down to pi - 3 h, the long way round."""
     settings_ = control_law.ControlSettings(gains=(1.0, 2.0, 3.0), pi_hysteresis=0.05)
     q_d = _quaternion(Rotation.random(random_state=9))
     a = _unit([0.4, 0.7, -0.6])

@@ -1,9 +1,4 @@
-"""
-The orientation_controller node in process (helpers.Rig): wiring, frames, states, parameters.
-
-A command equals control_step's on the same inputs; the law is test_control_law.py's,
-malformed messages and parameters test_bad_input.py's.
-"""
+"""The orientation_controller node in process (helpers.Rig): wiring, states, parameters."""
 
 import math
 
@@ -49,12 +44,7 @@ def wait_for_command_at(rig, t_ns):
 ])
 def test_command_is_control_steps_and_its_header_names_the_command_frame(
         make_rig, actual_pose_type, command_frame, values, command_frame_id):
-    """
-    cmd_vel is control_step's command on the inputs; ~/error its eps, in the world frame.
-
-    A stamped one has the step's time and the body frame (the measurement's, else
-    body_frame_id) or the world frame (frame_id, else the poses').
-    """
+    """cmd_vel is control_step's command, ~/error its eps; a stamped one names the step's frame."""
     values = {'stamped_command': True, 'actual_pose_type': actual_pose_type,
               'command_frame': command_frame, 'gains': [2.0, 3.0, 4.0], **values,
               **EVENT_DRIVEN}
@@ -144,12 +134,7 @@ def test_live_gain_change_applies_to_the_next_command(make_rig):
 
 def test_live_stamped_command_change_switches_cmd_vel_unless_the_process_holds_it_as_twist(
         make_rig):
-    """
-    stamped_command set live changes the type of cmd_vel, both ways, once no other node reads.
-
-    While a node of the same Context reads Twist, true is refused (Fast DDS allows one type
-    per topic in a participant): the reason says so and Twist commands go on.
-    """
+    """Set live, stamped_command changes cmd_vel's type, unless this Context reads it as Twist."""
     rig = make_rig({**EVENT_DRIVEN, 'frame_id': 'odom', 'command_frame': 'world'})
     rig.send_desired(Q_DESIRED, frame_id='')
     other = Node('same_process_listener', context=rig.node.context)

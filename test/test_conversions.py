@@ -1,10 +1,4 @@
-"""
-Tests of the message conversions: every rejection reason, per input type, and fuzzing.
-
-Each documented rejection has a case that names the field whose check it needs; hypothesis
-then feeds messages of any floats (NaN, inf, subnormal, huge) and accepts only the
-documented outcomes.
-"""
+"""The message conversions: every rejection reason per input type, then fuzzing."""
 
 from fractions import Fraction
 import math

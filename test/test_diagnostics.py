@@ -1,9 +1,4 @@
-"""
-Tests of the controller's DiagnosticStatus and of the StatusReporter's log lines, without DDS.
-
-The status is built from a ControllerCore, InputCounters and GraphCounts made here; the
-reporter logs into a unittest.mock.Mock of a logger, which records its calls.
-"""
+"""The controller's DiagnosticStatus and the StatusReporter's log lines, without DDS."""
 
 from unittest.mock import call, Mock
 

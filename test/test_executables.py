@@ -19,11 +19,7 @@ BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 @pytest.mark.parametrize('name', ['orientation_controller', 'mock_plant'])
 def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         make_context, ros_env, tmp_path, name):
-    """
-    Two processes in namespaces of their own start and exit 0, one on SIGINT, one on SIGTERM.
-
-    The controller's last command is its one zero command after the signal.
-    """
+    """Two processes start and exit 0, on SIGINT and SIGTERM; the controller's last: one zero."""
     probe = ProbeNode(make_context(), 'signal_probe')
     node = probe.node
     commands, poses, inputs = {ns: [] for ns in SIGNALS}, {ns: [] for ns in SIGNALS}, []
@@ -68,12 +64,7 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
 
 def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_other_type(
         make_context, ros_env, tmp_path):
-    """
-    After stamped_command true, a Twist reader of cmd_vel hears nothing: it is warned about.
-
-    Diagnostics count it and WARN, the log says so. (Fast DDS refuses two types of one topic
-    in one process, hence the executable.)
-    """
+    """After stamped_command true, a Twist reader of cmd_vel is counted, warned and logged."""
     probe = Probe(make_context(), name='twist_reader')
 
     def statuses():

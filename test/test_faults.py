@@ -124,12 +124,7 @@ def loop(ros_env, tmp_path, make_context):
 
 
 def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(loop):
-    """
-    SIGKILL of the controller in a saturated step: no zero command, the plant stops the body.
-
-    A new controller starts from the rest, saturated along the old axis; no command of
-    either exceeds max_angular_velocity or jumps by more.
-    """
+    """SIGKILL of a saturated controller: no zero command; a new one picks up along the axis."""
     # At 0.5 rad/s the body needs 4.6 s from 2.8 rad to 0.5 rad, above limit / k: the probe
     # may see the 2.8 rad up to 4 s late and the kill still comes mid-manoeuvre, saturated.
     limit = 0.5
@@ -177,11 +172,7 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
 
 
 def test_a_plant_killed_gives_one_zero_command_then_silence_and_doubles_are_reported(loop):
-    """
-    SIGKILL of mock_plant: one zero command, then silence; a new plant is driven on.
-
-    Stale for QUIET s, nothing counted; a second controller makes the diagnostics WARN.
-    """
+    """SIGKILL of mock_plant: one zero command, silence, a new plant driven; doubles WARN."""
     probe, plant, controller, start_process = loop(quaternion_about(TILTED, 2.0), FAST)
     assert probe.spin_until(lambda: probe.reached(1.0))
     killed_ns = time.time_ns()

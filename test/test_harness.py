@@ -1,10 +1,4 @@
-"""
-The harness's own contract: isolated from the shell's ROS graph, and loud on a refusal.
-
-A foreign node on this run's domain (the graph a user's shell is on) publishes a marker on
-the loop's topics: a default Harness must neither record nor be moved by it;
-Harness(isolated=False) must see it.
-"""
+"""The harness's contract: isolated from the shell's ROS graph, loud on a refusal."""
 
 import math
 import threading

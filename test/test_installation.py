@@ -1,8 +1,4 @@
-"""
-The tests exercise the installed package: from the ament index when it is there.
-
-Under make colcon-test these check what colcon installed; under make venv, the editable one.
-"""
+"""The tests exercise the installed package: from the ament index when it is there."""
 
 from pathlib import Path
 import sys

@@ -38,12 +38,7 @@ MIB = 1024.0 * 1024.0
 
 def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with_flat_memory(
         make_context, ros_env, tmp_path):
-    """
-    Under 5 kHz of actual_pose the controller keeps commanding on poses sent, and holds RSS.
-
-    How far behind the newest pose each step was is printed, not asserted: on a loaded
-    machine it is a figure of the machine.
-    """
+    """Under 5 kHz of actual_pose the controller keeps commanding on poses sent, and holds RSS."""
     record = tmp_path / 'sent.int64'
     probe = Probe(make_context(), NAMESPACE, name='load_probe')
 

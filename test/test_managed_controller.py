@@ -1,9 +1,4 @@
-"""
-The managed (lifecycle) controller: its transitions in process, then once through services.
-
-In process the node's trigger_*() are called (as rclpy's test_lifecycle.py does) beside a
-helpers.Rig; the installed executable is then driven through ~/change_state.
-"""
+"""The managed (lifecycle) controller: transitions in process, then through services."""
 
 import math
 import time
@@ -37,12 +32,7 @@ def managed_rig(make_rig):
 
 def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_zero(
         managed_rig):
-    """
-    Unconfigured: no endpoint. Inactive: inputs taken, no command. Active: commands.
-
-    Deactivate: one zero command, the pi side forgotten; cleanup: no endpoints; shutdown
-    from active: one zero command.
-    """
+    """Endpoints from configure, commands while active; deactivate and shutdown send one zero."""
     rig, node = managed_rig, managed_rig.node
     assert not rig.controller.endpoints.created and rig.state() == 'unconfigured'
     assert node.trigger_configure() == SUCCESS

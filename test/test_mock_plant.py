@@ -1,10 +1,4 @@
-"""
-The mock_plant node: exact integration of the held command, its messages, time and refusals.
-
-Poses are compared through their stamps, the times the state was integrated to, so the hold
-is checked to rounding against exp(S(w dt)) (scipy); on /clock the test waits for the pose
-stamped with each time it sets. The rate loop alone is test_plant_model.py's.
-"""
+"""The mock_plant node: exact integration of the held command, messages, time, refusals."""
 
 import itertools
 import math
@@ -197,12 +191,7 @@ MESSAGE_CASES = [('pose_stamped', None, False), ('pose_stamped', 'world', True),
 @pytest.mark.parametrize('pose_type, frame, stamped', MESSAGE_CASES)
 def test_a_held_command_is_integrated_exactly_and_published_as_the_pose_type_says(
         make_rig, pose_type, frame, stamped):
-    """
-    Between two poses of a held w the rotation is exp(S(w dt)) in its frame (not the other).
-
-    actual_pose: best effort, of its type, in order, in frame_id (an Imu: the body frame,
-    covariances set, REP-145); Odometry and Imu carry the body-frame w applied.
-    """
+    """Poses of a held w turn by exp(S(w dt)) in its frame; each pose type's fields are set."""
     rig = make_rig({'actual_pose_type': pose_type, 'stamped_command': stamped,
                     'command_timeout': 0.0, 'initial_orientation': list(QUARTER_TURN_X),
                     'frame_id': 'plant_frame', 'child_frame_id': 'plant_body',
@@ -251,11 +240,7 @@ def test_max_angular_velocity_keeps_the_direction_and_command_timeout_stops_the_
 
 
 def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_start(make_rig):
-    """
-    A command with NaN or inf in any field, each about z, changes nothing; reset restores.
-
-    A valid command about x sent after them (in order) shows that they were all taken.
-    """
+    """A command with NaN or inf in any field changes nothing; the reset service restores."""
     initial = [0.0, 0.0, 2.0, 2.0]
     rig = make_rig({'initial_orientation': initial, 'command_timeout': 0.0}, '/').connect()
     start = rig.poses[0][1]
@@ -351,12 +336,7 @@ TIMING_CASES = [([1.0], 12, 'pose_stamped', IDENTITY), ([0.2, 1.8], 0, 'odometry
 @pytest.mark.parametrize('pattern, latency_ms, pose_type, mounting', TIMING_CASES)
 def test_poses_are_taken_as_the_pattern_says_and_published_latency_later(
         make_rig, pattern, latency_ms, pose_type, mounting):
-    """
-    On /clock stepped by 1 ms, poses are taken at the pattern's intervals, mean one period.
-
-    Each is published pose_latency later, stamped when taken, with q_body q_mounting then
-    (and, in an Imu, w in the sensor frame).
-    """
+    """Poses are taken at the pattern's intervals, published latency later, as the sensor's."""
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.0, 'publish_pattern': pattern,
                     'pose_latency': latency_ms * 1e-3, 'actual_pose_type': pose_type,
                     'sensor_mounting': list(mounting),

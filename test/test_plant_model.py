@@ -1,9 +1,4 @@
-"""
-The mock plant's body without ROS: each imperfection of its rate loop against its exact model.
-
-Advanced through uneven event times, a single-axis motion is exact: each state is compared
-to the closed form to rounding.
-"""
+"""The mock plant's body without ROS: each rate-loop imperfection against its exact model."""
 
 import math
 
@@ -72,11 +67,7 @@ def test_rate_loop_lag_is_the_first_order_step_response(frame):
 
 @pytest.mark.parametrize('lag', [0.0, 0.05])
 def test_max_angular_acceleration_ramps_w_and_then_the_lag_takes_over(lag):
-    """
-    From rest to W = 3 rad/s at most 20 rad/s^2: w = 20 t, then W once there (no lag).
-
-    With lag 0.05 s the ramp ends at a gap of 20 * 0.05 = 1 rad/s, which decays as exp(-t / lag).
-    """
+    """From rest to 3 rad/s at 20 rad/s^2: w = 20 t; with lag, the gap of 1 rad/s then decays."""
     accel, speed = 20.0, 3.0
     plant = body(max_angular_acceleration=accel, rate_loop_lag=lag)
     plant.hold(tuple(speed * AXIS), 0)

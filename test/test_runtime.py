@@ -81,11 +81,7 @@ def test_a_hang_after_the_signal_ends_the_process_with_a_stack_dump(
 ], ids=['unquoted_list', 'out_of_range'])
 def test_a_start_up_error_exits_1_under_the_node_name_without_a_traceback(
         ros_env, arguments, message):
-    """
-    An unparsable command line says what to quote; a refused value names value and range.
-
-    Both are logged as fatal under the node's name, with no traceback, and exit 1.
-    """
+    """An unparsable line says what to quote, a refused value its range: fatal, no traceback."""
     result = subprocess.run(
         [str(executable_path('orientation_controller')), '--ros-args', *arguments],
         env=ros_env, stdin=subprocess.DEVNULL, capture_output=True, text=True,

@@ -1,10 +1,4 @@
-"""
-The sampled loop: control_step held for T on a pose tau old is the exact model; its verdicts.
-
-The roots, gain limits, loop_behaviour and stability_hint are checked against that model;
-the delayed model against doc/hint_grid.py's event-timed loop, the hint on a slice of its
-grid; doc/stability_map.py draws the lockstep runs.
-"""
+"""The sampled loop: control_step held for T on a pose tau old is the exact model."""
 
 import math
 import re

@@ -1,8 +1,4 @@
-"""
-The installed controller on a /clock of the test's own, its commands stamped with that clock.
-
-Each step of the clock waits for the command it must give: nothing depends on wall time.
-"""
+"""The installed controller on the test's /clock: each step waits for its command."""
 
 import time
 

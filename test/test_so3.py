@@ -1,9 +1,4 @@
-"""
-Tests of orientation_controller.so3 against hand-derived values and scipy.
-
-Conventions: quaternions (x, y, z, w), active rotations, radians, log's angle in [0, pi];
-scipy.spatial.transform.Rotation is the oracle.
-"""
+"""orientation_controller.so3 against hand-derived values and scipy (quaternions x, y, z, w)."""
 
 import math
 
@@ -68,11 +63,7 @@ def test_identity_exactly_and_a_quarter_turn_about_z_in_every_representation(
         (0, 0, 0), (1, 0, 0, 0, 0), (0, 0, math.nan, 1), (math.inf, 0, 0, 1), (1e-7, 0, 0, 0),
         (0, 0, 0, 0)]]])
 def test_wrong_shapes_and_invalid_quaternions_are_rejected(names, value):
-    """
-    A vector that is not 3 long, a matrix that is not 3x3, raise ValueError.
-
-    So do quaternions of a wrong length, with non-finite entries or a norm below 1e-6.
-    """
+    """Wrong shapes and quaternions of a wrong length, non-finite or of norm < 1e-6 raise."""
     for name in names:
         with pytest.raises(ValueError):
             getattr(so3, name)(value)
