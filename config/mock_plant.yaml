@@ -10,6 +10,8 @@
     rate: 200.0
     # frame of w: body (as ROS reads cmd_vel) or world (body or world)
     command_frame: 'body'
+    # sign applied to each axis of w: [1, -1, -1] is FRD under FLU (each 1 or -1)
+    command_signs: [1.0, 1.0, 1.0]
     # s until a command is zero; 0 = never (0.0 to 3600.0)
     command_timeout: 0.5
     # rad/s limit on the norm of w; 0 = none (0.0 to 1000.0)

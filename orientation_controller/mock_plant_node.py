@@ -58,6 +58,9 @@ def check_plant_values(values):
         raise ValueError(f'publish_pattern: entries must be finite and > 0, got {pattern}')
     if len(bias) != 3 or not all(map(math.isfinite, bias)):
         raise ValueError(f'body_rate_bias must be 3 finite numbers, got {bias}')
+    signs = list(values['command_signs'])
+    if len(signs) != 3 or not all(s in (1.0, -1.0) for s in signs):
+        raise ValueError(f'command_signs must be 3 numbers, each 1 or -1, got {signs}')
     check_choice('executor', values['executor'], parameters.EXECUTOR_NAMES)
     check_choice('command_frame', values['command_frame'], ('world', 'body'))
     conversions.check_orientation_type(values['actual_pose_type'])
@@ -188,7 +191,8 @@ class MockPlant(Node):
                 f'rejected cmd_vel: {error} ({self._rejected[error.reason]} so far)',
                 throttle_duration_sec=1.0)
             return
-        self._body.hold(w, now)
+        sx, sy, sz = self._values['command_signs']
+        self._body.hold((sx * w[0], sy * w[1], sz * w[2]), now)
 
     def _on_reset(self, request, response):
         self._body.reset(so3.unit_quaternion_from_floats(*self._values['initial_orientation']),

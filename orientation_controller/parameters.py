@@ -182,6 +182,9 @@ MOCK_PLANT = (
     ParameterSpec(
         'command_frame', 'body', 'frame of w: body (as ROS reads cmd_vel) or world',
         constraints='body or world'),
+    ParameterSpec('command_signs', [1.0, 1.0, 1.0],
+                  'sign applied to each axis of w: [1, -1, -1] is FRD under FLU',
+                  constraints='each 1 or -1'),
     ParameterSpec('command_timeout', 0.5, 's until a command is zero; 0 = never',
                   (0.0, 3600.0)),
     ParameterSpec('max_angular_velocity', 0.0, 'rad/s limit on the norm of w; 0 = none',

@@ -15,6 +15,7 @@ import math
 from orientation_controller import control_law, so3
 
 ZERO = (0.0, 0.0, 0.0)
+_HALF_SQRT2 = math.sqrt(0.5)
 
 
 def approach_speed(angle, gain, acceleration):
@@ -82,7 +83,7 @@ class ReferenceShaper:
         ux, uy, uz = self.feedback_rate
         tx = ty = tz = 0.0
         if angle > 0.0:
-            speed = approach_speed(angle, _gain_along(settings, q, error, angle), acceleration)
+            speed = _speed_toward(settings, acceleration, q, error, angle, w_desired)
             tx, ty, tz = (speed / angle * e for e in error)
         # u turns toward the law's rate by at most a dt.
         cx, cy, cz = tx - ux, ty - uy, tz - uz
@@ -95,6 +96,29 @@ class ReferenceShaper:
         dx, dy, dz = w_desired
         self.rate = (dx + ux + cx, dy + uy + cy, dz + uz + cz)
         return q, self.rate
+
+
+def _speed_toward(settings, acceleration, q_reference, error, angle, w_desired):
+    """
+    Return the rate toward the target: the square-root law within the budgets.
+
+    A w_d across the error axis turns the axis at about |w_d x e_hat|, and u must turn with
+    it: the law then brakes with a / sqrt(2), and the speed is capped at
+    a / (sqrt(2) |w_d x e_hat|), so that braking and turning together stay within a. The
+    speed is also capped at max_angular_velocity - |w_d|, so that the reference stays one
+    the limited command can follow (doc/theory.md, Reference shaping).
+    """
+    ex, ey, ez = error
+    dx, dy, dz = w_desired
+    turn = math.hypot(dy * ez - dz * ey, dz * ex - dx * ez, dx * ey - dy * ex) / angle
+    brake = acceleration if turn == 0.0 else acceleration * _HALF_SQRT2
+    speed = approach_speed(angle, _gain_along(settings, q_reference, error, angle), brake)
+    if turn > 0.0:
+        speed = min(speed, brake / turn)
+    limit = settings.max_angular_velocity
+    if limit > 0.0:
+        speed = min(speed, max(0.0, limit - math.hypot(dx, dy, dz)))
+    return speed
 
 
 def _gain_along(settings, q_reference, error, angle):

@@ -22,10 +22,12 @@ class DivergenceWatchdog:
     """
     The lowest error angle since a restart, and the rotations measured and commanded since.
 
-    A new lowest angle starts both sums again. The watchdog trips when, for divergence_time
-    since that lowest angle, the error has grown by more than the tolerance, the commands
-    since added up to a rotation of more than the tolerance, and the plant's measured
-    rotation went against it by more than half of it.
+    A new lowest angle starts both sums again. The watchdog trips when, at every step for
+    divergence_time, the error was more than the tolerance above that lowest angle, the
+    commands since it added up to a rotation of more than the tolerance, and the plant's
+    measured rotation went against them by more than half of it. In a loop that oscillates,
+    however slowly it decays, the sums of a delayed loop swing with the oscillation; in one
+    that is wrong, all three hold from the moment the error has grown.
     """
 
     def __init__(self):
@@ -35,7 +37,7 @@ class DivergenceWatchdog:
     def restart(self):
         """Forget the lowest angle, the sums and the last pose and command."""
         self.lowest = math.inf
-        self.lowest_at = 0
+        self.grown_since = None
         self.measured = [0.0, 0.0, 0.0]
         self.commanded = [0.0, 0.0, 0.0]
         self._pose = None
@@ -69,20 +71,24 @@ class DivergenceWatchdog:
             commanded[2] += held[2] * dt
         self._command = command
         if angle < self.lowest:
-            self.lowest, self.lowest_at = angle, now
+            self.lowest, self.grown_since = angle, None
             measured[:] = commanded[:] = (0.0, 0.0, 0.0)
-            return None
-        if angle <= self.lowest + tolerance or (now - self.lowest_at) * 1e-9 < hold_time:
             return None
         cx, cy, cz = commanded
         commanded_squared = cx * cx + cy * cy + cz * cz
         along = measured[0] * cx + measured[1] * cy + measured[2] * cz
-        if commanded_squared <= tolerance * tolerance or along >= -0.5 * commanded_squared:
+        if (angle <= self.lowest + tolerance or commanded_squared <= tolerance * tolerance
+                or along >= -0.5 * commanded_squared):
+            self.grown_since = None
+            return None
+        if self.grown_since is None:
+            self.grown_since = now
+        if (now - self.grown_since) * 1e-9 < hold_time:
             return None
         return ('diverging, in FAULT until a new target or a parameter change: the error grew '
-                f'from {self.lowest:.3g} to {angle:.3g} rad in '
-                f'{(now - self.lowest_at) * 1e-9:.3g} s while the body turned against the '
-                f'commands ({along / math.sqrt(commanded_squared):.3g} rad along '
+                f'from {self.lowest:.3g} to {angle:.3g} rad, with the body turning against the '
+                f'commands for {hold_time:.3g} s'
+                f' ({along / math.sqrt(commanded_squared):.3g} rad along '
                 f'{math.sqrt(commanded_squared):.3g} rad commanded): probably '
                 + PROBABLE_CAUSES)
 
