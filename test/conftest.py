@@ -11,9 +11,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
-# Under colcon test, pytest runs in the source tree with it on sys.path, where the package's
-# source would shadow the installed package under test: when the package is in the ament
-# index, the tests import it from there (test_installation.py checks that they do).
+# Under colcon test the source tree on sys.path would shadow the installed package under
+# test: when the package is in the ament index it is imported from there.
 try:
     get_package_prefix('orientation_controller')
 except (PackageNotFoundError, OSError):
@@ -22,9 +21,8 @@ else:
     _SOURCE = Path(__file__).resolve().parents[1]
     sys.path[:] = [p for p in sys.path if Path(p or os.curdir).resolve() != _SOURCE]
 
-# Isolate the ROS 2 traffic of this test run, before any test initialises rclpy:
-# discovery stays on this machine, and a random domain keeps parallel runs (and any
-# other ROS 2 graph on the machine) from talking to each other.
+# Before any rclpy.init: discovery stays on this machine, and a random domain keeps parallel
+# runs (and any other ROS 2 graph on the machine) apart.
 ROS_DOMAIN_ID_RANGE = (1, 101)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(*ROS_DOMAIN_ID_RANGE))
@@ -73,9 +71,7 @@ def make_module_context():
 
 
 def _rigs(make, namespaced=False):
-    # Imported here: helpers imports the package, which must come from where the sys.path
-    # above says.
-    from helpers import Rig
+    from helpers import Rig  # here: the package must come from where sys.path above says
     rigs = []
 
     def make_rig(values=None, **options):

@@ -1,11 +1,8 @@
 """
 The tests' scaffold: messages, one probe of a controller's interface, and one rig.
 
-A Rig is a controller node and a Probe, each on an rclpy Context of its own, spun
-alternately in bounded loops, the node on the probe's /clock: that stands still until
-set_clock moves it, so timeouts expire exactly when a test says so. Every wait waits for
-the event; its timeout only bounds a failure. Tests read the node through its topics, its
-services and its public ``node.controller``.
+A Rig's node runs on the probe's /clock, which stands still until set_clock moves it: every
+wait waits for the event, its timeout only bounds a failure.
 """
 
 import ast
@@ -94,7 +91,6 @@ def stamp_of(ns):
     return Time(sec=sec, nanosec=nanosec)
 
 
-# Messages ---------------------------------------------------------------------------
 def stamped_msg(msg_type, frame_id, stamp=None):
     """Return a new msg_type whose header has frame_id and, if given, stamp."""
     msg = msg_type()
@@ -161,13 +157,8 @@ def key_values(status):
     return {kv.key: kv.value for kv in status.values}
 
 
-# Parameters -------------------------------------------------------------------------
 def parameter_msg(name, value):
-    """
-    Return the rcl_interfaces/Parameter of a value; an empty list is a double array.
-
-    (In a parameter file an empty list has no type: the node gets a parameter not set.)
-    """
+    """Return the rcl_interfaces/Parameter of a value; an empty list is a double array."""
     if isinstance(value, list) and not value:
         return Parameter(name, Parameter.Type.DOUBLE_ARRAY, []).to_parameter_msg()
     return Parameter(name, value=value).to_parameter_msg()
@@ -193,14 +184,12 @@ def write_parameters(path, values):
     return path
 
 
-# Nodes ------------------------------------------------------------------------------
 def call_service(spin_until, client, request, feed=None, repeat=False):
     """
     Call a service once it is there, waiting with spin_until(condition, timeout, feed).
 
-    repeat: send the request again every FIRST_ANSWER_WAIT s until one is answered. The
-    reply to a first call can be lost while the server's reply writer has not matched this
-    client's reader yet; only a request that changes nothing when repeated may be.
+    repeat: send it again every FIRST_ANSWER_WAIT s (a first reply can be lost before the
+    reply writer matched); only for a request that changes nothing when repeated.
     """
     assert spin_until(client.service_is_ready, WAIT, feed), f'no service {client.srv_name}'
     deadline = time.monotonic() + WAIT
@@ -242,9 +231,7 @@ class Probe(ProbeNode):
     """
     The other side of a controller's interface: its inputs, /clock, outputs and parameters.
 
-    namespace: the controller's; stamped: read cmd_vel as TwistStamped; actual_pose_type and
-    actual_reliability: of the actual_pose publisher. Records cmd_vel, ~/error and the
-    controller's /diagnostics statuses as (header stamp in ns, status).
+    Records cmd_vel, ~/error and the controller's /diagnostics as (stamp in ns, status).
     """
 
     def __init__(self, context, namespace='', stamped=False, actual_pose_type='pose_stamped',
@@ -304,10 +291,8 @@ class Rig:
     """
     A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock.
 
-    values: the node's parameter overrides; namespace: the node's and the probe's; stamped:
-    the probe reads cmd_vel as TwistStamped (by default when stamped_command is set);
-    node_class: OrientationController or ManagedOrientationController (whose endpoints come
-    with configure: wait_connected then). The clock reads 0 until set_clock.
+    values: the node's parameter overrides; stamped: read cmd_vel as TwistStamped (by default
+    as stamped_command); a managed node_class has endpoints after configure (wait_connected).
     """
 
     def __init__(self, node_context, probe_context, values=None, namespace='', stamped=None,
@@ -354,7 +339,6 @@ class Rig:
         assert self.spin_until(lambda: self.probe.connected() and node_side()), \
             'node and probe did not discover each other'
 
-    # Clock ------------------------------------------------------------------------------
     def now_ns(self):
         """Return the node's clock in ns."""
         return self.node.get_clock().now().nanoseconds
@@ -363,9 +347,7 @@ class Rig:
         """
         Publish /clock = t_ns until the node's clock reads it and its due timers have run.
 
-        It returns once no timer of the node is due any more: every timer callback that the
-        new time made due has run (once, however many periods it skipped), so what is sent
-        afterwards reaches the node after them.
+        Every callback the new time made due has run, so what is sent next comes after them.
         """
         t_ns = int(t_ns)
 
@@ -376,7 +358,6 @@ class Rig:
                                feed_period=CLOCK_REPEAT), \
             f'the node clock reads {self.now_ns()} ns, not {t_ns}, or a timer is still due'
 
-    # Diagnostics ------------------------------------------------------------------------
     def status_values(self):
         """Return the key/values of the node's current DiagnosticStatus."""
         return key_values(self.controller.diagnostic_status())
@@ -399,7 +380,6 @@ class Rig:
         assert self.spin_until(lambda: found() is not None), f'no /diagnostics at {t_ns} ns'
         return found()
 
-    # Inputs -----------------------------------------------------------------------------
     def _accepted(self, topic):
         inputs = self.controller.core.inputs
         value = {'actual_pose': inputs.actual, 'desired_pose': inputs.desired,
@@ -450,7 +430,6 @@ class Rig:
             f'{topic} message not counted as {reason}'
         assert self.counters() == {**before, key: before[key] + 1}
 
-    # Parameters -------------------------------------------------------------------------
     def call(self, client, request):
         """Call a parameter service of the node (repeatable), spinning both sides."""
         return call_service(self.spin_until, client, request, repeat=True)

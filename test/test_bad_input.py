@@ -249,8 +249,7 @@ BAD_PARAMETERS = {
     'sensor_mounting': [[0.0, 0.0, 0.0], [0.0] * 4, [1e-7, 0.0, 0.0, 0.0], [NAN, 0.0, 0.0, 1.0],
                         'identity', [1.0] * 5],
     'actual_pose_type': ['laser', 'imu'],
-    'executor': ['multi_threaded', 'events'],
-}
+    'executor': ['multi_threaded', 'events']}
 CASES = [(name, value) for name, values in BAD_PARAMETERS.items() for value in values]
 # Valid values of the read-only parameters: refused only while the node runs.
 READ_ONLY_CHANGES = [('actual_pose_type', 'imu'), ('executor', 'events')]

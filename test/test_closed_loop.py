@@ -265,8 +265,7 @@ CASES = {
     '100Hz-poses-1kHz-lag-20ms-k40': (40.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.02},
                                       'oscillatory'),
     '100Hz-poses-1kHz-lag-50ms-k55': (55.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.05},
-                                      'oscillatory'),
-}
+                                      'oscillatory')}
 
 
 @pytest.mark.parametrize('case', sorted(CASES))

@@ -61,8 +61,7 @@ INVALID_GAINS = [
     ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -math.inf], 'gains must be finite'),
     ([1.0, 0.0, 1.0], 'diagonal gains must be positive'),
     ([1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not symmetric'),
-    ([1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not positive definite'),
-]
+    ([1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not positive definite')]
 
 
 @pytest.mark.parametrize('values, message', INVALID_GAINS)
@@ -218,8 +217,7 @@ def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
 @pytest.mark.parametrize('w_d, eps, decrease', [
     ((0.999999, 0.0, 0.0), (-1.0, 0.0, 0.0), 1.999999),
     ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 2.0),
-    ((1.05, 0.0, 0.0), (0.1, 1.0, 0.0), 0.847958),
-])
+    ((1.05, 0.0, 0.0), (0.1, 1.0, 0.0), 0.847958)])
 def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limit(
         w_d, eps, decrease):
     """K = 3 I, L = 1: w = c / |c| on both sides of |w_d| = L; at 1.05, dV/dt = -0.848, not +."""
@@ -348,8 +346,7 @@ def test_without_hysteresis_or_without_a_previous_axis_the_command_follows_the_l
     (math.pi - 0.14, 1.0, math.pi - 0.14, 1.0),
     (math.pi + 0.14, 1.0, math.pi + 0.14, 1.0),
     (math.pi - 0.16, 1.0, math.pi - 0.16, None),
-    (math.pi + 0.16, 1.0, -(math.pi - 0.16), None),
-])
+    (math.pi + 0.16, 1.0, -(math.pi - 0.16), None)])
 def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus_3h(
         theta, passed, along, side):
     """A side is taken above pi - h (h = 0.05) and kept down to pi - 3 h, the long way round."""
@@ -371,8 +368,7 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
     ((math.inf, 0.0, 0.0), {}), ((0.0, math.nan, 0.0), {'max_angular_velocity': 1.0}),
     ((1.3e308, 1.3e308, 0.0), {}), ((1.3e308, 1.3e308, 0.0), {'command_frame': 'body'}),
     ((1.7e308, 0.0, 0.0), {'gains': (1e308, 1.0, 1.0)}),
-    ((math.nan, 0.0, 0.0), {'desired_twist_frame': 'body'}),
-])
+    ((math.nan, 0.0, 0.0), {'desired_twist_frame': 'body'})])
 def test_a_command_that_is_not_finite_is_refused(w_d, kwargs):
     """A non-finite w_d, or a command whose norm overflows, raises 'command is not finite'."""
     q_d = so3.quaternion_from_rotation_vector(0.6, 0.0, 0.0)

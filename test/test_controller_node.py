@@ -40,8 +40,7 @@ def wait_for_command_at(rig, t_ns):
     ('pose_stamped', 'body', {}, 'base_link'),
     ('pose_stamped', 'world', {}, 'world'),
     ('odometry', 'body', {}, 'chassis'),
-    ('imu', 'body', {'body_frame_id': 'unused'}, 'imu_link'),
-])
+    ('imu', 'body', {'body_frame_id': 'unused'}, 'imu_link')])
 def test_command_is_control_steps_and_its_header_names_the_command_frame(
         make_rig, actual_pose_type, command_frame, values, command_frame_id):
     """cmd_vel is control_step's command, ~/error its eps; a stamped one names the step's frame."""

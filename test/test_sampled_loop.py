@@ -148,8 +148,7 @@ def test_loop_functions_refuse_invalid_arguments(args):
     (450.0, 0.0, 0.005, UNSTABLE, 0.0,
      ('event-driven', 'tau = 0', 'the pose rate limits it')),
     # Control 250 Hz, pose 50 Hz: oscillatory at tau = 4 ms, unstable near 0; the worse wins.
-    (150.0, 250.0, 0.02, UNSTABLE, 0.0, ('tau 0 to 4 ms',)),
-])
+    (150.0, 250.0, 0.02, UNSTABLE, 0.0, ('tau 0 to 4 ms',))])
 def test_the_hint_gives_the_worst_verdict_over_the_pose_age_and_says_why(
         k, control_rate, pose_interval, verdict, worst_age, phrases):
     """The verdict is the model's at the worse end of tau; the message names the numbers."""

@@ -129,8 +129,7 @@ def test_check_rotation_matrix_returns_the_polar_factor_within_the_tolerance():
     (np.eye(3) * (1.0 + 1.1e-6 / math.sqrt(12.0)), 'orthonormal'),
     (np.diag([1.0, 1.0, -1.0]), 'reflection|determinant'),
     (np.where(np.eye(3) > 0, np.nan, 0.0), 'finite'),
-    (np.eye(3)[:2], 'shape'),
-])
+    (np.eye(3)[:2], 'shape')])
 def test_check_rotation_matrix_accepts_within_1e_6_and_rejects_the_rest(matrix, message):
     """Orthonormality error up to 1e-6 is accepted; beyond, reflections, NaN, shapes are not."""
     for validator in (so3.check_rotation_matrix, so3.log, so3.quaternion_from_matrix):
