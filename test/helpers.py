@@ -43,8 +43,7 @@ TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])  # off ev
 
 def unit(q):
     """Return q / |q| as a tuple of floats, without overflow for huge components."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.abs(q).max()
+    q = np.asarray(q, dtype=float) / np.abs(q).max()
     return tuple((q / np.linalg.norm(q)).tolist())
 
 
@@ -94,9 +93,7 @@ def stamp_of(ns):
 def stamped_msg(msg_type, frame_id, stamp=None):
     """Return a new msg_type whose header has frame_id and, if given, stamp."""
     msg = msg_type()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
+    msg.header.frame_id, msg.header.stamp = frame_id, stamp or Time()
     return msg
 
 

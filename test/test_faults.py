@@ -46,7 +46,6 @@ class Probe(ProbeNode):
     """Publishes the target and records the loop's traffic as Samples."""
 
     def __init__(self, context, namespace, target):
-        """Create the node in namespace on context; publish target while spinning."""
         super().__init__(context, 'fault_probe', namespace)
         self.namespace, self.target = namespace, target
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -91,7 +90,6 @@ class Probe(ProbeNode):
                 and self.error_angle() < angle)
 
     def reports_after(self, since_ns):
-        """Return the controller's diagnostics sent after since_ns."""
         return [d for d in self.diagnostics if d.sent > since_ns]
 
 

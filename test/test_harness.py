@@ -20,7 +20,6 @@ class ForeignTraffic(ProbeNode):
     """A node of the shell's graph publishing MARKER on the loop's topics, spun in a thread."""
 
     def __init__(self, context, topics):
-        """Create the node and its publishers on topics, and start publishing."""
         super().__init__(context, 'foreign_loop')
         self.published = 0
         # MARKER as error and command, and a body turned half a turn.
@@ -41,7 +40,6 @@ class ForeignTraffic(ProbeNode):
         self.published += 1
 
     def destroy(self):
-        """Stop the thread and destroy the node."""
         self.executor.shutdown()
         self._thread.join(timeout=5.0)
         self.node.destroy_node()

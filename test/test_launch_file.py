@@ -15,7 +15,6 @@ SUBSTITUTION = re.compile(r'\$\((\S+)\s+([^)]*)\)')
 
 
 def _launch():
-    """Return the root element of the launch file."""
     return ET.parse(ROOT / LAUNCH_FILE).getroot()
 
 

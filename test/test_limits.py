@@ -116,7 +116,7 @@ def test_the_pitched_tool_loop_follows_the_sampled_model_of_its_axis_gain(gain_f
 
 
 def test_the_square_root_law_is_smooth_and_never_brakes_harder_than_a():
-    """f and f' are continuous at a / k^2 and f f' <= a; the naive min needs up to 2 a."""
+    """The law and its slope are continuous at a / k^2, f f' <= a; the naive min needs 2 a."""
     k, a = 3.0, 2.0
     switch = a / k ** 2
     h = 1e-7

@@ -50,7 +50,6 @@ def zoh_error(pose1, pose2, w, frame):
 
 
 def rotation_vector(pose):
-    """Return the rotation vector of a (stamp_ns, q) pose."""
     return Rotation.from_quat(pose[1]).as_rotvec()
 
 
@@ -64,7 +63,6 @@ class Rig:
     """A MockPlant in a namespace of its own and a probe, on separate contexts."""
 
     def __init__(self, plant_context, probe_context, values=None, namespace=None):
-        """Create the plant, the probe and their executors; nothing is spun yet."""
         values = values or {}
         self.plant = make_plant(plant_context, namespace, **values)
         plant_executor = SingleThreadedExecutor(context=plant_context)
@@ -94,7 +92,6 @@ class Rig:
         self.messages.append(msg)
 
     def destroy(self):
-        """Destroy the probe and the plant."""
         self.probe.destroy()
         self.executors[0].shutdown()
         self.plant.destroy_node()
@@ -114,12 +111,10 @@ class Rig:
         return self
 
     def send(self, angular, linear=(0.0, 0.0, 0.0)):
-        """Publish one command with the given angular and linear parts."""
         msg = twist_msg(angular, linear=linear)
         self.cmd_pub.publish(msg if self.stamped else msg.twist)
 
     def now(self):
-        """Return the plant's clock in ns."""
         return self.plant.get_clock().now().nanoseconds
 
     def poses_after(self, t_ns, count, what='poses'):
@@ -136,11 +131,9 @@ class Rig:
         return [pose for pose in self.poses if pose[0] >= start]
 
     def call(self, client, request):
-        """Call a service of the plant and return the response."""
         return call_service(lambda c, t, f: self.spin_until(c, timeout=t, feed=f), client, request)
 
     def set_parameter(self, name, value):
-        """Set one parameter through the set_parameters service; return the result."""
         request = SetParameters.Request(parameters=[parameter_msg(name, value)])
         return self.call(self.set_client, request).results[0]
 

@@ -19,7 +19,6 @@ class ClockProbe(Probe):
     """The test's side (helpers.Probe, reliable poses) driving /clock; process runs meanwhile."""
 
     def __init__(self, context, process):
-        """Create the probe of the controller that process runs, reading TwistStamped."""
         super().__init__(context, stamped=True, actual_reliability=ReliabilityPolicy.RELIABLE,
                          name='sim_time_probe')
         self.process = process
@@ -41,7 +40,6 @@ class ClockProbe(Probe):
                                   check=running)
 
     def set_clock(self, t_ns):
-        """Publish /clock = t_ns."""
         self.now_ns = t_ns
         self._clock_sent = time.monotonic()
         self.publish_clock(t_ns)
