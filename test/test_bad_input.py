@@ -22,8 +22,7 @@ EVENT_DRIVEN = {'control_rate': 0.0, 'pose_timeout': 0.0, 'twist_timeout': 0.0,
 NOW = 10 * 10 ** 9  # the clock of a rig whose ages come from stamps
 
 # The float fields of each input message, as attribute paths.
-POSE = [f'{part}.{c}' for part in ('position', 'orientation') for c in 'xyz'] + [
-    'orientation.w']
+POSE = [f'{part}.{c}' for part in ('position', 'orientation') for c in 'xyz'] + ['orientation.w']
 FIELDS = {'pose_stamped': ['pose.' + f for f in POSE],
           'odometry': ['pose.pose.' + f for f in POSE],
           'imu': [f'orientation.{c}' for c in 'xyzw'],

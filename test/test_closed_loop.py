@@ -163,8 +163,7 @@ def test_a_mounted_sensor_converges_only_when_the_controller_knows_the_mounting(
     q_mount = list(quaternion_about(mounting[:3], mounting[3]))
     finals = []
     for controller in ({}, {'sensor_mounting': q_mount}):
-        with lockstep(2.0, 200.0, controller=controller,
-                      plant={'sensor_mounting': q_mount}) as h:
+        with lockstep(2.0, 200.0, controller=controller, plant={'sensor_mounting': q_mount}) as h:
             h.set_target(quaternion_about(TILTED, 0.5))
             h.advance(2.0)
             times, y = measured_along(h, TILTED)

@@ -276,8 +276,7 @@ def test_deadband_drops_the_feedback_below_it_and_keeps_it_at_and_above():
     w_d = (0.1, 0.2, 0.3)
     q_d = so3.quaternion_from_rotation_vector(0.1, 0.0, 0.0)
     angle = math.hypot(*control_law.error_vector_from_quaternions(q_d, IDENTITY))
-    for deadband, feedback in ((math.nextafter(angle, 1.0), False), (angle, True),
-                               (0.05, True)):
+    for deadband, feedback in ((math.nextafter(angle, 1.0), False), (angle, True), (0.05, True)):
         settings_ = control_law.ControlSettings(gains=(2.0, 2.0, 2.0), error_deadband=deadband)
         command = control_law.control_step(settings_, IDENTITY, q_d, w_d)
         expected = np.add(w_d, (2.0 * angle, 0.0, 0.0)) if feedback else w_d
@@ -354,8 +353,7 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
     q_d = _quaternion(Rotation.random(random_state=9))
     a = _unit([0.4, 0.7, -0.6])
     axis = None if passed is None else tuple(passed * a)
-    command = control_law.control_step(settings_, _pose_with_error(q_d, theta * a), q_d,
-                                       axis=axis)
+    command = control_law.control_step(settings_, _pose_with_error(q_d, theta * a), q_d, axis=axis)
     _assert_close(command.error, along * a, 1e-9)
     _assert_close(command.angular_velocity, np.diag([1.0, 2.0, 3.0]) @ (along * a), 1e-8)
     assert (command.axis is None) == (side is None)

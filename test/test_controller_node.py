@@ -127,8 +127,7 @@ def test_live_gain_change_applies_to_the_next_command(make_rig):
     for gains in ([2.0, 3.0, 4.0], [2.0, 0.5, 0.0, 0.5, 3.0, 0.0, 0.0, 0.0, 4.0]):
         rig.assert_set(gains=gains)
         assert rig.get_parameters(['gains']) == {'gains': gains}
-        assert_close(angular(rig.send_actual(Q_ACTUAL)),
-                     command_of(gains=gains).angular_velocity)
+        assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of(gains=gains).angular_velocity)
 
 
 def test_live_stamped_command_change_switches_cmd_vel_unless_the_process_holds_it_as_twist(

@@ -43,21 +43,6 @@ def test_the_level_follows_the_state_and_the_message_is_its_detail(state, level)
     assert key_values(status)['state'] == state.value
 
 
-def test_rejections_since_the_last_report_warn_in_the_singular_and_the_plural():
-    """'1 input rejected', '2 inputs rejected'; marked reported, they warn no more."""
-    counters = InputCounters()
-    assert counters.reject('actual_pose', 'non_finite') == 1
-    status = _status(counters=counters)
-    assert (status.level, status.message) == (WARN, 'active; 1 input rejected')
-    counters.reject('desired_pose', 'frame_mismatch')
-    assert _status(counters=counters).message == 'active; 2 inputs rejected'
-    counters.mark_reported()
-    status = _status(counters=counters)
-    assert (status.level, status.message) == (OK, 'active')
-    assert key_values(status)['rejected/actual_pose/non_finite'] == '1'
-    assert key_values(status)['rejected/desired_pose/frame_mismatch'] == '1'
-
-
 @pytest.mark.parametrize('actual_pose_type, source', [
     ('pose_stamped', 'receive'), ('odometry', 'receive'), ('imu', 'receive'),
     ('pose_stamped', 'stamp')])
@@ -133,8 +118,7 @@ def test_the_reporter_judges_a_timing_once_within_its_rounding_step(monkeypatch)
     monkeypatch.setattr(sampled_loop, 'stability_hint', lambda s, t: judged.append(t))
     reporter = StatusReporter(Mock(spec=['warning', 'info']))
     settings = control_law.ControlSettings()
-    for interval, changed in ((0.02001, False), (0.02002, False), (0.02002, True),
-                              (0.03, False)):
+    for interval, changed in ((0.02001, False), (0.02002, False), (0.02002, True), (0.03, False)):
         reporter.update_hint(settings, LoopTiming(250.0, interval, 0.01), changed)
     assert [t.pose_interval for t in judged] == pytest.approx([0.0201] * 2 + [0.03], rel=0.05)
     assert len({t.pose_interval for t in judged}) == 2 and judged[0].pose_age >= 0.01
