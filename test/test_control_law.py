@@ -4,7 +4,7 @@ import dataclasses
 import math
 import sys
 
-from helpers import assert_close as _assert_close, unit_quaternions
+from helpers import assert_close as _assert_close, IDENTITY, unit_quaternions
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -13,15 +13,13 @@ import pytest
 from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
 COUPLED_GAINS = (2.0, 0.5, 0.0, 0.5, 1.5, 0.3, 0.0, 0.3, 1.0)
 FRAME_COMBINATIONS = [(c, d) for c in control_law.FRAMES for d in control_law.FRAMES]
 SMALLEST_NORMAL = sys.float_info.min
 
 
 def _unit(vector):
-    vector = np.asarray(vector, dtype=float)
-    return vector / np.linalg.norm(vector)
+    return np.divide(vector, np.linalg.norm(vector))
 
 
 def _quaternion(rotation):
@@ -215,8 +213,7 @@ def test_saturation_with_a_scalar_gain_scales_c_to_the_limit_whatever_w_d():
 
 
 @pytest.mark.parametrize('w_d, eps, decrease', [
-    ((0.999999, 0.0, 0.0), (-1.0, 0.0, 0.0), 1.999999),
-    ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 2.0),
+    ((0.999999, 0.0, 0.0), (-1.0, 0.0, 0.0), 1.999999), ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 2.0),
     ((1.05, 0.0, 0.0), (0.1, 1.0, 0.0), 0.847958)])
 def test_saturation_neither_jumps_nor_drops_the_feedback_as_w_d_reaches_the_limit(
         w_d, eps, decrease):
@@ -339,12 +336,9 @@ def test_without_hysteresis_or_without_a_previous_axis_the_command_follows_the_l
 
 
 @pytest.mark.parametrize('theta, passed, along, side', [
-    (math.pi - 0.06, None, math.pi - 0.06, None),
-    (math.pi - 0.04, None, math.pi - 0.04, 1.0),
-    (math.pi + 0.04, None, -(math.pi - 0.04), -1.0),
-    (math.pi - 0.14, 1.0, math.pi - 0.14, 1.0),
-    (math.pi + 0.14, 1.0, math.pi + 0.14, 1.0),
-    (math.pi - 0.16, 1.0, math.pi - 0.16, None),
+    (math.pi - 0.06, None, math.pi - 0.06, None), (math.pi - 0.04, None, math.pi - 0.04, 1.0),
+    (math.pi + 0.04, None, -(math.pi - 0.04), -1.0), (math.pi - 0.14, 1.0, math.pi - 0.14, 1.0),
+    (math.pi + 0.14, 1.0, math.pi + 0.14, 1.0), (math.pi - 0.16, 1.0, math.pi - 0.16, None),
     (math.pi + 0.16, 1.0, -(math.pi - 0.16), None)])
 def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus_3h(
         theta, passed, along, side):

@@ -37,16 +37,14 @@ def wait_for_command_at(rig, t_ns):
 # Wiring and frames -------------------------------------------------------------------------
 @pytest.mark.parametrize('actual_pose_type, command_frame, values, command_frame_id', [
     ('pose_stamped', 'body', {'stamped_command': False}, None),
-    ('pose_stamped', 'body', {}, 'base_link'),
-    ('pose_stamped', 'world', {}, 'world'),
+    ('pose_stamped', 'body', {}, 'base_link'), ('pose_stamped', 'world', {}, 'world'),
     ('odometry', 'body', {}, 'chassis'),
     ('imu', 'body', {'body_frame_id': 'unused'}, 'imu_link')])
 def test_command_is_control_steps_and_its_header_names_the_command_frame(
         make_rig, actual_pose_type, command_frame, values, command_frame_id):
     """cmd_vel is control_step's command, ~/error its eps; a stamped one names the step's frame."""
     values = {'stamped_command': True, 'actual_pose_type': actual_pose_type,
-              'command_frame': command_frame, 'gains': [2.0, 3.0, 4.0], **values,
-              **EVENT_DRIVEN}
+              'command_frame': command_frame, 'gains': [2.0, 3.0, 4.0], **values, **EVENT_DRIVEN}
     rig = make_rig(values)
     rig.set_clock(ms(1250))
     rig.send_desired(Q_DESIRED)

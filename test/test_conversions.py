@@ -3,7 +3,7 @@
 from fractions import Fraction
 import math
 
-from helpers import imu_msg, odometry_msg, pose_msg, twist_msg
+from helpers import IDENTITY, imu_msg, odometry_msg, pose_msg, twist_msg
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -13,7 +13,6 @@ from orientation_controller.conversions import (
 import pytest
 
 NAN, INF = math.nan, math.inf
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
 FUZZ = settings(deadline=None, max_examples=300, derandomize=True)
 
 
@@ -23,9 +22,9 @@ def _imu(q=IDENTITY, covariance0=0.0):
     return msg
 
 
-def _reason(function, msg):
+def _reason(msg):
     with pytest.raises(RejectedMessage) as caught:
-        function(msg)
+        conversions.orientation_from_msg(msg)
     return caught.value.reason
 
 
@@ -44,21 +43,20 @@ def test_orientations_are_normalised_with_their_frames(make):
     ((0.0, 0.0, 0.0, 0.0), ZERO_NORM_QUATERNION), ((5e-7, 0.0, 0.0, 5e-7), ZERO_NORM_QUATERNION)])
 def test_a_bad_quaternion_is_rejected_for_its_reason_in_every_type(make, q, reason):
     """A NaN or inf in the orientation is non_finite; a norm below 1e-6 zero_norm_quaternion."""
-    assert _reason(conversions.orientation_from_msg, make(q)) == reason
+    assert _reason(make(q)) == reason
 
 
 @pytest.mark.parametrize('make', [pose_msg, odometry_msg])
 @pytest.mark.parametrize('position', [(NAN, 0.0, 0.0), (0.0, 0.0, INF)])
 def test_a_non_finite_position_rejects_a_pose(make, position):
     """The position is not used, but a NaN or inf in it says the message is broken."""
-    assert _reason(conversions.orientation_from_msg, make(IDENTITY, position=position)) == (
-        NON_FINITE)
+    assert _reason(make(IDENTITY, position=position)) == NON_FINITE
 
 
 def test_an_imu_without_orientation_is_rejected_by_the_rep_145_flag():
     """orientation_covariance[0] = -1 is no_orientation; NaN there is non_finite."""
-    assert _reason(conversions.orientation_from_msg, _imu(covariance0=-1.0)) == NO_ORIENTATION
-    assert _reason(conversions.orientation_from_msg, _imu(covariance0=NAN)) == NON_FINITE
+    assert _reason(_imu(covariance0=-1.0)) == NO_ORIENTATION
+    assert _reason(_imu(covariance0=NAN)) == NON_FINITE
     conversions.orientation_from_msg(_imu(covariance0=-0.5))
     unused = _imu()
     unused.angular_velocity.x = NAN

@@ -3,16 +3,13 @@
 import time
 
 from helpers import (angular, CLOCK_REPEAT, Executables, pose_msg, Probe, quaternion_about,
-                     stamp_ns, stamp_of, WAIT, ZERO)
-import numpy as np
+                     stamp_ns, stamp_of, TILTED, WAIT, ZERO)
 import pytest
 from rclpy.qos import ReliabilityPolicy
 
 PERIOD_NS = 10_000_000  # the control period at control_rate 100
 POSE_TIMEOUT = 0.5
-AXIS = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
-Q_ACTUAL = quaternion_about(AXIS, 0.2)
-Q_DESIRED = quaternion_about(AXIS, 0.7)
+Q_ACTUAL, Q_DESIRED = quaternion_about(TILTED, 0.2), quaternion_about(TILTED, 0.7)
 
 
 class ClockProbe(Probe):
