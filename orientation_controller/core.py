@@ -363,6 +363,7 @@ class ControllerCore:
         """Start WAITING for both poses, with config a ControllerConfig (None until known)."""
         self._config = config
         self.loop = FeedbackLoop()
+        self.divergence_faults = 0
         self.reset()
 
     @property
@@ -527,7 +528,8 @@ class ControllerCore:
         except ValueError as error:
             return self.halt(ControllerState.FAULT, str(error))
         if divergence is not None:
-            self.divergence = (divergence, inputs.desired)
+            self.divergence, self.divergence_faults = (divergence, inputs.desired), (
+                self.divergence_faults + 1)
             return self.halt(ControllerState.FAULT, divergence)
         self.state, self.detail = ControllerState.ACTIVE, 'active'
         self.last_command = command

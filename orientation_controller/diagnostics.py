@@ -126,6 +126,7 @@ def controller_status(name, hardware_id, core, counters, hint, graph, commands_p
         'control_rate': f'{config.control_rate:g}',
         'stability_hint': ('ok' if hint is None else hint.message) + (
             '' if config.integral_gains is None else ' (the model leaves out the integral)'),
+        'divergence_faults': str(core.divergence_faults),
         'goal_reached': str(core.goal_reached) if config.goal_tolerance > 0.0 else 'off',
         'integral': 'off' if config.integral_gains is None else ', '.join(
             f'{v:.6g}' for v in core.loop.integral.value),
