@@ -52,7 +52,6 @@ def _contexts():
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO, **kwargs)
         contexts.append(context)
         return context
-
     yield make
     for context in reversed(contexts):
         context.try_shutdown()
@@ -81,7 +80,6 @@ def _rigs(make, namespaced=False):
         rig = Rig(make(), make(), values, **options)
         rigs.append(rig)
         return rig
-
     yield make_rig
     for rig in reversed(rigs):
         rig.destroy()

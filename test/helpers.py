@@ -202,7 +202,6 @@ class ProbeNode:
     """A test's node on a Context of its own, with its executor: what every probe shares."""
 
     def __init__(self, context, name, namespace='/', start_parameter_services=False):
-        """Create the node in namespace on context, and its executor."""
         self.context = context
         self.node = Node(name, namespace=namespace, context=context,
                          start_parameter_services=start_parameter_services)
@@ -219,22 +218,16 @@ class ProbeNode:
         return call_service(self.spin_until, client, request, feed, repeat)
 
     def destroy(self):
-        """Stop the executor and destroy the node."""
         self.executor.shutdown()
         self.node.destroy_node()
 
 
 class Probe(ProbeNode):
-    """
-    The other side of a controller's interface: its inputs, /clock, outputs and parameters.
-
-    Records cmd_vel, ~/error and the controller's /diagnostics as (stamp in ns, status).
-    """
+    """The other side of a controller's interface: its inputs, /clock, outputs and parameters."""
 
     def __init__(self, context, namespace='', stamped=False, actual_pose_type='pose_stamped',
                  actual_reliability=ReliabilityPolicy.BEST_EFFORT, controller=NODE_NAME,
                  name='controller_test_probe'):
-        """Create the publishers, subscribers and parameter clients, and an executor."""
         super().__init__(context, name, namespace or '/')
         node = self.node
         self.controller = f"{namespace.rstrip('/')}/{controller}"
@@ -280,7 +273,6 @@ class Probe(ProbeNode):
                 and self.set_client.service_is_ready() and self.get_client.service_is_ready())
 
     def publish_clock(self, t_ns):
-        """Publish /clock = t_ns."""
         self.clock_pub.publish(Clock(clock=stamp_of(t_ns)))
 
 
@@ -315,7 +307,6 @@ class Rig:
             self.wait_connected()
 
     def destroy(self):
-        """Destroy the probe and the node."""
         self.probe.destroy()
         self.executor.shutdown()
         self.node.destroy_node()
@@ -337,15 +328,10 @@ class Rig:
             'node and probe did not discover each other'
 
     def now_ns(self):
-        """Return the node's clock in ns."""
         return self.node.get_clock().now().nanoseconds
 
     def set_clock(self, t_ns):
-        """
-        Publish /clock = t_ns until the node's clock reads it and its due timers have run.
-
-        Every callback the new time made due has run, so what is sent next comes after them.
-        """
+        """Publish /clock = t_ns until the node's clock reads it and its due timers have run."""
         t_ns = int(t_ns)
 
         def reached():

@@ -95,7 +95,6 @@ def rig_of(make_module_rig):
         rig.send('desired_pose', pose_msg(Q_DESIRED))
         rig.send('desired_twist', twist_msg(W_D))
         return rig
-
     return rig_of
 
 

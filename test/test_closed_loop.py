@@ -226,7 +226,6 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
             h.set_target(targets[ns])
             h.advance(3.0)
             return h.errors(), h.commands()
-
     context = isolated_context()
     try:
         with contextlib.ExitStack() as stack:

@@ -160,7 +160,7 @@ def test_saturation_is_c_projected_onto_the_limit_in_the_k_inverse_metric():
     """
     Above the limit, w solves (I + mu K) w = c = w_d + K eps, mu > 0, |w| = L (the oracle).
 
-    dV/dt < 0 when |w_d| < L, and it is within |L eps / |eps| - w_d|^2_K^-1 / 2 of the best.
+    dV/dt < 0 if |w_d| < L, within |L eps / |eps| - w_d|^2_K^-1 / 2 of the best.
     """
     rng = np.random.default_rng(6)
     checked = 0

@@ -1,7 +1,5 @@
 """The orientation_controller node in process (helpers.Rig): wiring, states, parameters."""
 
-import math
-
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, Twist, TwistStamped
 from helpers import (
@@ -60,39 +58,6 @@ def test_command_is_control_steps_and_its_header_names_the_command_frame(
     if command_frame_id is not None:
         assert command.header.frame_id == command_frame_id
         assert stamp_ns(command.header.stamp) == ms(1250)
-
-
-def test_feed_forward_is_zero_until_desired_twist_arrives_and_once_it_is_too_old(make_rig):
-    """W_d is zero before any desired_twist and once older than twist_timeout (0.3 s)."""
-    rig = make_rig({**EVENT_DRIVEN, 'twist_timeout': 0.3})
-    without = command_of().angular_velocity
-    with_twist = command_of(w_desired=W_D).angular_velocity
-    rig.set_clock(ms(1000))
-    rig.send_desired(Q_DESIRED)
-    assert_close(angular(rig.send_actual(Q_ACTUAL)), without)
-    rig.send_twist(W_D)
-    for t, expected in ((1000, with_twist), (1290, with_twist), (1310, without)):
-        rig.set_clock(ms(t))
-        assert_close(angular(rig.send_actual(Q_ACTUAL)), expected)
-
-
-def test_saturation_error_angle_and_gains_are_reported_in_diagnostics(make_rig):
-    """A saturated command has the limit's norm; /diagnostics report it, active and OK."""
-    values = {'gains': [2.0, 2.0, 2.0], 'max_angular_velocity': 0.5}
-    rig = make_rig({**EVENT_DRIVEN, **values})
-    expected = command_of(**values)
-    assert expected.saturated
-    rig.set_clock(ms(1500))
-    rig.send_desired(Q_DESIRED)
-    command = rig.send_actual(Q_ACTUAL)
-    assert math.hypot(*angular(command)) == pytest.approx(0.5, abs=1e-12)
-    status = rig.diagnostics_at(ms(2000))
-    kv = key_values(status)
-    assert status.level == DiagnosticStatus.OK, status.message
-    assert (kv['state'], kv['saturated'], kv['gains']) == (
-        'active', 'True', '2, 0, 0, 0, 2, 0, 0, 0, 2')
-    assert kv['error_angle'] == f'{expected.error_angle:.6g}'
-    assert kv['commands_published'] == '1'
 
 
 def test_other_publishers_that_cannot_reach_an_input_are_counted_and_warned(

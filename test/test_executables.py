@@ -45,7 +45,6 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
         def alive():
             for process in processes.values():
                 assert process.poll() is None, f'exited early:\n{process.log()}'
-
         try:
             assert probe.spin_until(lambda: all(map(started, SIGNALS)), feed=feed, check=alive)
             for ns, signum in SIGNALS.items():

@@ -95,12 +95,8 @@ class Probe(ProbeNode):
 
 @pytest.fixture
 def loop(ros_env, tmp_path, make_context):
-    """
-    Return start(target, *overrides) -> (probe, plant, controller, start_process).
-
-    start_process(executable, *overrides) starts another one in the loop's namespace (named
-    by the process id, so another run on the same ROS_DOMAIN_ID stays off the topics).
-    """
+    """Return start(target, *overrides) -> (probe, plant, controller, start_process(exe, *o))."""
+    # The process id in the namespace keeps another run on the same domain off the topics.
     namespace = f'/faults_{os.getpid()}_{uuid.uuid4().hex[:8]}'
     with Executables(ros_env, tmp_path) as executables:
         def start_process(executable, *overrides):
@@ -150,7 +146,6 @@ def test_a_controller_killed_mid_manoeuvre_sends_nothing_and_a_new_one_picks_up(
     assert 0.99 * limit * held <= moved <= limit * (COMMAND_TIMEOUT + 0.5), (moved, held)
     assert angle_between(rest.value, probe.target) > 0.5, 'the manoeuvre ended before the kill'
     old_commands = len(probe.commands)
-
     restarted_ns = time.time_ns()
     second = start_process('orientation_controller', *saturate)
     assert probe.spin_until(lambda: probe.reached(
@@ -188,13 +183,11 @@ def test_a_plant_killed_gives_one_zero_command_then_silence_and_doubles_are_repo
     assert {r['state'] for r in reports} == {'stale'}, reports
     assert len({r['commands_published'] for r in reports}) == 1, reports
     assert controller.poll() is None, controller.log()
-
     restarted_ns = time.time_ns()
     start_process('mock_plant')
     # The new plant starts at the identity, 2 rad from the target.
     assert probe.spin_until(lambda: probe.reached(1.0, restarted_ns)), (
         f'error {probe.error_angle():.3g} rad after the restart: {controller.log()}')
-
     doubled_ns = time.time_ns()
     second = start_process('orientation_controller')
     text = f'2 publishers on {probe.namespace}/cmd_vel'

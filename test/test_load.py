@@ -70,7 +70,6 @@ def test_poses_at_5_khz_leave_the_1_khz_controller_commanding_on_sent_poses_with
         published = publisher.log()
         probe.destroy()
     sent_times = np.fromfile(record, dtype=np.int64)
-
     stamps = np.array([stamp_ns(e.header.stamp) for e in probe.errors[warm_errors:]],
                       dtype=np.int64)
     errors = np.array([(e.vector.x, e.vector.y, e.vector.z) for e in probe.errors[warm_errors:]])

@@ -45,19 +45,16 @@ def test_transitions_make_endpoints_command_only_while_active_and_stop_with_one_
     assert_close(angular(rig.send_actual(Q_ACTUAL)), command_of())
     rig.send_actual(Q_NEAR_PI)
     assert rig.controller.core.held_pi_axis is not None
-
     assert node.trigger_deactivate() == SUCCESS
     assert rig.spin_until(lambda: len(rig.commands) == 3)
     assert angular(rig.commands[-1]) == ZERO
     assert rig.controller.core.held_pi_axis is None and rig.state() == 'inactive'
     rig.send('actual_pose', pose_msg(Q_ACTUAL))
     assert rig.controller.commands_published == 3
-
     assert node.trigger_cleanup() == SUCCESS
     assert not rig.controller.endpoints.created and rig.state() == 'unconfigured'
     assert rig.spin_until(lambda: rig.probe.node.count_publishers('/cmd_vel') == 0)
     assert [p for p in node.publishers if p.topic_name == '/cmd_vel'] == []
-
     assert node.trigger_configure() == SUCCESS and node.trigger_activate() == SUCCESS
     rig.wait_connected()
     rig.send_desired(Q_DESIRED)

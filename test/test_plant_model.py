@@ -88,11 +88,7 @@ def test_max_angular_acceleration_ramps_w_and_then_the_lag_takes_over(lag):
 
 @pytest.mark.parametrize('frame', ['world', 'body'])
 def test_body_rate_bias_drifts_at_rest_and_adds_to_a_command_in_the_body_frame(frame):
-    """
-    At rest, R = R0 exp(S(b t)); under a world command w, R' = S(w) R + R S(b).
-
-    Its solution is exp(S(w t)) R0 exp(S(b t)); under a body command R0 exp(S((w + b) t)).
-    """
+    """At rest R0 exp(S(b t)); R' = S(w) R + R S(b) gives exp(S(w t)) R0 exp(S(b t)) (world)."""
     bias = np.array([0.02, -0.05, 0.03])
     plant = body(frame, body_rate_bias=tuple(bias))
     plant.advance(250 * MS)

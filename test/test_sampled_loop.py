@@ -25,11 +25,7 @@ def _gains(k):
 
 
 def _closed_loop_errors(k, period, pose_age, steps, y0=0.8, drift=0.0):
-    """
-    Return eps . a of each control_step of a body turned by its held commands.
-
-    The target, y0 about a, moves drift per period; the step at t_n sees the pose of t_n - tau.
-    """
+    """Return eps . a of each step on the pose tau old, the target moving drift a period."""
     a = np.array([0.48, -0.6, 0.64])
     start = so3.quaternion_from_rotation_vector(0.3, 1.2, -0.7)
     settings = _gains(k)

@@ -92,22 +92,16 @@ def test_log_of_a_half_turn_is_pi_about_the_axis_never_above_pi(axis):
     np.testing.assert_allclose(so3.exp(eps), _half_turn(axis), atol=3e-15)
 
 
-@pytest.mark.parametrize('k', [1, 3, 6, 9, 12])
+@pytest.mark.parametrize('angle, rtol, atol', [
+    *[(math.pi - 10.0 ** -k, 0, 2e-14) for k in (1, 3, 6, 9, 12)],
+    *[(10.0 ** -k, 1e-12, 0) for k in (1, 4, 8, 12, 15, 100, 300)]])
 @pytest.mark.parametrize('axis', AXES[:8], ids=AXIS_IDS[:8])
-def test_log_near_pi_is_exact_to_rounding(axis, k):
-    """A rotation by pi - 10^-k gives its rotation vector to 1e-14: no acos loss."""
-    vector = (math.pi - 10.0 ** -k) * axis
-    np.testing.assert_allclose(so3.log(so3.exp(vector)), vector, rtol=0, atol=2e-14)
-
-
-@pytest.mark.parametrize('k', [1, 4, 8, 12, 15, 100, 300])
-@pytest.mark.parametrize('axis', AXES[:8], ids=AXIS_IDS[:8])
-def test_log_and_exp_near_zero_keep_the_relative_precision(axis, k):
-    """Rotations by 10^-k, down to 1e-300, come back with a relative error below 1e-12."""
-    vector = 10.0 ** -k * axis
+def test_log_near_pi_and_near_zero_is_exact_to_rounding(axis, angle, rtol, atol):
+    """Angles pi - 10^-k come back to 1e-14 (no acos loss), 10^-k to 1e-300 to 1e-12 relative."""
+    vector = angle * axis
     matrix = so3.exp(vector)
-    np.testing.assert_allclose(so3.log(matrix), vector, rtol=1e-12, atol=0)
-    if k >= 8:
+    np.testing.assert_allclose(so3.log(matrix), vector, rtol=rtol, atol=atol)
+    if angle <= 1e-8:
         # The antisymmetric part of exp(a) is S(a) to rounding, however small a is.
         np.testing.assert_allclose(so3.vee(0.5 * (matrix - matrix.T)), vector, rtol=1e-12, atol=0)
 
