@@ -54,9 +54,7 @@ def test_executable_starts_and_exits_0_on_sigint_and_on_sigterm(
                 if name == 'orientation_controller':
                     # The zero command was acknowledged before the exit: it is queued here.
                     assert probe.spin_until(lambda: angular(commands[ns][-1]) == ZERO)
-                    after = [angular(c) for c in commands[ns][before:]]
-                    assert after.count(ZERO) == 1, after
-                    assert [angular(c) for c in commands[ns]].count(ZERO) == 1
+                    assert [angular(c) for c in commands[ns]].count(ZERO) == 1, before
         finally:
             probe.destroy()
 

@@ -5,7 +5,7 @@ import time
 
 from helpers import (
     angular, assert_close, control_settings, EVENT_DRIVEN, Executables, IDENTITY, pose_msg, Probe,
-    Q_ACTUAL, quaternion_about, stop)
+    Q_ACTUAL, quaternion_about, stamp_ns, stop)
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from orientation_controller import control_law
@@ -117,8 +117,8 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
         process = executables.start('managed_orientation_controller', '-p',
                                     'stamped_command:=true', '-p', 'pose_timeout:=0.0')
         try:
-            state = call(get_state, GetState.Request(), repeat=True).current_state
-            assert state.label == 'unconfigured'
+            assert call(get_state, GetState.Request(), repeat=True).current_state.label == (
+                'unconfigured')
             # A label that names no transition is refused and changes nothing.
             assert not call(change, ChangeState.Request(
                 transition=Transition(label='no_such_transition')), repeat=True).success
@@ -131,11 +131,9 @@ def test_the_executable_goes_through_the_lifecycle_services(make_context, ros_en
             assert probe.spin_until(lambda: angular(commands[-1]) == ZERO, feed=feed)
             count = len(commands)
             assert transition(Transition.TRANSITION_INACTIVE_SHUTDOWN) == 'finalized'
-            stop(process, wait=lambda condition, timeout: probe.spin_until(
-                condition, timeout, feed=feed))
+            stop(process, wait=lambda condition, wait_s: probe.spin_until(condition, wait_s, feed))
         finally:
             probe.destroy()
     assert len(commands) == count
     assert [angular(c) for c in commands].count(ZERO) == 1
-    assert all(c.header.stamp.sec * 10 ** 9 + c.header.stamp.nanosec >= activated
-               for c in commands)
+    assert all(stamp_ns(c.header.stamp) >= activated for c in commands)

@@ -1,6 +1,6 @@
 """Pose prediction against scipy's composition of exp(S(w tau)) over each held command."""
 
-from helpers import quaternion_about
+from helpers import quaternion_about, TILTED
 import numpy as np
 from orientation_controller.prediction import CommandHistory, MAX_COMMANDS
 from orientation_controller.testing import Harness
@@ -8,7 +8,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 MS = 1_000_000
-TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
 Q0 = tuple(Rotation.from_rotvec([0.3, -1.1, 0.5]).as_quat())
 
 
@@ -38,8 +37,7 @@ def test_prediction_applies_each_held_command_in_order_exactly(frames):
                        (times[3] + 1, times[3] + 7), (0, times[2]),
                        (times[-1] + 1, times[-1] + 50 * MS)):
         predicted = Rotation.from_quat(history.predict(Q0, taken, now))
-        error = (predicted * held(times, commands, taken, now).inv()).magnitude()
-        assert error < 1e-13, (taken, now)
+        assert (predicted * held(times, commands, taken, now).inv()).magnitude() < 1e-13, now
     assert history.predict(Q0, times[9], times[8]) == Q0
 
 
@@ -92,11 +90,7 @@ def test_with_prediction_a_late_or_missing_pose_leaves_the_no_delay_loop(case):
 
 
 def test_prediction_makes_the_one_period_late_body_frame_loop_converge():
-    """
-    Unpredicted, the 10 ms old pose keeps this K swinging between 0.6 and 2.2 rad.
-
-    An unstable loop: the divergence watchdog, which would halt it, is off for that run.
-    """
+    """Unpredicted (the watchdog off), the 10 ms old pose keeps this K swinging, 0.6 to 2.2 rad."""
     gains = [86.599, -12.07, 7.033, -12.07, 37.379, 39.261, 7.033, 39.261, 54.557]
     axis = np.array([-0.538, -0.781, -0.317]) / np.linalg.norm([-0.538, -0.781, -0.317])
     for prediction in (True, False):
