@@ -352,11 +352,13 @@ class InputTracker:
 
 class ControllerCore:
     """
-    The state machine around control_law.control_step.
+    The state machine around the step of feedback.FeedbackLoop.
 
     WAITING until both poses have arrived, ACTIVE while they are fresh, STALE when one is
-    older than its timeout, FAULT after a command that was not finite; INACTIVE and the
-    lifecycle states are set by a managed node. Leaving ACTIVE asks for one zero command.
+    older than its timeout, FAULT after a command that was not finite (until the next step)
+    or after the divergence watchdog tripped (divergence: (why, the target), until a new
+    target or config); INACTIVE and the lifecycle states are set by a managed node. Leaving
+    ACTIVE asks for one zero command and resets the loop's state.
     """
 
     def __init__(self, config):

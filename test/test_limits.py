@@ -12,6 +12,7 @@ from helpers import quaternion_about, TILTED
 import numpy as np
 from orientation_controller import control_law, so3
 from orientation_controller.core import ControllerConfig, ControllerCore
+from orientation_controller.diagnostics import StatusReporter
 from orientation_controller.parameters import CONTROLLER
 from orientation_controller.sampled_loop import sampled_error_model
 from orientation_controller.shaping import approach_speed
@@ -176,3 +177,33 @@ def test_shaping_holds_the_acceleration_on_poses_that_arrive_unevenly():
     assert len(set(np.round(gaps, 4))) == 3
     changes = np.linalg.norm(np.diff(commands, axis=0), axis=1)
     assert np.all(changes <= 2.0 * gaps + 1e-9) and np.max(changes / gaps) > 1.99
+
+
+class Log:
+    """A logger that keeps what it was given."""
+
+    def __init__(self):
+        """Start empty."""
+        self.lines = []
+
+    def warning(self, text, **_):
+        """Keep a warning."""
+        self.lines.append(text)
+
+    info = warning
+
+
+def test_setting_a_box_that_excludes_the_current_w_d_is_warned_about():
+    """settings_changed logs why: w_d at the box on x leaves no room for feedback."""
+    core = core_with(twist_timeout=0.0)
+    core.accept_actual_pose((0.0, 0.0, 0.0, 1.0), '', '', 0)
+    core.accept_desired_pose(quaternion_about((0.0, 0.0, 1.0), 0.5), '', 0)
+    core.accept_twist((0.8, 0.0, 0.0), '', 0, 0)
+    log = Log()
+    report = StatusReporter(log)
+    report.settings_changed(core, 0)
+    assert not any('max_body_rates' in line for line in log.lines)
+    core.config = core_with(max_body_rates=[0.5, 0.0, 0.0]).config
+    report.settings_changed(core, 0)
+    assert any('reaches max_body_rates on x' in line and 'no feedback' in line
+               for line in log.lines)
