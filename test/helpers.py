@@ -1,9 +1,4 @@
-"""
-The tests' scaffold: messages, one probe of a controller's interface, and one rig.
-
-A Rig's node runs on the probe's /clock, which stands still until set_clock moves it: every
-wait waits for the event, its timeout only bounds a failure.
-"""
+"""The tests' scaffold: messages, one probe of a controller's interface, one rig on /clock."""
 
 import ast
 import math
@@ -182,12 +177,9 @@ def write_parameters(path, values):
 
 
 def call_service(spin_until, client, request, feed=None, repeat=False):
-    """
-    Call a service once it is there, waiting with spin_until(condition, timeout, feed).
-
-    repeat: send it again every FIRST_ANSWER_WAIT s (a first reply can be lost before the
-    reply writer matched); only for a request that changes nothing when repeated.
-    """
+    """Call a service once it is there, waiting with spin_until(condition, timeout, feed)."""
+    # repeat: a first reply can be lost before the reply writer matched; only for a request
+    # that changes nothing when repeated.
     assert spin_until(client.service_is_ready, WAIT, feed), f'no service {client.srv_name}'
     deadline = time.monotonic() + WAIT
     while True:
@@ -277,12 +269,7 @@ class Probe(ProbeNode):
 
 
 class Rig:
-    """
-    A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock.
-
-    values: the node's parameter overrides; stamped: read cmd_vel as TwistStamped (by default
-    as stamped_command); a managed node_class has endpoints after configure (wait_connected).
-    """
+    """A controller node and a Probe on two Contexts, spun alternately, on the probe's /clock."""
 
     def __init__(self, node_context, probe_context, values=None, namespace='', stamped=None,
                  actual_reliability=ReliabilityPolicy.BEST_EFFORT,

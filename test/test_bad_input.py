@@ -281,12 +281,9 @@ def test_bad_value_through_the_service_is_refused_naming_the_parameter(rig_of, n
 
 @pytest.fixture(scope='module')
 def construction_context(make_module_context):
-    """
-    Return one Context for the failed constructions, held open by a node of its own.
-
-    Were a failed node the last of its context, Fast DDS could deadlock destroying its
-    participant while another of this process exchanges heartbeats with it.
-    """
+    """Return one Context for the failed constructions, held open by a node of its own."""
+    # Were a failed node the last of its context, Fast DDS could deadlock destroying its
+    # participant while another of this process exchanges heartbeats with it.
     context = make_module_context()
     keeper = Node('construction_keeper', context=context)
     yield context

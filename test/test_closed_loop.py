@@ -26,7 +26,6 @@ DIVERGED = 1.0  # rad: a run stops there, well before the log map folds the angl
 
 
 def measured_along(h, axis):
-    """Return the stamps and eps . axis of each control step's ~/error."""
     errors = h.errors()
     return np.array([t for t, _ in errors]), np.array([np.dot(e, axis) for _, e in errors])
 

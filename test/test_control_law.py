@@ -27,7 +27,6 @@ def _quaternion(rotation):
 
 
 def _oracle_error(q_desired, q_actual):
-    """Return scipy's rotation vector of R_d R^T."""
     return (Rotation.from_quat(q_desired) * Rotation.from_quat(q_actual).inv()).as_rotvec()
 
 
@@ -50,7 +49,6 @@ def _pose_with_error(q_desired, error_rotation_vector):
                        * Rotation.from_quat(q_desired))
 
 
-# Validation of the gains and the settings -------------------------------------------------
 LENGTH = r'3 \(diagonal\) or 9 \(row-major\) entries, got '
 NOT_NUMBERS = 'must be a list of 3 or 9 numbers'
 INVALID_GAINS = [
@@ -97,7 +95,6 @@ def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, mes
         control_law.ControlSettings(**{name: value})
 
 
-# The error vector and the command ----------------------------------------------------------
 def test_error_and_command_match_scipy_on_random_inputs():
     """The error is vee(log(R_d R^T)) and w = w_d + K eps, for any K, w_d and quaternion sign."""
     rng = np.random.default_rng(0)
@@ -146,7 +143,6 @@ def test_frames_rotate_the_feed_forward_by_r_d_and_the_command_by_r_transpose(
                   expected(q, q_d, w_d / 1e307, 0.0), 1e-14 * 14.2)
 
 
-# Saturation ---------------------------------------------------------------------------------
 def _oracle_saturated(K, c, limit):
     """Return (w, mu): (I + mu K) w = c with |w| = limit, mu from scipy's brentq in log mu."""
     eigenvalues, Q = np.linalg.eigh(K)
@@ -267,7 +263,6 @@ def test_saturation_of_a_command_far_above_the_limit_keeps_the_limit(gains, limi
     assert math.hypot(*command.angular_velocity) == pytest.approx(limit, rel=1e-12)
 
 
-# Deadband -----------------------------------------------------------------------------------
 def test_deadband_drops_the_feedback_below_it_and_keeps_it_at_and_above():
     """Below error_deadband only w_d goes out; at it and above, w_d + K eps."""
     w_d = (0.1, 0.2, 0.3)
@@ -281,7 +276,6 @@ def test_deadband_drops_the_feedback_below_it_and_keeps_it_at_and_above():
         assert command.error_angle == angle
 
 
-# The pi hysteresis --------------------------------------------------------------------------
 def _noisy_flipping_errors(seed, count, hysteresis=0.05):
     """Return (a, errors): errors within the band about a noisy a, of alternating sign."""
     rng = np.random.default_rng(seed)
@@ -355,7 +349,6 @@ def test_the_pi_band_takes_a_side_above_pi_minus_h_and_keeps_it_down_to_pi_minus
         _assert_close(command.axis, side * a, 1e-9)
 
 
-# Commands that are not finite --------------------------------------------------------------
 @pytest.mark.parametrize('w_d, kwargs', [
     ((math.inf, 0.0, 0.0), {}), ((0.0, math.nan, 0.0), {'max_angular_velocity': 1.0}),
     ((1.3e308, 1.3e308, 0.0), {}), ((1.3e308, 1.3e308, 0.0), {'command_frame': 'body'}),
@@ -368,7 +361,6 @@ def test_a_command_that_is_not_finite_is_refused(w_d, kwargs):
         control_law.control_step(control_law.ControlSettings(**kwargs), IDENTITY, q_d, w_d)
 
 
-# Properties ---------------------------------------------------------------------------------
 feed_forwards = st.tuples(*[st.floats(-10.0, 10.0)] * 3)
 
 

@@ -21,12 +21,10 @@ def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=ZERO, **values)
 
 
 def stamps(commands):
-    """Return the header stamps of TwistStamped commands in ns."""
     return [stamp_ns(c.header.stamp) for c in commands]
 
 
 def wait_for_command_at(rig, t_ns):
-    """Wait for the TwistStamped command stamped t_ns; return it."""
     assert rig.spin_until(lambda: t_ns in stamps(rig.commands)), \
         f'no command stamped {t_ns} ns; stamps {stamps(rig.commands)}'
     return rig.commands[stamps(rig.commands).index(t_ns)]

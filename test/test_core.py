@@ -14,13 +14,11 @@ TARGET = so3.quaternion_from_rotation_vector(0.0, 0.0, 0.5)
 
 
 def _core(**values):
-    """Return a ControllerCore of the default parameters with values changed."""
     return ControllerCore(ControllerConfig.from_values({**DEFAULTS, 'command_frame': 'world',
                                                         **values}))
 
 
 def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
-    """Return a core that received both poses at now."""
     core = _core(**values)
     core.inputs.accept_actual_pose(q_actual, 'world', '', now)
     core.inputs.accept_desired_pose(q_desired, 'world', now)

@@ -26,7 +26,6 @@ def command_of(q_actual=Q_ACTUAL):
 
 @pytest.fixture
 def managed_rig(make_rig):
-    """Return a rig of an unconfigured ManagedOrientationController, event-driven."""
     return make_rig(EVENT_DRIVEN, node_class=ManagedOrientationController)
 
 

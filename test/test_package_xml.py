@@ -30,7 +30,6 @@ def third_party(*paths, top_level_only=False):
 
 
 def keys(*tags):
-    """Return the dependency keys of package.xml under the given tags."""
     root = ET.parse(ROOT / 'package.xml').getroot()
     return {element.text.strip() for tag in tags for element in root.iter(tag)}
 

@@ -15,7 +15,6 @@ EVENTS_MS = (0, 1, 4, 5, 13, 30, 31, 60, 100, 170, 250)  # uneven, as ticks and 
 
 
 def body(frame='body', **loop):
-    """Return a Body at START and rest at t = 0 with the given RateLoop fields."""
     return Body(tuple(START.as_quat()), 0, RateLoop(command_frame=frame, **loop))
 
 

@@ -23,7 +23,6 @@ def _half_turn(axis):
 
 
 def _distance_up_to_sign(actual, expected):
-    """Return the distance of actual to the nearer of expected and -expected."""
     actual = np.asarray(actual)
     return min(np.linalg.norm(actual - expected), np.linalg.norm(actual + expected))
 
@@ -34,7 +33,6 @@ def random_rotations():
     return Rotation.random(10_000, random_state=1)
 
 
-# Hand-derived values -----------------------------------------------------------------------
 def test_skew_of_1_2_3_is_the_corrected_eq_5_matrix_and_vee_inverts_it():
     """skew((1, 2, 3)) is written out by hand, S(v) u = v x u, and vee reads it back."""
     expected = np.array([[0.0, -3.0, 2.0], [3.0, 0.0, -1.0], [-2.0, 1.0, 0.0]])
@@ -69,7 +67,6 @@ def test_wrong_shapes_and_invalid_quaternions_are_rejected(names, value):
             getattr(so3, name)(value)
 
 
-# log and exp against scipy ----------------------------------------------------------------
 def test_log_and_exp_match_scipy_on_random_rotations(random_rotations):
     """The log is scipy's rotation vector (up to sign at pi) and exp(log R) = R, to 1e-14."""
     for rotation in random_rotations[:2000]:
@@ -106,7 +103,6 @@ def test_log_near_pi_and_near_zero_is_exact_to_rounding(axis, angle, rtol, atol)
         np.testing.assert_allclose(so3.vee(0.5 * (matrix - matrix.T)), vector, rtol=1e-12, atol=0)
 
 
-# Validation ---------------------------------------------------------------------------------
 def test_check_rotation_matrix_returns_the_polar_factor_within_the_tolerance():
     """A matrix off SO(3) by 1e-8 is replaced by its nearest rotation, the polar factor."""
     rng = np.random.default_rng(4)
@@ -143,7 +139,6 @@ def test_quaternions_are_normalised_without_overflow_keeping_the_sign_of_w(scale
                                atol=1e-15)
 
 
-# Quaternions, rotate and the flat-matrix maps against scipy ------------------------------
 def test_quaternion_maps_match_scipy(random_rotations):
     """matrix_from_quaternion, quaternion_from_matrix (w >= 0), rotate, multiply match scipy."""
     rng = np.random.default_rng(6)
@@ -169,7 +164,6 @@ def test_rotation_vector_quaternion_matches_scipy_near_zero_and_beyond():
                                    atol=1e-16)
 
 
-# Properties --------------------------------------------------------------------------------
 @PROPERTIES
 @given(unit_quaternions, unit_quaternions)
 def test_log_is_equivariant_and_odd(conjugator, quaternion):
