@@ -73,7 +73,6 @@ def bad_messages(topic, actual_pose_type, stamped=False):
 
 
 def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=W_D):
-    """Return control_step's angular velocity on the normalised inputs, default settings."""
     return control_law.control_step(
         control_settings(), unit(q_actual), unit(q_desired), w_desired).angular_velocity
 
@@ -98,7 +97,6 @@ def rig_of(make_module_rig):
     return rig_of
 
 
-# Rejections --------------------------------------------------------------------------------
 @pytest.mark.parametrize('topic, actual_pose_type, input_age_source', [
     ('actual_pose', 'pose_stamped', 'receive'), ('actual_pose', 'odometry', 'receive'),
     ('actual_pose', 'imu', 'receive'), ('desired_pose', 'pose_stamped', 'receive'),
@@ -221,7 +219,6 @@ def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
     assert 1 <= len(lines) <= elapsed + 1, (elapsed, lines)
 
 
-# Parameters --------------------------------------------------------------------------------
 MATRIX = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 BAD_PARAMETERS = {
     'gains': ['fast', [True] * 3, ['1.0'] * 3, [], [1.0], [1.0, 2.0], [1.0] * 4, [1.0] * 8,

@@ -1,9 +1,4 @@
-"""
-Closed loops of the controller and the mock plant on the lockstep harness.
-
-A step sees a pose of a known age; with K = k I and a target about a fixed axis a, every
-command lies along a, so y[n] = eps . a follows sampled_loop.sampled_error_model to rounding.
-"""
+"""Closed loops of the controller and the mock plant, in lockstep, against exact models."""
 
 import contextlib
 import io
@@ -37,7 +32,6 @@ def true_angle(h):
 
 def lockstep(k, plant_rate=CONTROL_RATE, pose_first=True, controller=None, plant=None,
              **kwargs):
-    """Return a lockstep Harness with K = k I, the controller at CONTROL_RATE."""
     return Harness(controller={'gains': [k] * 3, 'control_rate': CONTROL_RATE,
                                **(controller or {})},
                    plant={'rate': plant_rate, **(plant or {})}, sim_time=True,
@@ -112,7 +106,6 @@ def test_saturation_bounds_every_command_and_still_converges():
 
 
 def error_curve(q0, q_target, controller_frame, plant_frame, k=2.0):
-    """Return the error history of a lockstep run with the nodes in the given frames."""
     with lockstep(k, controller={'command_frame': controller_frame},
                   plant={'command_frame': plant_frame, 'initial_orientation': list(q0)}) as h:
         h.set_target(q_target)

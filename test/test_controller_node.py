@@ -16,7 +16,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 
 def command_of(q_actual=Q_ACTUAL, q_desired=Q_DESIRED, w_desired=ZERO, **values):
-    """Return control_step's Command of the node's settings changed by values."""
     return control_law.control_step(control_settings(**values), q_actual, q_desired, w_desired)
 
 
@@ -30,7 +29,6 @@ def wait_for_command_at(rig, t_ns):
     return rig.commands[stamps(rig.commands).index(t_ns)]
 
 
-# Wiring and frames -------------------------------------------------------------------------
 @pytest.mark.parametrize('actual_pose_type, command_frame, values, command_frame_id', [
     ('pose_stamped', 'body', {'stamped_command': False}, None),
     ('pose_stamped', 'body', {}, 'base_link'), ('pose_stamped', 'world', {}, 'world'),
@@ -79,7 +77,6 @@ def test_other_publishers_that_cannot_reach_an_input_are_counted_and_warned(
         other.destroy_node()
 
 
-# Live parameters ---------------------------------------------------------------------------
 def test_live_gain_change_applies_to_the_next_command(make_rig):
     """Gains set through the set_parameters service are used from the next command on."""
     rig = make_rig(EVENT_DRIVEN)
@@ -177,7 +174,6 @@ def test_executor_parameter_chooses_the_executor(make_context, executor, use_sim
         node.destroy_node()
 
 
-# The state machine -------------------------------------------------------------------------
 @pytest.mark.parametrize('received, missing', [
     ('actual_pose', 'desired_pose'), ('desired_pose', 'actual_pose')])
 def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(

@@ -75,7 +75,6 @@ def test_a_frame_mismatch_needs_two_different_frames_and_names_the_source():
         conversions.check_frame_id('a', 'b')
 
 
-# Fuzzing ------------------------------------------------------------------------------------
 SPECIAL_FLOATS = (0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e-300, 1e-7, 1e-6, 1.0, -1.0,
                   1e300, -1.7976931348623157e308, NAN, INF, -INF)
 any_floats = st.one_of(st.floats(), st.floats(width=32), st.sampled_from(SPECIAL_FLOATS),

@@ -25,7 +25,6 @@ def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
     return core
 
 
-# The config ---------------------------------------------------------------------------------
 @pytest.mark.parametrize('name, value, message', [
     ('pose_timeout', -0.1, 'pose_timeout must be >= 0'), ('gains', None, 'gains has no value'),
     ('control_rate', parameters.MAX_CONTROL_RATE * 2, 'control_rate must be <='),
@@ -38,7 +37,6 @@ def test_config_refuses_invalid_values_with_the_reason(name, value, message):
         ControllerConfig.from_values({**DEFAULTS, name: value})
 
 
-# The state machine --------------------------------------------------------------------------
 def test_waiting_until_both_poses_then_active_with_the_law_command():
     """WAITING names the missing poses and asks no zero command; then step gives the law's."""
     core = _core()
@@ -152,7 +150,6 @@ def test_reset_forgets_inputs_side_and_command():
     assert core.inputs.received == dict.fromkeys(('actual_pose', 'desired_pose', 'desired_twist'))
 
 
-# The inputs ---------------------------------------------------------------------------------
 def test_the_pose_interval_is_the_second_largest_of_this_window_and_the_last():
     """One long gap is a stall, not the pose timing; two are; both windows roll away."""
     inputs = InputTracker()

@@ -1,9 +1,4 @@
-"""
-Process-level faults: the installed executables killed mid-manoeuvre and doubled up.
-
-A probe records the loop's traffic with each message's DDS source timestamp, so order is
-judged on the publishers' clock. No assertion is on time.
-"""
+"""Process faults: the executables killed mid-manoeuvre and doubled up (DDS source stamps)."""
 
 from collections import namedtuple
 import math

@@ -1,9 +1,4 @@
-"""
-Load: the installed controller at 1 kHz under a 5 kHz pose stream (testing.load).
-
-Each pose's angle about z encodes its send time, so each ~/error tells which pose was behind
-it. No assertion is on time: the lag is printed; rates and the soak are the benchmarks'.
-"""
+"""Load: the installed controller at 1 kHz under a 5 kHz pose stream (testing.load)."""
 
 import os
 import time

@@ -20,7 +20,6 @@ Q_NEAR_PI = quaternion_about((0.0, 0.0, 1.0), math.pi - 0.01)
 
 
 def command_of(q_actual=Q_ACTUAL):
-    """Return control_step's angular velocity of the default settings toward Q_DESIRED."""
     return control_law.control_step(control_settings(), q_actual, Q_DESIRED).angular_velocity
 
 

@@ -1,10 +1,4 @@
-"""
-Pins the private rclpy API that orientation_controller.rclpy_private reaches.
-
-An rclpy upgrade that moves or changes either piece fails here, by name, before the nodes
-misbehave: RCLError is what rclpy.init raises for an unparsable --ros-args line, and
-parameter_overrides(node) is the dict declare_parameter reads start-up values from.
-"""
+"""Pins the private rclpy API that orientation_controller.rclpy_private reaches."""
 
 from orientation_controller import rclpy_private
 import pytest

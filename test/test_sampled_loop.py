@@ -131,7 +131,6 @@ def test_loop_functions_refuse_invalid_arguments(args):
         sampled_loop_roots(1e308, 10.0, 5.0)
 
 
-# The stability hint -------------------------------------------------------------------------
 @pytest.mark.parametrize('k, control_rate, pose_interval, verdict, worst_age, phrases', [
     # A pose at 50 Hz, control at 1 kHz: k T_eff = 2.4 > 2 + 2 k tau near tau = 0.
     (120.0, 1000.0, 0.02, UNSTABLE, 0.0,
@@ -201,7 +200,6 @@ def test_the_hint_refuses_an_invalid_timing_and_needs_a_rate_or_an_interval(timi
     assert stability_hint(_gains(1e6), LoopTiming(0.0)) is None
 
 
-# Robot timing: late, uneven and bunched poses, a rate loop, prediction ---------------------
 @pytest.mark.parametrize('control_rate, delay, lag, prediction', [
     (0.0, 0.013, 0.0, False), (0.0, 0.031, 0.02, False), (0.0, 0.013, 0.02, True),
     (200.0, 0.0123, 0.01, False), (200.0, 0.0123, 0.0, True)])
