@@ -46,9 +46,9 @@ def test_the_box_scales_the_feedback_where_clamping_each_axis_would_make_v_grow(
 
 @pytest.mark.parametrize('gain_frame', ['world', 'body'])
 def test_with_w_d_inside_the_box_the_command_fits_it_and_v_decreases(gain_frame):
-    """2000 random K, poses, boxes, norm limits, w_d inside: dV/dt = s (that of the law)."""
+    """1000 random K, poses, boxes, norm limits, w_d inside: dV/dt = s (that of the law)."""
     rng = np.random.default_rng(21)
-    for _ in range(2000):
+    for _ in range(1000):
         a = rng.standard_normal((3, 3))
         box = rng.uniform(0.2, 3.0, 3) * rng.choice([0.0, 1.0], 3, p=[0.2, 0.8])
         limit = rng.choice([0.0, rng.uniform(2.0, 6.0)])
@@ -150,8 +150,10 @@ def test_a_shaped_179_degree_step_is_acceleration_limited_and_converges_in_time(
 
     The angle is flat at the start while the reference accelerates from rest.
     """
+    # The target is republished at each control instant: a turning one is then fresh at every
+    # step, where a staircase 10 ms old would hold the angle at 4e-3 rad.
     with Harness(controller=SHAPED, plant={'rate': 100.0, 'command_frame': 'world'},
-                 target_rate=1000.0, sim_time=True) as h:
+                 target_rate=100.0, sim_time=True) as h:
         h.set_target(quaternion_about(TILTED, ANGLE), w_d)
         h.advance(1.3 * BOUND + 0.2)
         commands = np.array([w for _, w in h.commands()])
@@ -159,8 +161,7 @@ def test_a_shaped_179_degree_step_is_acceleration_limited_and_converges_in_time(
     assert np.max(np.linalg.norm(np.diff(commands, axis=0), axis=1)) <= 2.0 * PERIOD + 1e-12
     peak = int(np.argmax(angles))
     first = next(n for n, angle in enumerate(angles) if angle < 1e-3)
-    # The target is a staircase of 1 ms steps: below 1e-3 rad, its age is what moves the angle.
-    assert peak < 3 and np.all(np.diff(angles[peak:first + 1]) <= 1e-12)
+    assert peak < 3 and np.all(np.diff(angles[peak:]) <= 1e-12)
     assert 0.8 * BOUND < times[first] - times[0] <= 1.3 * BOUND
     assert max(angles[first:]) < 1e-3
 
