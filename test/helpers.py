@@ -80,7 +80,6 @@ def ms(milliseconds):
 
 
 def stamp_of(ns):
-    """Return the builtin_interfaces/Time of ns nanoseconds."""
     sec, nanosec = divmod(int(ns), 1_000_000_000)
     return Time(sec=sec, nanosec=nanosec)
 
@@ -133,19 +132,16 @@ def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
 
 
 def angular(msg):
-    """Return the angular part of a Twist or TwistStamped as a tuple."""
     a = (msg.twist if isinstance(msg, TwistStamped) else msg).angular
     return (a.x, a.y, a.z)
 
 
 def linear(msg):
-    """Return the linear part of a Twist or TwistStamped as a tuple."""
     v = (msg.twist if isinstance(msg, TwistStamped) else msg).linear
     return (v.x, v.y, v.z)
 
 
 def key_values(status):
-    """Return the key/values of a DiagnosticStatus as a dict."""
     return {kv.key: kv.value for kv in status.values}
 
 
@@ -157,7 +153,6 @@ def parameter_msg(name, value):
 
 
 def setup_keywords():
-    """Return the keyword nodes of the setup() call in setup.py, by name."""
     call = next(node for node in ast.walk(ast.parse((ROOT / 'setup.py').read_text()))
                 if isinstance(node, ast.Call) and getattr(node.func, 'id', '') == 'setup')
     return {keyword.arg: keyword.value for keyword in call.keywords}
@@ -288,7 +283,6 @@ class Rig:
         self.probe = Probe(probe_context, namespace, stamped,
                            self.values.get('actual_pose_type', 'pose_stamped'),
                            actual_reliability)
-        # The probe's lists of the cmd_vel and ~/error messages received so far.
         self.commands, self.errors = self.probe.commands, self.probe.errors
         if self.controller.endpoints.created:
             self.wait_connected()
@@ -329,7 +323,6 @@ class Rig:
             f'the node clock reads {self.now_ns()} ns, not {t_ns}, or a timer is still due'
 
     def status_values(self):
-        """Return the key/values of the node's current DiagnosticStatus."""
         return key_values(self.controller.diagnostic_status())
 
     def counters(self):
@@ -338,7 +331,6 @@ class Rig:
                 if k.startswith('rejected/') or k == 'commands_published'}
 
     def state(self):
-        """Return the node's state as its diagnostics name it."""
         return self.controller.core.state.value
 
     def diagnostics_at(self, t_ns):
@@ -369,11 +361,9 @@ class Rig:
         assert self.spin_until(accepted), f'{topic} not received'
 
     def send_desired(self, q, **fields):
-        """Publish desired_pose and spin until the node has accepted it."""
         self.send('desired_pose', pose_msg(q, **fields))
 
     def send_twist(self, w, **fields):
-        """Publish desired_twist and spin until the node has accepted it."""
         self.send('desired_twist', twist_msg(w, **fields))
 
     def send_actual(self, q, **fields):

@@ -241,27 +241,20 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
 
 
 ROBOT_ALPHA0 = 0.05  # rad: small, so a diverging loop stays far from pi in 2 s
-# (k, control_rate, plant {parameter: value}, the verdict the hint gives).
+# (the verdict the hint gives, k, control_rate (0: event-driven), plant {parameter: value}).
 CASES = {
-    'event-driven-200Hz-6ms-late-k199': (199.0, 0.0, {'rate': 200.0, 'pose_latency': 0.006},
-                                         'unstable'),
-    '100Hz-poses-1kHz-30ms-late-k50': (50.0, 100.0, {'rate': 1000.0, 'pose_latency': 0.03},
-                                       'unstable'),
-    'event-driven-uneven-0.2-1.8-k300': (300.0, 0.0,
-                                         {'rate': 200.0, 'publish_pattern': [0.2, 1.8]},
-                                         'unstable'),
-    'event-driven-paired-k190': (190.0, 0.0, {'rate': 200.0, 'publish_pattern': [1.99, 0.01]},
-                                 'oscillatory'),
-    '100Hz-poses-1kHz-lag-20ms-k40': (40.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.02},
-                                      'oscillatory'),
-    '100Hz-poses-1kHz-lag-50ms-k55': (55.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.05},
-                                      'oscillatory')}
+    'event-6ms-late-k199': ('unstable', 199.0, 0.0, {'rate': 200.0, 'pose_latency': 0.006}),
+    '1kHz-30ms-late-k50': ('unstable', 50.0, 100.0, {'rate': 1000.0, 'pose_latency': 0.03}),
+    'event-uneven-k300': ('unstable', 300.0, 0.0, {'rate': 200.0, 'publish_pattern': [0.2, 1.8]}),
+    'paired-k190': ('oscillatory', 190.0, 0.0, {'rate': 200.0, 'publish_pattern': [1.99, 0.01]}),
+    '1kHz-lag-20ms-k40': ('oscillatory', 40.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.02}),
+    '1kHz-lag-50ms-k55': ('oscillatory', 55.0, 100.0, {'rate': 1000.0, 'rate_loop_lag': 0.05})}
 
 
 @pytest.mark.parametrize('case', sorted(CASES))
 def test_the_hint_warns_where_the_robot_timing_makes_the_loop_overshoot(case):
     """Late or uneven poses, a rate loop: the hint names the verdict as the error overshoots."""
-    k, control_rate, plant, verdict = CASES[case]
+    verdict, k, control_rate, plant = CASES[case]
     controller = {'control_rate': control_rate, 'input_age_source': 'stamp',
                   'rate_loop_lag': plant.get('rate_loop_lag', 0.0)}
     with lockstep(k, controller=controller, plant=plant) as h:

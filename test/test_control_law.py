@@ -302,8 +302,7 @@ def test_hysteresis_holds_the_side_under_axis_noise_the_long_way_round(seed):
     q_d = _quaternion(Rotation.random(random_state=seed))
     axis, errors = _noisy_flipping_errors(seed, count=30)
     commands = _run(settings_, q_d, errors)
-    w = np.array([c.angular_velocity for c in commands])
-    assert (w @ axis).min() > 0.0
+    assert (np.array([c.angular_velocity for c in commands]) @ axis).min() > 0.0
     for error, command in zip(errors, commands):
         assert np.dot(command.axis, axis) > 0.99
         alpha = np.linalg.norm(error)

@@ -104,10 +104,8 @@ def test_a_command_that_is_not_finite_is_a_fault_that_recovers():
     core = _fed()
     core.step(0)
     core.inputs.accept_desired_twist((1.3e308, 1.3e308, 0.0), 0)
-    halt = core.step(0)
-    assert halt == Halt(ControllerState.FAULT, 'command is not finite', True)
-    again = core.step(0)
-    assert again == Halt(ControllerState.FAULT, 'command is not finite', False)
+    assert core.step(0) == Halt(ControllerState.FAULT, 'command is not finite', True)
+    assert core.step(0) == Halt(ControllerState.FAULT, 'command is not finite', False)
     core.inputs.accept_desired_twist((0.0, 0.0, 0.1), 0)
     assert isinstance(core.step(0), control_law.Command)
     assert core.state is ControllerState.ACTIVE

@@ -7,12 +7,10 @@ from helpers import PNG, ROOT
 from orientation_controller import demo
 import pytest
 
-# What a loaded machine can take from the demo. A phase's verdict is the median error of its
-# last 0.5 s, so the error must be below CONVERGED about MEDIAN_LEAD s before the phase ends.
-# A stall spends the rest only at the start or the end of a phase: in between, the plant held
-# on w = k eps takes the error to |1 - k d| of itself in a stall of d, no more than exp(-k d)
-# up to d = 0.43 s. The longest gap between commands in the soaks (benchmarks/README.md) was
-# 40 ms, 265 ms at load 4 to 7. The rotating target's floor is |w_d| / TARGET_RATE.
+# A phase's verdict is the median error of its last 0.5 s, so the error must be below
+# CONVERGED about MEDIAN_LEAD s before the phase ends; a stall of d (the soaks' longest gaps
+# are in benchmarks/README.md) holds w = k eps, taking the error to |1 - k d| of itself, no
+# more than exp(-k d) up to d = 0.43 s. The rotating target's floor is |w_d| / TARGET_RATE.
 MEDIAN_LEAD = 0.25
 STALL = 0.25
 

@@ -92,8 +92,7 @@ def test_a_default_harness_records_nothing_of_foreign_traffic_and_is_not_moved_b
         assert h.wait_for(lambda: len(h.errors()) >= 50
                           and traffic.published > published + 20, timeout=30.0)
         errors, commands = h.errors(), h.commands()
-        now = h.plant.get_clock().now().nanoseconds
-        orientation = h.plant.orientation_at(now)
+        orientation = h.plant.orientation_at(h.plant.get_clock().now().nanoseconds)
     assert {e for _, e in errors} == {(0.0, 0.0, 0.0)}
     assert commands and {w for _, w in commands} == {(0.0, 0.0, 0.0)}
     assert orientation == (0.0, 0.0, 0.0, 1.0)

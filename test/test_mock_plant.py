@@ -369,8 +369,7 @@ def test_after_a_backward_clock_jump_the_body_integrates_on_from_the_jump(make_r
     rig = make_rig({'use_sim_time': True, 'command_timeout': 0.5})
     rig.start_clock(100 * SECOND - 200_000_000)
     rig.hold((0.0, 0.0, 1.0))
-    before = rig.pose_at(100 * SECOND)
-    assert np.linalg.norm(rotation_vector(before) - (0.0, 0.0, 0.2)) <= EXACT
+    assert np.linalg.norm(rotation_vector(rig.pose_at(100 * SECOND)) - (0.0, 0.0, 0.2)) <= EXACT
     rig.set_clock(0)
     steps = [step * PERIOD_NS for step in range(1, 21)] + [250_000_000, 500_000_000, 2 * SECOND]
     for t_ns in steps:

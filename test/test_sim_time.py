@@ -84,8 +84,7 @@ def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
         probe.set_clock(t)
         probe.actual_pub.publish(pose_msg(Q_ACTUAL, stamp=stamp_of(t)))
         probe.spin_until(lambda: bool(probe.commands), 0.5)
-    first = stamp_ns(probe.commands[0].header.stamp)
-    steps = [first + i * PERIOD_NS for i in range(1, 21)]
+    steps = [stamp_ns(probe.commands[0].header.stamp) + i * PERIOD_NS for i in range(1, 21)]
     assert all(probe.step(t) != ZERO for t in steps)
     stamps = [stamp_ns(c.header.stamp) for c in probe.commands]
     assert stamps == sorted(set(stamps)) and all(s % PERIOD_NS == 0 for s in stamps)
