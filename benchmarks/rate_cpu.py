@@ -64,19 +64,29 @@ BLOCK_TIME = {'full': 5.0, 'smoke': 0.1}
 BLOCKS = {'full': 2, 'smoke': 1}
 WARM_UP = {'full': 1.0, 'smoke': 0.05}
 
-# The body turns at this rate about a fixed axis, so that the error sweeps all angles,
-# through the hysteresis band at pi included.
+# The body turns at this rate about a fixed axis, and the target about the same axis at
+# twice it, so that the error turns at this rate too and sweeps all angles, through the
+# hysteresis band at pi included. The target runs ahead of the body: while the error grows
+# the body turns the way it is commanded, and the rotation commanded since the error was
+# least never points against the body's, so the divergence watchdog stays quiet. A body
+# that turned away from a fixed target would be a diverging loop to it, and the controller
+# would halt in FAULT within seconds.
 BODY_ANGULAR_VELOCITY = 1.0
+TARGET_ANGULAR_VELOCITY = 2.0 * BODY_ANGULAR_VELOCITY
 
 
 class Feeder:
-    """The probe side of one server: pose publishers on timers, and a command recorder."""
+    """
+    The probe side of one server: pose publishers on timers, and a command recorder.
+
+    The timers run only while the feeder is active, so that the idle feeders of the other
+    servers do not wake the probe.
+    """
 
     def __init__(self, probe, namespace, stamped=True, pose_latency=None):
         """Create the publishers, the subscription and the timers, inactive."""
         node = probe.node
         self._clock, self._pose_latency = node.get_clock(), pose_latency
-        self.active = False
         self.actual_pub = node.create_publisher(
             PoseStamped, f'{namespace}/actual_pose',
             QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -88,28 +98,42 @@ class Feeder:
         self.command_sub = node.create_subscription(
             TwistStamped, f'{namespace}/cmd_vel', self._on_command,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self._desired = common.pose_msg(0.0)
         self._start = time.monotonic()
         self.stamps = []
-        node.create_timer(1.0 / POSE_RATE, self._publish_actual)
-        node.create_timer(1.0 / TARGET_RATE, self._publish_desired)
+        self._timers = (node.create_timer(1.0 / POSE_RATE, self._publish_actual),
+                        node.create_timer(1.0 / TARGET_RATE, self._publish_desired))
+        self.active = False
+
+    @property
+    def active(self):
+        """Whether the poses are being published."""
+        return self._active
+
+    @active.setter
+    def active(self, active):
+        self._active = active
+        for timer in self._timers:
+            if active:
+                timer.reset()
+            else:
+                timer.cancel()
+
+    def _angle(self, angular_velocity):
+        return math.fmod(angular_velocity * (time.monotonic() - self._start), 2.0 * math.pi)
 
     def _on_command(self, msg):
         stamp = msg.header.stamp
         self.stamps.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
 
     def _publish_actual(self):
-        if self.active:
-            angle = BODY_ANGULAR_VELOCITY * (time.monotonic() - self._start)
-            msg = common.pose_msg(math.fmod(angle, 2.0 * math.pi))
-            if self._pose_latency is not None:
-                msg.header.stamp = (self._clock.now() - Duration(
-                    nanoseconds=round(self._pose_latency * 1e9))).to_msg()
-            self.actual_pub.publish(msg)
+        msg = common.pose_msg(self._angle(BODY_ANGULAR_VELOCITY))
+        if self._pose_latency is not None:
+            msg.header.stamp = (self._clock.now() - Duration(
+                nanoseconds=round(self._pose_latency * 1e9))).to_msg()
+        self.actual_pub.publish(msg)
 
     def _publish_desired(self):
-        if self.active:
-            self.desired_pub.publish(self._desired)
+        self.desired_pub.publish(common.pose_msg(self._angle(TARGET_ANGULAR_VELOCITY)))
 
 
 class _Server:
