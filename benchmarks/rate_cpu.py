@@ -21,10 +21,12 @@ benchmarks/plain_loop.py, a loop without ROS that skips late ticks the same way,
 same order as a third participant: what it achieves is the ceiling that the machine's
 scheduler leaves to any node at that rate.
 
-At PREDICTION_RATE a second controller, with pose_prediction and input_age_source stamp,
-runs in the same order beside the first, fed poses stamped POSE_LATENCY before they are
-sent: each of its steps carries the pose forward by the commands since its stamp, and its
-CPU per command over the first controller's is what prediction costs.
+At PREDICTION_RATE the controllers of VARIANTS run in the same order beside the first, each
+with a few parameters changed: 'predicting' (pose_prediction and input_age_source stamp, fed
+poses stamped POSE_LATENCY before they are sent, so that each step carries the pose forward
+by the commands since its stamp), 'unwatched' (the divergence watchdog off) and 'features'
+(every feature that is off by default on at once). The CPU per command of each over the
+first controller's is what its change costs.
 """
 
 import json
@@ -48,6 +50,21 @@ RATES = (100.0, 500.0, 1000.0, 2000.0)
 # applies 10 to 15 commands on a fresh pose and one on a pose it has predicted before.
 PREDICTION_RATE = 1000.0
 POSE_LATENCY = 0.01
+
+# The controllers beside the first at PREDICTION_RATE: {name: (parameters on top of the
+# first's, age of each pose's stamp when it is sent or None)}. The values of 'features' make
+# each feature act on the fed stream: the reference chases the turning target at its
+# acceleration limit part of the time; the box of 3 rad/s, below the 3.8 rad/s that the
+# command reaches on an axis without it, binds on about a fifth of the steps; the integral
+# runs up to max_integral; the error passes within goal_tolerance at each zero crossing,
+# too briefly for the hold.
+VARIANTS = {
+    'predicting': ({'pose_prediction': True, 'input_age_source': 'stamp'}, POSE_LATENCY),
+    'unwatched': ({'divergence_time': 0.0}, None),
+    'features': ({'max_angular_acceleration': 20.0, 'max_body_rates': [3.0, 3.0, 3.0],
+                  'gain_frame': 'body', 'integral_gains': [0.5, 0.5, 0.5],
+                  'goal_tolerance': 0.01}, None),
+}
 
 PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'
 
@@ -211,40 +228,41 @@ def run(log_dir, smoke=False):
 
     The figures are those of _summary; loop is the rate that benchmarks/plain_loop.py, run
     in the same ABBA order as a third participant, achieved. The entry of PREDICTION_RATE
-    also has 'predicting': the figures of the controller with pose prediction on.
+    also has the figures of each controller of VARIANTS under its name.
     """
     mode = 'smoke' if smoke else 'full'
     prefix = f'/bench_rate_{os.getpid()}'
-    controller_ns, bare_ns = f'{prefix}/controller', f'{prefix}/bare'
-    predicting_ns = f'{prefix}/predicting'
-    commands = [
-        ('rate_controller', controller_ns, common.controller_command(
-            controller_ns, control_rate=0.0, stamped_command=True)),
-        ('rate_bare', bare_ns, common.bare_node_command(
-            'timer', bare_ns, rate=0.0, stamped=True)),
-        ('rate_predicting', predicting_ns, common.controller_command(
-            predicting_ns, control_rate=0.0, stamped_command=True, pose_prediction=True,
-            input_age_source='stamp')),
-    ]
+    # The controller first, as probe_and_servers wants.
+    names = ('controller', 'bare') + tuple(VARIANTS)
+    changes = {'controller': ({}, None), **VARIANTS}
+
+    def server(name):
+        """Return the namespace, command line, node name and rate parameter of a server."""
+        namespace = f'{prefix}/{name}'
+        if name == 'bare':
+            return (namespace, common.bare_node_command(
+                'timer', namespace, rate=0.0, stamped=True), f'{namespace}/bare_timer', 'rate')
+        return (namespace, common.controller_command(
+            namespace, control_rate=0.0, stamped_command=True, **changes[name][0]),
+            f'{namespace}/orientation_controller', 'control_rate')
+
+    specs = {name: server(name) for name in names}
+    latencies = {specs[name][0]: latency for name, (_, latency) in changes.items()}
 
     def feeder(probe, namespace):
-        return Feeder(probe, namespace,
-                      pose_latency=POSE_LATENCY if namespace == predicting_ns else None)
+        return Feeder(probe, namespace, pose_latency=latencies.get(namespace))
 
+    commands = [(f'rate_{name}', namespace, command)
+                for name, (namespace, command, _, _) in specs.items()]
     with common.probe_and_servers('rate_probe', commands, feeder, log_dir) as (
-            probe, processes, (controller, bare, predicting)):
-        servers = {
-            'controller': _Server(probe, processes[0], controller,
-                                  f'{controller_ns}/orientation_controller', 'control_rate'),
-            'bare': _Server(probe, processes[1], bare, f'{bare_ns}/bare_timer', 'rate'),
-            'predicting': _Server(probe, processes[2], predicting,
-                                  f'{predicting_ns}/orientation_controller', 'control_rate'),
-        }
+            probe, processes, feeders):
+        servers = {name: _Server(probe, process, side, *specs[name][2:])
+                   for name, process, side in zip(names, processes, feeders)}
         results = []
         for i, rate in enumerate(RATES):
-            # Prediction on runs beside prediction off, so that the two alternate ABBA too.
-            order = ('controller', 'predicting', 'bare') if rate == PREDICTION_RATE else (
-                'controller', 'bare')
+            # The variants run beside the first controller, so that they alternate ABBA too.
+            order = ('controller',) + tuple(VARIANTS) + ('bare',) if (
+                rate == PREDICTION_RATE) else ('controller', 'bare')
             blocks = {name: [] for name in order}
             loop_ticks, loop_seconds = 0, 0.0
             if i % 2:

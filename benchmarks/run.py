@@ -14,6 +14,7 @@ is taken: benchmarks/README.md.
 import argparse
 import datetime
 import json
+import math
 import os
 from pathlib import Path
 import shutil
@@ -44,6 +45,10 @@ CPU_PER_COMMAND_OVER_BARE_TIMER = 0.5
 CPU_PER_COMMAND_RATE = 1000.0
 # Pose prediction on, at rate_cpu.PREDICTION_RATE: CPU per command within 10 % of it off.
 PREDICTION_ON_OVER_OFF = 1.1
+# The same bound for the divergence watchdog (on by default) and for every feature that is
+# off by default, all on at once, against the default.
+WATCHDOG_ON_OVER_OFF = 1.1
+ALL_FEATURES_OVER_DEFAULT = 1.1
 CPU_SHARE_RATE = 2000.0
 CPU_SHARE_OF_ONE_CORE = 0.5
 ACHIEVED_RATE_OVER_PLAIN_LOOP = 0.995
@@ -52,6 +57,16 @@ ACHIEVED_RATE_AT = 1000.0
 MEMORY_GROWTH_AFTER_WARM_UP = 1024 * 1024
 # Lockstep must run faster than real time at the default rates.
 LOCKSTEP_WALL_PER_SIMULATED = 1.0
+
+# The rows and checks of the controllers of rate_cpu.VARIANTS: {variant: row label} and
+# (what the ratio compares, numerator, denominator, bound), 'controller' being the first.
+VARIANT_ROWS = {'predicting': 'prediction on', 'unwatched': 'watchdog off',
+                'features': 'all features on'}
+VARIANT_CHECKS = (
+    ('prediction on / off', 'predicting', 'controller', PREDICTION_ON_OVER_OFF),
+    ('watchdog on (default) / off', 'controller', 'unwatched', WATCHDOG_ON_OVER_OFF),
+    ('all features on / default', 'features', 'controller', ALL_FEATURES_OVER_DEFAULT),
+)
 
 # Resamples of the bootstrap interval of a latency ratio: enough for the 2.5 % and 97.5 %
 # points to two digits, in well under a second.
@@ -101,6 +116,11 @@ def _percent(fraction):
     return f'{100.0 * fraction:.1f} %'
 
 
+def _ratio(a, b):
+    # psutil's CPU times count in clock ticks of 10 ms: a block of a smoke run can take none.
+    return a / b if b else math.nan
+
+
 def kernel_table(figures, targets):
     """Return the table of the kernel figures and their ratios."""
     log, step = figures['so3.log'], figures['control_step']
@@ -146,7 +166,7 @@ def latency_table(figures, targets):
 
 
 def rate_table(figures, targets):
-    """Return the table of rate, jitter and CPU of both nodes by rate, and prediction on."""
+    """Return the table of rate, jitter and CPU of both nodes by rate, and of the variants."""
     table = Table(
         'Rate and CPU, timer mode (c = controller, b = bare timer node)',
         'rate', 'achieved c', 'achieved b', 'achieved, plain loop', 'p99 jitter c',
@@ -156,15 +176,15 @@ def rate_table(figures, targets):
              if f['controller']['rate'] / f['setting'] < ACHIEVED_RATE_SHARE]
     for servers in figures:
         rate, b, loop = (servers[k] for k in ('setting', 'bare', 'loop'))
-        rows = [(f'{rate:g} Hz', servers['controller'])]
-        if 'predicting' in servers:
-            rows.append((f'{rate:g} Hz, prediction on', servers['predicting']))
+        rows = [(f'{rate:g} Hz', servers['controller'])] + [
+            (f'{rate:g} Hz, {label}', servers[name])
+            for name, label in VARIANT_ROWS.items() if name in servers]
         for label, c in rows:
-            per_command = c['cpu_per_command'] / b['cpu_per_command']
+            per_command = _ratio(c['cpu_per_command'], b['cpu_per_command'])
             table.add(
                 label, _percent(c['rate'] / rate), _percent(b['rate'] / rate),
                 _percent(loop / rate), _us(c['jitter_p99']), _us(b['jitter_p99']),
-                _percent(c['cpu']), _percent(b['cpu']), f'{c["cpu"] / b["cpu"]:.3f}',
+                _percent(c['cpu']), _percent(b['cpu']), f'{_ratio(c["cpu"], b["cpu"]):.3f}',
                 _us(c['cpu_per_command']), _us(b['cpu_per_command']), f'{per_command:.3f}')
         c = servers['controller']
         if rate == ACHIEVED_RATE_AT:
@@ -177,7 +197,7 @@ def rate_table(figures, targets):
                         'the machine)', _percent(c['rate'] / rate), '')
     for servers in figures:
         rate, c, b = (servers[k] for k in ('setting', 'controller', 'bare'))
-        per_command = c['cpu_per_command'] / b['cpu_per_command']
+        per_command = _ratio(c['cpu_per_command'], b['cpu_per_command'])
         name = f'CPU per command at {rate:g} Hz: controller / bare'
         if rate == CPU_PER_COMMAND_RATE:
             targets.check(f'{name} <= {CPU_PER_COMMAND_OVER_BARE_TIMER}', f'{per_command:.3f}',
@@ -187,12 +207,13 @@ def rate_table(figures, targets):
         if rate == CPU_SHARE_RATE:
             targets.check(f'CPU at {rate:g} Hz: at most {_percent(CPU_SHARE_OF_ONE_CORE)} of '
                           'one core', _percent(c['cpu']), c['cpu'] <= CPU_SHARE_OF_ONE_CORE)
-        if 'predicting' in servers:
-            on, off = servers['predicting']['cpu_per_command'], c['cpu_per_command']
-            targets.check(
-                f'CPU per command at {rate:g} Hz: prediction on / off <= '
-                f'{PREDICTION_ON_OVER_OFF:g}', f'{on / off:.3f} ({_us(on)} / {_us(off)})',
-                on / off <= PREDICTION_ON_OVER_OFF)
+        for compared, over, under, bound in VARIANT_CHECKS:
+            if over in servers and under in servers:
+                cpu_over, cpu_under = (servers[n]['cpu_per_command'] for n in (over, under))
+                ratio = _ratio(cpu_over, cpu_under)
+                targets.check(f'CPU per command at {rate:g} Hz: {compared} <= {bound:g}',
+                              f'{ratio:.3f} ({_us(cpu_over)} / {_us(cpu_under)})',
+                              ratio <= bound)
     targets.add(f'rate: lowest rate at which the controller is below '
                 f'{100.0 * ACHIEVED_RATE_SHARE:g} %', f'{below[0]:g} Hz' if below else 'none', '')
     return table
