@@ -85,7 +85,6 @@ def stamp_of(ns):
 
 
 def stamped_msg(msg_type, frame_id, stamp=None):
-    """Return a new msg_type whose header has frame_id and, if given, stamp."""
     msg = msg_type()
     msg.header.frame_id, msg.header.stamp = frame_id, stamp or Time()
     return msg
@@ -123,7 +122,6 @@ ACTUAL_MESSAGES = {'pose_stamped': (PoseStamped, pose_msg), 'odometry': (Odometr
 
 
 def twist_msg(angular, frame_id='world', linear=ZERO, stamp=None):
-    """Return a TwistStamped with the given angular and linear parts."""
     msg = stamped_msg(TwistStamped, frame_id, stamp)
     a, v = msg.twist.angular, msg.twist.linear
     a.x, a.y, a.z = (float(c) for c in angular)
@@ -159,7 +157,6 @@ def setup_keywords():
 
 
 def console_scripts():
-    """Return the names of the console scripts that setup.py declares."""
     scripts = ast.literal_eval(setup_keywords()['entry_points'])['console_scripts']
     return [script.split('=')[0].strip() for script in scripts]
 
@@ -201,7 +198,6 @@ class ProbeNode:
         return spin_until([self.executor], condition, timeout, feed, feed_period, check)
 
     def call(self, client, request, feed=None, repeat=False):
-        """Call a service, spinning with feed; return the response (see call_service)."""
         return call_service(self.spin_until, client, request, feed, repeat)
 
     def destroy(self):
@@ -391,7 +387,6 @@ class Rig:
         assert self.counters() == {**before, key: before[key] + 1}
 
     def call(self, client, request):
-        """Call a parameter service of the node (repeatable), spinning both sides."""
         return call_service(self.spin_until, client, request, repeat=True)
 
     def set_parameters(self, **values):

@@ -5,11 +5,11 @@ import signal
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist
 from helpers import (
-    angular, Executables, IDENTITY, key_values, pose_msg, Probe, ProbeNode, Q_ACTUAL, stop)
+    angular, Executables, IDENTITY, key_values, parameter_msg, pose_msg, Probe, ProbeNode,
+    Q_ACTUAL, stop)
 from orientation_controller.core import ZERO
 import pytest
 from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 SIGNALS = {'/sigint': signal.SIGINT, '/sigterm': signal.SIGTERM}
@@ -75,8 +75,7 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
             assert probe.spin_until(lambda: probe.command_sub.get_publisher_count() == 1
                                     and probe.diagnostics)
             assert key_values(statuses()[-1])['cmd_vel_subscribers_of_other_type'] == '0'
-            request = SetParameters.Request(
-                parameters=[Parameter('stamped_command', value=True).to_parameter_msg()])
+            request = SetParameters.Request(parameters=[parameter_msg('stamped_command', True)])
             # Setting the same value again changes nothing: the call may be repeated.
             [result] = probe.call(probe.set_client, request, repeat=True).results
             assert result.successful, result.reason

@@ -32,7 +32,6 @@ Sample = namedtuple('Sample', 'sent value')
 
 
 def angle_between(p, q):
-    """Return the angle of the rotation between the unit quaternions p and q."""
     dot = min(1.0, abs(float(np.dot(p, q))))
     return 2.0 * math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
 

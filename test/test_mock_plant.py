@@ -36,7 +36,6 @@ TOPIC_TYPES = {'pose_stamped': 'geometry_msgs/msg/PoseStamped',
 
 
 def angular_velocity_of(msg):
-    """Return the angular velocity (x, y, z) that an Odometry or Imu message carries."""
     v = msg.twist.twist.angular if isinstance(msg, Odometry) else msg.angular_velocity
     return (v.x, v.y, v.z)
 
