@@ -267,18 +267,15 @@ class Rig:
                  node_class=OrientationController):
         """Create the node and the probe; wait for discovery once the endpoints exist."""
         self.values = dict(values or {})
-        overrides = [Parameter(k, value=v) for k, v in self.values.items()]
+        overrides = {**self.values, 'use_sim_time': True}.items()
         self.node = node_class(context=node_context, namespace=namespace or '/',
-                               parameter_overrides=[
-                                   *overrides, Parameter('use_sim_time', value=True)])
+                               parameter_overrides=[Parameter(k, value=v) for k, v in overrides])
         self.controller = self.node.controller
         self.executor = make_executor(executor_name_for(self.node), node_context)
         self.executor.add_node(self.node)
-        if stamped is None:
-            stamped = self.values.get('stamped_command', False)
+        stamped = self.values.get('stamped_command', False) if stamped is None else stamped
         self.probe = Probe(probe_context, namespace, stamped,
-                           self.values.get('actual_pose_type', 'pose_stamped'),
-                           actual_reliability)
+                           self.values.get('actual_pose_type', 'pose_stamped'), actual_reliability)
         self.commands, self.errors = self.probe.commands, self.probe.errors
         if self.controller.endpoints.created:
             self.wait_connected()
