@@ -238,7 +238,13 @@ BAD_PARAMETERS = {
     'sensor_mounting': [[0.0, 0.0, 0.0], [0.0] * 4, [1e-7, 0.0, 0.0, 0.0], [NAN, 0.0, 0.0, 1.0],
                         'identity', [1.0] * 5],
     'actual_pose_type': ['laser', 'imu'],
-    'executor': ['multi_threaded', 'events']}
+    'executor': ['multi_threaded', 'events'],
+    'gain_frame': ['map', 1], 'integral_gains': [[1.0, -1.0, 1.0], [1.0, 2.0], [NAN, 0.0, 0.0]],
+    'max_integral': [0.0, -1.0, 1000.5, NAN],
+    'max_body_rates': [[-1.0, 0.0, 0.0], [1.0, 1.0], [NAN, 0.0, 0.0]],
+    'max_angular_acceleration': [-1.0, 10000.5, NAN], 'divergence_time': [-1.0, 3600.5, NAN],
+    'divergence_tolerance': [0.0, -0.1, 3.2], 'goal_tolerance': [-0.1, 3.2, NAN],
+    'goal_hold_time': [-1.0, 3600.5, NAN]}
 CASES = [(name, value) for name, values in BAD_PARAMETERS.items() for value in values]
 # Valid values of the read-only parameters: refused only while the node runs.
 READ_ONLY_CHANGES = [('actual_pose_type', 'imu'), ('executor', 'events')]
