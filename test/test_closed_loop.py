@@ -38,9 +38,8 @@ def lockstep(k, plant_rate=CONTROL_RATE, pose_first=True, controller=None, plant
                    pose_first=pose_first, **kwargs)
 
 
-# (k, plant rate, pose_first, pose age tau, start angle): fresh poses, decaying fast and
-# slowly; poses one period old, oscillating (k T = 0.5) and diverging (k T = 1.2); poses of
-# 200 Hz half a period old, the step first.
+# (k, plant rate, pose_first, pose age tau, start angle): fresh poses; poses one period old,
+# oscillating and diverging; poses of 200 Hz half a period old, the step first.
 SAMPLED_CASES = {'fresh-k2': (2.0, 200.0, True, 0.0, 0.9),
                  'fresh-k20': (20.0, 200.0, True, 0.0, 0.5),
                  'one-period-kT0.5': (50.0, 100.0, False, PERIOD, 0.05),

@@ -11,32 +11,23 @@ import pytest
 # never gets back to the loop that would see the stop request) or from shutdown (teardown
 # hangs after the node stopped), with a 1 s deadline.
 HANGING_NODE = """
-import sys
-import threading
-
+import sys, threading
 import rclpy
 from orientation_controller import runtime
-
 where = sys.argv[1]
 runtime.EXIT_DEADLINE = 1.0
-
-
 class Hanging:
     def __init__(self, executor):
         self.executor, self.add_node = executor, executor.add_node
-
     def spin_once(self, timeout_sec=None):
         print('spinning', flush=True)
         if where == 'spin':
             threading.Event().wait()
         self.executor.spin_once(timeout_sec=timeout_sec)
-
     def shutdown(self):
         if where == 'teardown':
             threading.Event().wait()
         self.executor.shutdown()
-
-
 make_executor = runtime.make_executor
 runtime.make_executor = lambda name, context=None: Hanging(make_executor(name, context))
 sys.exit(runtime.run_node(lambda: rclpy.create_node('hanging'), sys.argv[:1]))
