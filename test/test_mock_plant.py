@@ -384,7 +384,8 @@ STARTUP_REFUSALS = [
     ('actual_pose_type', 'twist'), ('executor', 'fast'), ('command_timeout', True),
     ('initial_orientation', ['0', '0', '0', '1']), ('rate_loop_lag', -0.1),
     ('max_angular_acceleration', -1.0), ('pose_latency', -0.01), ('publish_pattern', [0.0]),
-    ('body_rate_bias', [0.0, 1.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 0.0])]
+    ('body_rate_bias', [0.0, 1.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 0.0]),
+    ('command_signs', [1.0, 0.0, 1.0])]
 
 
 @pytest.mark.parametrize('name, value', STARTUP_REFUSALS)
@@ -403,7 +404,8 @@ LIVE_REFUSALS = [
     ('rate', 100.0), ('seed', 3), ('stamped_command', True), ('actual_pose_type', 'imu'),
     ('executor', 'events'), ('rate_loop_lag', -1.0), ('max_angular_acceleration', math.nan),
     ('pose_latency', 11.0), ('publish_pattern', [1.0, -0.5]), ('publish_pattern', [math.inf]),
-    ('body_rate_bias', [0.0, math.nan, 0.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 1e-9])]
+    ('body_rate_bias', [0.0, math.nan, 0.0]), ('sensor_mounting', [0.0, 0.0, 0.0, 1e-9]),
+    ('command_signs', [1.0, -1.0])]
 
 
 def test_refused_live_changes_name_the_parameter_and_change_nothing(make_rig):
