@@ -56,7 +56,7 @@ class Controller:
                 'actual_pose': self._on_actual_pose, 'desired_pose': self._on_desired_pose,
                 'desired_twist': self._on_desired_twist, 'diagnostics': self._on_diagnostics},
             lambda topic, policy: self.counters.warn_incompatible_qos(self._log, topic, policy))
-        self._log.info(f'{self.endpoints.summary()} in the {config.control.command_frame} frame')
+        self._log.info(self.endpoints.summary(config.control.command_frame))
         self._goal_published = None
         self._report_settings()
 

@@ -106,12 +106,12 @@ class ControllerEndpoints:
         self.command_publisher = self.error_publisher = self._diagnostics_publisher = None
         self.goal_publisher = self._diagnostics_timer = None
 
-    def summary(self):
-        """Return what the endpoints carry: 'commanding Twist on /cmd_vel; Imu on /imu'."""
+    def summary(self, command_frame):
+        """Return what the endpoints carry: 'commanding Twist on /cmd_vel in the body ...'."""
         actual = self.inputs['actual_pose']
         return (f'commanding {type(self._command_msg).__name__} on '
-                f'{self.command_publisher.topic_name}; {actual.msg_type.__name__} on '
-                f'{actual.topic_name}')
+                f'{self.command_publisher.topic_name} in the {command_frame} frame; reading '
+                f'{actual.msg_type.__name__} on {actual.topic_name}')
 
     @property
     def created(self):
