@@ -19,19 +19,19 @@ BIAS = (0.05, -0.02, 0.03)  # rad/s, body frame
 MS = 1_000_000
 
 
-@pytest.mark.parametrize('integral_gains', [[0.0] * 3, [4.0] * 3])
+@pytest.mark.parametrize('integral_gains', [[0.0] * 3, [16.0] * 3])
 def test_a_body_rate_bias_leaves_bias_over_k_without_the_integral_and_nothing_with_it(
         integral_gains):
-    """K = 4, Gamma = 4 (a double root at -2): after 10 s below 1e-6 rad, else |b| / k."""
-    with Harness(controller={'gains': [4.0] * 3, 'integral_gains': integral_gains},
+    """K = 8, Gamma = 16 (a double root at -4): after 5 s below 1e-6 rad, else |b| / k."""
+    with Harness(controller={'gains': [8.0] * 3, 'integral_gains': integral_gains},
                  plant={'rate': 100.0, 'body_rate_bias': list(BIAS)}, sim_time=True) as h:
         h.set_target(quaternion_about(TILTED, 0.3))
-        h.advance(10.0)
+        h.advance(5.0)
         angle = np.linalg.norm(h.true_errors()[-1][1])
     if any(integral_gains):
         assert angle < 1e-6
     else:
-        assert angle == pytest.approx(math.hypot(*BIAS) / 4.0, rel=1e-6)
+        assert angle == pytest.approx(math.hypot(*BIAS) / 8.0, rel=1e-6)
 
 
 def core_with(**values):

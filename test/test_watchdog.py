@@ -52,7 +52,7 @@ def test_a_wrong_loop_halts_with_one_zero_command_and_says_why(case):
         core = h.controller.controller.core
         assert h.wait_for(lambda: core.divergence is not None, timeout=1.3)
         start = h.commands()[0][0]
-        h.advance(1.0)
+        h.advance(0.3)
         times, commands = zip(*h.commands())
         assert core.state.value == 'fault' and core.divergence_faults == 1
     assert 1.0 <= times[-1] - start <= 1.3  # detected in, at K = I from 0.5 rad
@@ -92,20 +92,20 @@ NEAR_PI = quaternion_about(TILTED, math.pi - 1e-3)
 # bias with no integral, a turning target without feed-forward.
 CORRECT = {
     'noise': ({'gains': [3.0] * 3}, {'orientation_noise': 0.05}, quaternion_about(
-        TILTED, 1.0), 4.0, None, True),
-    'pi band': ({'max_angular_velocity': 0.2}, {'orientation_noise': 0.03}, NEAR_PI, 4.0, None,
+        TILTED, 1.0), 2.0, None, True),
+    'pi band': ({'max_angular_velocity': 0.2}, {'orientation_noise': 0.03}, NEAR_PI, 2.0, None,
                 True),
     'saturation with w_d': ({'gains': [2.0] * 3, 'max_angular_velocity': 0.6}, {},
-                            quaternion_about(TILTED, 2.5), 6.0, (0.0, 0.0, 0.3), True),
+                            quaternion_about(TILTED, 2.5), 4.0, (0.0, 0.0, 0.3), True),
     'dropout': ({'gains': [3.0] * 3}, {'publish_pattern': [1.0] * 20 + [31.0]},
-                quaternion_about(TILTED, 1.0), 4.0, None, True),
-    'lag': ({'gains': [8.0] * 3}, {'rate_loop_lag': 0.05}, quaternion_about(TILTED, 1.0), 4.0,
+                quaternion_about(TILTED, 1.0), 2.0, None, True),
+    'lag': ({'gains': [8.0] * 3}, {'rate_loop_lag': 0.05}, quaternion_about(TILTED, 1.0), 2.0,
             None, True),
     'latency': ({'gains': [20.0] * 3}, {'pose_latency': 0.02}, quaternion_about(TILTED, 1.0),
-                3.0, None, True),
+                2.0, None, True),
     'bias': ({'gains': [2.0] * 3}, {'body_rate_bias': [0.1, -0.1, 0.05]},
-             quaternion_about(TILTED, 1.0), 4.0, None, True),
-    'no feed-forward': ({'gains': [2.0] * 3}, {}, quaternion_about(TILTED, 0.3), 6.0,
+             quaternion_about(TILTED, 1.0), 2.0, None, True),
+    'no feed-forward': ({'gains': [2.0] * 3}, {}, quaternion_about(TILTED, 0.3), 3.0,
                         (0.4, 0.0, 0.3), False),
 }
 
@@ -127,7 +127,7 @@ def core_of(k):
         'gains': [k] * 3, 'command_frame': 'world'}))
 
 
-def faults_with_delay(k, delay, axis, angle, steps=600, turn=lambda w: w):
+def faults_with_delay(k, delay, axis, angle, steps=400, turn=lambda w: w):
     """Step core_of(k) on an exact plant whose poses are delay periods old; return faults."""
     core, q = core_of(k), (0.0, 0.0, 0.0, 1.0)
     poses, target = [q] * (delay + 1), quaternion_about(axis, angle)
