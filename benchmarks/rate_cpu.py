@@ -24,9 +24,9 @@ scheduler leaves to any node at that rate.
 At PREDICTION_RATE the controllers of VARIANTS run in the same order beside the first, each
 with a few parameters changed: 'predicting' (pose_prediction and input_age_source stamp, fed
 poses stamped POSE_LATENCY before they are sent, so that each step carries the pose forward
-by the commands since its stamp), 'unwatched' (the divergence watchdog off) and 'features'
-(every feature that is off by default on at once). The CPU per command of each over the
-first controller's is what its change costs.
+by the commands since its stamp), 'unwatched' (the divergence watchdog off), one for each
+of FEATURES (a feature that is off by default, on) and 'features' (all of them at once).
+The CPU per command of each over the first controller's is what its change costs.
 """
 
 import json
@@ -58,12 +58,19 @@ POSE_LATENCY = 0.01
 # command reaches on an axis without it, binds on about a fifth of the steps; the integral
 # runs up to max_integral; the error passes within goal_tolerance at each zero crossing,
 # too briefly for the hold.
+# Each feature that is off by default, with a value that makes it act on the fed streams.
+FEATURES = {
+    'shaping': {'max_angular_acceleration': 20.0},
+    'box': {'max_body_rates': [3.0, 3.0, 3.0]},
+    'body_gains': {'gain_frame': 'body'},
+    'integral': {'integral_gains': [0.5, 0.5, 0.5]},
+    'goal': {'goal_tolerance': 0.01},
+}
 VARIANTS = {
     'predicting': ({'pose_prediction': True, 'input_age_source': 'stamp'}, POSE_LATENCY),
     'unwatched': ({'divergence_time': 0.0}, None),
-    'features': ({'max_angular_acceleration': 20.0, 'max_body_rates': [3.0, 3.0, 3.0],
-                  'gain_frame': 'body', 'integral_gains': [0.5, 0.5, 0.5],
-                  'goal_tolerance': 0.01}, None),
+    **{name: (values, None) for name, values in FEATURES.items()},
+    'features': ({k: v for values in FEATURES.values() for k, v in values.items()}, None),
 }
 
 PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'

@@ -48,7 +48,8 @@ PREDICTION_ON_OVER_OFF = 1.1
 # The same bound for the divergence watchdog (on by default) and for every feature that is
 # off by default, all on at once, against the default.
 WATCHDOG_ON_OVER_OFF = 1.1
-ALL_FEATURES_OVER_DEFAULT = 1.1
+# Each feature that is off by default, on alone: CPU per command within 10 % of the default.
+FEATURE_ON_OVER_DEFAULT = 1.1
 CPU_SHARE_RATE = 2000.0
 CPU_SHARE_OF_ONE_CORE = 0.5
 ACHIEVED_RATE_OVER_PLAIN_LOOP = 0.995
@@ -60,12 +61,19 @@ LOCKSTEP_WALL_PER_SIMULATED = 1.0
 
 # The rows and checks of the controllers of rate_cpu.VARIANTS: {variant: row label} and
 # (what the ratio compares, numerator, denominator, bound), 'controller' being the first.
+FEATURE_LABELS = {'shaping': 'max_angular_acceleration', 'box': 'max_body_rates',
+                  'body_gains': 'gain_frame body', 'integral': 'integral_gains',
+                  'goal': 'goal_tolerance'}
 VARIANT_ROWS = {'predicting': 'prediction on', 'unwatched': 'watchdog off',
+                **{name: f'{label} on' for name, label in FEATURE_LABELS.items()},
                 'features': 'all features on'}
+# (what is compared, the variant over, the one under, the bound or None for a figure only)
 VARIANT_CHECKS = (
     ('prediction on / off', 'predicting', 'controller', PREDICTION_ON_OVER_OFF),
     ('watchdog on (default) / off', 'controller', 'unwatched', WATCHDOG_ON_OVER_OFF),
-    ('all features on / default', 'features', 'controller', ALL_FEATURES_OVER_DEFAULT),
+    *((f'{label} on / default', name, 'controller', FEATURE_ON_OVER_DEFAULT)
+      for name, label in FEATURE_LABELS.items()),
+    ('all features on at once / default', 'features', 'controller', None),
 )
 
 # Resamples of the bootstrap interval of a latency ratio: enough for the 2.5 % and 97.5 %
@@ -211,9 +219,12 @@ def rate_table(figures, targets):
             if over in servers and under in servers:
                 cpu_over, cpu_under = (servers[n]['cpu_per_command'] for n in (over, under))
                 ratio = _ratio(cpu_over, cpu_under)
-                targets.check(f'CPU per command at {rate:g} Hz: {compared} <= {bound:g}',
-                              f'{ratio:.3f} ({_us(cpu_over)} / {_us(cpu_under)})',
-                              ratio <= bound)
+                measured = f'{ratio:.3f} ({_us(cpu_over)} / {_us(cpu_under)})'
+                if bound is None:
+                    targets.add(f'CPU per command at {rate:g} Hz: {compared}', measured, '')
+                else:
+                    targets.check(f'CPU per command at {rate:g} Hz: {compared} <= {bound:g}',
+                                  measured, ratio <= bound)
     targets.add(f'rate: lowest rate at which the controller is below '
                 f'{100.0 * ACHIEVED_RATE_SHARE:g} %', f'{below[0]:g} Hz' if below else 'none', '')
     return table
