@@ -86,6 +86,10 @@ TARGET_RATE = 10.0
 # Seconds per block, blocks per server and rate, and warm-up after each rate change.
 BLOCK_TIME = {'full': 5.0, 'smoke': 0.1}
 BLOCKS = {'full': 2, 'smoke': 1}
+# At PREDICTION_RATE the variants' CPU per command differs from the first controller's by a
+# few per cent, where two blocks of each scatter by 5 to 10 % (five runs of make bench): four
+# blocks halve the variance of each ratio.
+VARIANT_BLOCKS = {'full': 4, 'smoke': 1}
 WARM_UP = {'full': 1.0, 'smoke': 0.05}
 
 # The body turns at this rate about a fixed axis, and the target about the same axis at
@@ -274,7 +278,7 @@ def run(log_dir, smoke=False):
             loop_ticks, loop_seconds = 0, 0.0
             if i % 2:
                 order = order[::-1]
-            for j in range(BLOCKS[mode]):
+            for j in range((VARIANT_BLOCKS if rate == PREDICTION_RATE else BLOCKS)[mode]):
                 for name in (order + ('loop',) if j % 2 == 0 else ('loop',) + order[::-1]):
                     if name == 'loop':
                         ticks, seconds = _plain_loop(rate, BLOCK_TIME[mode])
