@@ -295,6 +295,15 @@ def error_with_side(settings, q_desired, q_actual, axis=None):
     return (ex, ey, ez), alpha, None
 
 
+def _axis_scale(s, b, d, c):
+    """Return s, lowered to the largest scale of c - d from d that keeps |.| <= b on an axis."""
+    if -b <= c <= b:
+        return s
+    if not -b < d < b:
+        return 0.0
+    return min(s, ((b if c > d else -b) - d) / (c - d))
+
+
 def _within_box(box, desired, command):
     """
     Return (w, limited): w = d + s (c - d) with the largest s in [0, 1] that fits the box.
@@ -302,17 +311,15 @@ def _within_box(box, desired, command):
     box, desired d and command c are in the body frame. dV/dt is then s times that of c
     (doc/theory.md, Body-rate limits); a d outside the box leaves s = 0 and is clipped.
     """
-    s = 1.0
-    for b, d, c in zip(box, desired, command):
-        if abs(c) > b:
-            if abs(d) >= b:
-                s = 0.0
-                break
-            s = min(s, (math.copysign(b, c - d) - d) / (c - d))
+    bx, by, bz = box
+    dx, dy, dz = desired
+    cx, cy, cz = command
+    s = _axis_scale(_axis_scale(_axis_scale(1.0, bx, dx, cx), by, dy, cy), bz, dz, cz)
     if s == 1.0:
         return command, False
-    w = tuple(d + s * (c - d) for d, c in zip(desired, command))
-    return tuple(max(-b, min(b, v)) for b, v in zip(box, w)), True
+    # Clipped as well: rounding can put d + s (c - d) an ulp outside, and s = 0 clips d.
+    return (max(-bx, min(bx, dx + s * (cx - dx))), max(-by, min(by, dy + s * (cy - dy))),
+            max(-bz, min(bz, dz + s * (cz - dz)))), True
 
 
 def _limited(settings, command):
@@ -340,10 +347,12 @@ def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integra
     x, y, z, qw = q_actual
     to_body = (-x, -y, -z, qw)
     body = settings.gain_frame == 'body'
+    dx, dy, dz = w_desired
+    moving = dx or dy or dz
     if body:
         ex, ey, ez = so3.rotate(to_body, error)
-        w_desired = so3.rotate(to_body, w_desired)
-    dx, dy, dz = w_desired
+        if moving:
+            dx, dy, dz = w_desired = so3.rotate(to_body, w_desired)
     ux = uy = uz = 0.0
     if alpha >= settings.error_deadband:
         k = settings.gains
@@ -359,7 +368,7 @@ def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integra
     if box is not None:
         if w_body is None:
             w_body = so3.rotate(to_body, world)
-        desired_body = w_desired if body else so3.rotate(to_body, w_desired)
+        desired_body = w_desired if body or not moving else so3.rotate(to_body, w_desired)
         w_body, boxed = _within_box(box, desired_body, w_body)
         if boxed:
             world, saturated = None, True

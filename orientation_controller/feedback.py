@@ -148,9 +148,11 @@ class FeedbackLoop:
         self.held_pi_axis = command.axis
         if integral is not None:
             self.integral.update(config, command, actual, dt)
-        if config.max_angular_acceleration > 0.0:
-            error = control_law.error_vector_from_quaternions(desired, actual)
-            command = command._replace(error=error, error_angle=math.hypot(*error))
+        if config.max_angular_acceleration > 0.0:  # the error to the target, not the reference
+            ex, ey, ez = control_law.error_vector_from_quaternions(desired, actual)
+            command = control_law.Command(
+                command.angular_velocity, (ex, ey, ez), math.hypot(ex, ey, ez),
+                command.saturated, command.axis, command.world_velocity)
         self.world_command = command.world_velocity
         divergence = None
         if config.divergence_time > 0.0:

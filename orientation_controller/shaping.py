@@ -74,17 +74,17 @@ class ReferenceShaper:
         q = self.orientation
         if dt > 0.0:
             wx, wy, wz = self.rate
-            q = so3.quaternion_multiply(
+            x, y, z, w = so3.quaternion_multiply(
                 so3.quaternion_from_rotation_vector(wx * dt, wy * dt, wz * dt), q)
-            n = math.sqrt(sum(c * c for c in q))
-            q = tuple(c / n for c in q)
-            self.orientation = q
+            # Normalised at each step, so that a long chain of products cannot drift.
+            n = math.sqrt(x * x + y * y + z * z + w * w)
+            q = self.orientation = (x / n, y / n, z / n, w / n)
         error, angle, self.axis = control_law.error_with_side(settings, target, q, self.axis)
         ux, uy, uz = self.feedback_rate
         tx = ty = tz = 0.0
         if angle > 0.0:
-            speed = _speed_toward(settings, acceleration, q, error, angle, w_desired)
-            tx, ty, tz = (speed / angle * e for e in error)
+            f = _speed_toward(settings, acceleration, q, error, angle, w_desired) / angle
+            tx, ty, tz = f * error[0], f * error[1], f * error[2]
         # u turns toward the law's rate by at most a dt.
         cx, cy, cz = tx - ux, ty - uy, tz - uz
         change = math.hypot(cx, cy, cz)
@@ -123,6 +123,8 @@ def _speed_toward(settings, acceleration, q_reference, error, angle, w_desired):
 
 def _gain_along(settings, q_reference, error, angle):
     """Return k = e_hat^T K e_hat, the gain along the error axis in settings.gain_frame."""
+    if settings.gain_ratios == (1.0, 1.0, 1.0):  # K = k I: the same along every axis
+        return settings.lambda_max
     if settings.gain_frame == 'body':
         x, y, z, w = q_reference
         error = so3.rotate((-x, -y, -z, w), error)
