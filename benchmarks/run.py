@@ -306,12 +306,17 @@ def run_sections(smoke, log_dir, controller_executor=None):
     Run each section in a process of its own and return {section: its figures}.
 
     A full run runs them one after the other, so that they do not load the machine for each
-    other; a smoke run runs them at the same time, to stay within seconds.
+    other; a smoke run runs them at the same time, to stay within seconds, except lockstep,
+    which starts once the others have ended: beside a dozen servers starting on two cores,
+    a fresh-clone CI run of it stopped on a timer that did not run within its 10 s bound.
     """
     processes = {}
     figures = {}
     try:
         for name in SECTIONS:
+            if smoke and name == 'lockstep':
+                for process, _ in processes.values():
+                    process.wait()
             output = log_dir / f'{name}.json'
             command = [sys.executable, __file__, '--section', name, '--output', str(output),
                        '--log-dir', str(log_dir)] + (['--smoke'] if smoke else []) + (
