@@ -14,7 +14,7 @@ import numpy as np
 from orientation_controller import control_law, parameters
 from orientation_controller.controller_node import NODE_NAME, OrientationController
 from orientation_controller.conversions import nanoseconds_from_stamp as stamp_ns
-from orientation_controller.core import ZERO
+from orientation_controller.core import ControllerConfig, ControllerCore, ZERO
 from orientation_controller.runtime import executor_name_for, make_executor
 from orientation_controller.testing.processes import Executables, stop  # noqa: F401
 from orientation_controller.testing.spin import FEED_PERIOD, spin_until, WAIT  # noqa: F401
@@ -50,6 +50,12 @@ unit_quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
 def assert_close(actual, expected, tolerance=1e-12):
     """Assert that two vectors agree componentwise to tolerance (rounding by default)."""
     assert all(abs(a - e) <= tolerance for a, e in zip(actual, expected)), (actual, expected)
+
+
+def core_with(**values):
+    """Return a ControllerCore of the controller's default parameters changed by values."""
+    return ControllerCore(ControllerConfig.from_values(
+        {**{spec.name: spec.default for spec in parameters.CONTROLLER}, **values}))
 
 
 def quaternion_about(axis, angle):

@@ -2,9 +2,9 @@
 
 import math
 
+from helpers import core_with
 from orientation_controller import control_law, conversions, parameters, so3
-from orientation_controller.core import (
-    ControllerConfig, ControllerCore, ControllerState, Halt, InputTracker)
+from orientation_controller.core import ControllerConfig, ControllerState, Halt, InputTracker
 import pytest
 
 S = 1_000_000_000  # ns per s
@@ -14,8 +14,7 @@ TARGET = so3.quaternion_from_rotation_vector(0.0, 0.0, 0.5)
 
 
 def _core(**values):
-    return ControllerCore(ControllerConfig.from_values({**DEFAULTS, 'command_frame': 'world',
-                                                        **values}))
+    return core_with(**{'command_frame': 'world', **values})
 
 
 def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):

@@ -3,10 +3,9 @@
 from unittest.mock import call, Mock
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from helpers import key_values
+from helpers import core_with, key_values
 from orientation_controller import control_law, parameters, sampled_loop
-from orientation_controller.core import (
-    ControllerConfig, ControllerCore, ControllerState, INPUT_TOPICS)
+from orientation_controller.core import ControllerConfig, ControllerState, INPUT_TOPICS
 from orientation_controller.diagnostics import (
     controller_status, GraphCounts, InputCounters, NON_FINITE_COMMAND, StatusReporter)
 from orientation_controller.sampled_loop import LoopTiming
@@ -20,7 +19,7 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 
 
 def _core(state=ControllerState.ACTIVE, **values):
-    core = ControllerCore(ControllerConfig.from_values({**DEFAULTS, **values}))
+    core = core_with(**values)
     if state is not ControllerState.WAITING:
         core.set_state(state)
     return core

@@ -7,11 +7,10 @@ anti-windup and the resets on the core (doc/theory.md, Integral action).
 
 import math
 
-from helpers import quaternion_about, TILTED
+from helpers import core_with, quaternion_about, TILTED
 import numpy as np
-from orientation_controller.core import ControllerConfig, ControllerCore, ControllerState
+from orientation_controller.core import ControllerState
 from orientation_controller.diagnostics import controller_status, GraphCounts, InputCounters
-from orientation_controller.parameters import CONTROLLER
 from orientation_controller.testing import Harness
 import pytest
 
@@ -34,11 +33,9 @@ def test_a_body_rate_bias_leaves_bias_over_k_without_the_integral_and_nothing_wi
         assert angle == pytest.approx(math.hypot(*BIAS) / 8.0, rel=1e-6)
 
 
-def core_with(**values):
-    """Return a ControllerCore of the default parameters changed by values, K = 2, Gamma = 1."""
-    return ControllerCore(ControllerConfig.from_values({
-        **{spec.name: spec.default for spec in CONTROLLER},
-        'gains': [2.0] * 3, 'integral_gains': [1.0] * 3, **values}))
+def integral_core(**values):
+    """Return a ControllerCore of the default parameters, K = 2, Gamma = 1, changed by values."""
+    return core_with(**{'gains': [2.0] * 3, 'integral_gains': [1.0] * 3, **values})
 
 
 def run(core, target, steps, start=0):
@@ -62,17 +59,17 @@ HELD = {'saturated': ({'max_angular_velocity': 0.1}, SMALL),
 def test_the_integral_holds_while_the_command_is_not_the_plain_law(case):
     """Saturated, inside the deadband, or a pi side held: R xi stays, xi does not change."""
     values, target = HELD[case]
-    core = core_with(**values)
+    core = integral_core(**values)
     run(core, target, 50)
     assert core.loop.integral.value == (0.0, 0.0, 0.0)
-    plain = core_with()
+    plain = integral_core()
     run(plain, SMALL, 50)
     assert np.linalg.norm(plain.loop.integral.value) > 0.0
 
 
 def test_the_integral_is_clipped_to_max_integral():
     """Gamma = 10 on 0.1 rad for 5 s would reach 5 rad/s: it stops at max_integral 0.3."""
-    core = core_with(integral_gains=[10.0] * 3, max_integral=0.3)
+    core = integral_core(integral_gains=[10.0] * 3, max_integral=0.3)
     run(core, SMALL, 500)
     assert np.linalg.norm(core.loop.integral.value) == pytest.approx(0.3, rel=1e-12)
 
@@ -85,17 +82,17 @@ def halt(core):
 
 RESETS = {'halt': halt,
           'deactivate': lambda core: core.set_state(ControllerState.INACTIVE),
-          'new integral_gains': lambda core: setattr(core, 'config', core_with(
+          'new integral_gains': lambda core: setattr(core, 'config', integral_core(
               integral_gains=[2.0] * 3).config)}
 
 
 @pytest.mark.parametrize('case', sorted(RESETS))
 def test_a_halt_a_deactivate_and_new_integral_gains_reset_the_integral(case):
     """Each sets xi to zero; another parameter change keeps it."""
-    core = core_with()
+    core = integral_core()
     run(core, SMALL, 50)
     kept = core.loop.integral.value
-    core.config = core_with(gains=[3.0] * 3).config
+    core.config = integral_core(gains=[3.0] * 3).config
     assert np.linalg.norm(kept) > 0.0 and core.loop.integral.value == kept
     RESETS[case](core)
     assert core.loop.integral.value == (0.0, 0.0, 0.0)
@@ -103,11 +100,11 @@ def test_a_halt_a_deactivate_and_new_integral_gains_reset_the_integral(case):
 
 def test_diagnostics_show_the_integral_and_that_the_hint_leaves_it_out():
     """integral: xi in the body frame; stability_hint says its model has no integrator."""
-    core = core_with()
+    core = integral_core()
     run(core, SMALL, 20)
     status = controller_status('c', '/c', core, InputCounters(), None,
                                GraphCounts('/cmd_vel', 1, 0, {}), 20)
     values = {kv.key: kv.value for kv in status.values}
     assert values['stability_hint'] == 'ok (the model leaves out the integral)'
     assert values['integral'] == ', '.join(f'{v:.6g}' for v in core.loop.integral.value)
-    assert core_with(integral_gains=[0.0] * 3).config.integral_gains is None
+    assert integral_core(integral_gains=[0.0] * 3).config.integral_gains is None

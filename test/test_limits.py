@@ -7,13 +7,12 @@ body frame, Reference shaping).
 """
 
 import math
+from unittest.mock import Mock
 
-from helpers import quaternion_about, TILTED
+from helpers import core_with, quaternion_about, TILTED
 import numpy as np
 from orientation_controller import control_law, so3
-from orientation_controller.core import ControllerConfig, ControllerCore
 from orientation_controller.diagnostics import StatusReporter
-from orientation_controller.parameters import CONTROLLER
 from orientation_controller.sampled_loop import sampled_error_model
 from orientation_controller.shaping import approach_speed
 from orientation_controller.testing import Harness
@@ -72,12 +71,6 @@ def test_with_w_d_inside_the_box_the_command_fits_it_and_v_decreases(gain_frame)
         s = decrease / unlimited
         np.testing.assert_allclose(w.world_velocity, w_d + s * np.subtract(
             free.world_velocity, w_d), rtol=0.0, atol=1e-9)
-
-
-def core_with(**values):
-    """Return a ControllerCore of the default parameters changed by values."""
-    return ControllerCore(ControllerConfig.from_values(
-        {**{spec.name: spec.default for spec in CONTROLLER}, **values}))
 
 
 def test_a_w_d_outside_the_box_is_commanded_clipped_and_warned_about():
@@ -180,31 +173,17 @@ def test_shaping_holds_the_acceleration_on_poses_that_arrive_unevenly():
     assert np.all(changes <= 2.0 * gaps + 1e-9) and np.max(changes / gaps) > 1.99
 
 
-class Log:
-    """A logger that keeps what it was given."""
-
-    def __init__(self):
-        """Start empty."""
-        self.lines = []
-
-    def warning(self, text, **_):
-        """Keep a warning."""
-        self.lines.append(text)
-
-    info = warning
-
-
 def test_setting_a_box_that_excludes_the_current_w_d_is_warned_about():
     """settings_changed logs why: w_d at the box on x leaves no room for feedback."""
     core = core_with(twist_timeout=0.0)
     core.accept_actual_pose((0.0, 0.0, 0.0, 1.0), '', '', 0)
     core.accept_desired_pose(quaternion_about((0.0, 0.0, 1.0), 0.5), '', 0)
     core.accept_twist((0.8, 0.0, 0.0), '', 0, 0)
-    log = Log()
+    log = Mock()
     report = StatusReporter(log)
     report.settings_changed(core, 0)
-    assert not any('max_body_rates' in line for line in log.lines)
+    log.warning.assert_not_called()
     core.config = core_with(max_body_rates=[0.5, 0.0, 0.0]).config
     report.settings_changed(core, 0)
-    assert any('reaches max_body_rates on x' in line and 'no feedback' in line
-               for line in log.lines)
+    [(warning,), _] = log.warning.call_args
+    assert 'reaches max_body_rates on x' in warning and 'no feedback' in warning

@@ -10,11 +10,11 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from helpers import Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop, TILTED
+from helpers import (
+    core_with, Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop, TILTED)
 import numpy as np
 from orientation_controller import sampled_loop, so3
-from orientation_controller.core import ControllerConfig, ControllerCore, ZERO
-from orientation_controller.parameters import CONTROLLER
+from orientation_controller.core import ZERO
 from orientation_controller.testing import Harness
 import pytest
 
@@ -120,16 +120,9 @@ def test_the_watchdog_is_silent_in_correct_loops(case):
     assert hint is None or hint.verdict.name != 'UNSTABLE', hint.message
 
 
-def core_of(k):
-    """Return a ControllerCore with K = k I at 100 Hz, world-frame commands."""
-    return ControllerCore(ControllerConfig.from_values({
-        **{spec.name: spec.default for spec in CONTROLLER},
-        'gains': [k] * 3, 'command_frame': 'world'}))
-
-
 def faults_with_delay(k, delay, axis, angle, steps=400, turn=lambda w: w):
     """Step core_of(k) on an exact plant whose poses are delay periods old; return faults."""
-    core, q = core_of(k), (0.0, 0.0, 0.0, 1.0)
+    core, q = core_with(gains=[k] * 3, command_frame='world'), (0.0, 0.0, 0.0, 1.0)
     poses, target = [q] * (delay + 1), quaternion_about(axis, angle)
     for n in range(steps):
         core.accept_actual_pose(poses[-1 - delay], '', '', n * 10_000_000)
