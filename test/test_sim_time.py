@@ -77,11 +77,13 @@ def test_the_clock_alone_steps_the_controller_and_times_its_inputs_out(probe):
             break
     else:
         raise AssertionError('no /diagnostics at the new time')
-    probe.desired_pub.publish(pose_msg(Q_DESIRED, stamp=stamp_of(t)))
     while not probe.commands:  # the first steps may see one of the two poses only
         assert t < 11 * 1_000_000_000, 'the node never commanded'
         t += PERIOD_NS
         probe.set_clock(t)
+        # Both poses each step: one desired_pose sent before the loop gave a fresh-clone CI
+        # run no command in 100 steps.
+        probe.desired_pub.publish(pose_msg(Q_DESIRED, stamp=stamp_of(t)))
         probe.actual_pub.publish(pose_msg(Q_ACTUAL, stamp=stamp_of(t)))
         probe.spin_until(lambda: bool(probe.commands), 0.5)
     steps = [stamp_ns(probe.commands[0].header.stamp) + i * PERIOD_NS for i in range(1, 21)]
