@@ -24,9 +24,11 @@ scheduler leaves to any node at that rate.
 At PREDICTION_RATE the controllers of VARIANTS run in the same order beside the first, each
 with a few parameters changed: 'predicting' (pose_prediction and input_age_source stamp, fed
 poses stamped POSE_LATENCY before they are sent, so that each step carries the pose forward
-by the commands since its stamp), 'unwatched' (the divergence watchdog off), one for each
-of FEATURES (a feature that is off by default, on) and 'features' (all of them at once).
-The CPU per command of each over the first controller's is what its change costs.
+by the commands since its stamp), 'unwatched' (the divergence watchdog off), and those of
+FEATURE_VARIANTS: one for each of FEATURES (a feature that is off by default, on) and
+'features' (all of them at once), which share one process whose parameters are set before
+each of its blocks. The CPU per command of each over the first controller's is what its
+change costs.
 """
 
 import json
@@ -66,11 +68,19 @@ FEATURES = {
     'integral': {'integral_gains': [0.5, 0.5, 0.5]},
     'goal': {'goal_tolerance': 0.01},
 }
+# Each feature off, as the default has it.
+FEATURES_OFF = {'max_angular_acceleration': 0.0, 'max_body_rates': [0.0, 0.0, 0.0],
+                'gain_frame': 'world', 'integral_gains': [0.0, 0.0, 0.0], 'goal_tolerance': 0.0}
+# The variants of a process of their own: (parameters at start, the age of the poses' stamps).
 VARIANTS = {
     'predicting': ({'pose_prediction': True, 'input_age_source': 'stamp'}, POSE_LATENCY),
     'unwatched': ({'divergence_time': 0.0}, None),
-    **{name: (values, None) for name, values in FEATURES.items()},
-    'features': ({k: v for values in FEATURES.values() for k, v in values.items()}, None),
+}
+# The variants that share one process, 'featured': the parameters set before each block.
+# A process each would start five more servers for figures that need only a parameter set.
+FEATURE_VARIANTS = {
+    **{name: {**FEATURES_OFF, **values} for name, values in FEATURES.items()},
+    'features': {k: v for values in FEATURES.values() for k, v in values.items()},
 }
 
 PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'
@@ -165,16 +175,18 @@ class Feeder:
 
 
 class _Server:
-    """A server process, its Feeder, and how to set its rate (0 = idle)."""
+    """A server process, its Feeder, and how to set its rate (0 = idle) and its variant."""
 
-    def __init__(self, probe, process, feeder, node_name, parameter):
-        """Keep the parts; parameter is the name of the node's rate parameter."""
+    def __init__(self, probe, process, feeder, node_name, parameter, values=None):
+        """Keep the parts; parameter is the node's rate parameter, values set with a rate."""
         self.probe, self.process, self.feeder = probe, psutil.Process(process.pid), feeder
-        self.node_name, self.parameter = node_name, parameter
+        self.node_name, self.parameter, self.values = node_name, parameter, values or {}
 
     def set_rate(self, rate, processes):
-        """Set the node's rate through its parameter service."""
-        self.probe.set_parameters(self.node_name, processes, **{self.parameter: float(rate)})
+        """Set the node's rate, and with a rate > 0 its values, through its parameter service."""
+        values = self.values if rate > 0.0 else {}
+        self.probe.set_parameters(self.node_name, processes,
+                                  **{**values, self.parameter: float(rate)})
 
 
 def _block(server, rate, mode, processes):
@@ -244,8 +256,8 @@ def run(log_dir, smoke=False):
     mode = 'smoke' if smoke else 'full'
     prefix = f'/bench_rate_{os.getpid()}'
     # The controller first, as probe_and_servers wants.
-    names = ('controller', 'bare') + tuple(VARIANTS)
-    changes = {'controller': ({}, None), **VARIANTS}
+    names = ('controller', 'bare') + tuple(VARIANTS) + ('featured',)
+    changes = {'controller': ({}, None), **VARIANTS, 'featured': ({}, None)}
 
     def server(name):
         """Return the namespace, command line, node name and rate parameter of a server."""
@@ -269,10 +281,14 @@ def run(log_dir, smoke=False):
             probe, processes, feeders):
         servers = {name: _Server(probe, process, side, *specs[name][2:])
                    for name, process, side in zip(names, processes, feeders)}
+        featured = servers.pop('featured')
+        servers.update({name: _Server(probe, processes[-1], featured.feeder,
+                                      featured.node_name, featured.parameter, values)
+                        for name, values in FEATURE_VARIANTS.items()})
         results = []
         for i, rate in enumerate(RATES):
             # The variants run beside the first controller, so that they alternate ABBA too.
-            order = ('controller',) + tuple(VARIANTS) + ('bare',) if (
+            order = ('controller',) + tuple(VARIANTS) + tuple(FEATURE_VARIANTS) + ('bare',) if (
                 rate == PREDICTION_RATE) else ('controller', 'bare')
             blocks = {name: [] for name in order}
             loop_ticks, loop_seconds = 0, 0.0
