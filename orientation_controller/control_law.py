@@ -17,6 +17,7 @@ import numpy as np
 from orientation_controller import so3
 
 FRAMES = ('world', 'body')
+ZERO = (0.0, 0.0, 0.0)
 GAIN_FRAMES = FRAMES
 
 # The pi band is a Schmitt band: a side is taken above pi - pi_hysteresis and kept down to
@@ -47,37 +48,37 @@ Vector3 = Tuple[float, float, float]
 Quaternion = Tuple[float, float, float, float]
 
 
-def gain_matrix_from_values(values):
+def gain_matrix_from_values(values, name='gains'):
     """
     Return K as a row-major 9-tuple from 3 numbers (a diagonal) or 9 (a row-major matrix).
 
     K must be symmetric positive definite (eq. 21). Raises ValueError with the reason: wrong
-    length, non-finite, not symmetric, not positive definite.
+    length, non-finite, not symmetric, not positive definite; name is the parameter it names.
     """
     if isinstance(values, str):
-        raise ValueError('gains must be a list of 3 or 9 numbers, not a string')
+        raise ValueError(f'{name} must be a list of 3 or 9 numbers, not a string')
     try:
         k = [float(v) for v in values]
     except (TypeError, ValueError):
-        raise ValueError('gains must be a list of 3 or 9 numbers') from None
+        raise ValueError(f'{name} must be a list of 3 or 9 numbers') from None
     if len(k) not in (3, 9):
-        raise ValueError(f'gains must have 3 (diagonal) or 9 (row-major) entries, got {len(k)}')
+        raise ValueError(f'{name} must have 3 (diagonal) or 9 (row-major) entries, got {len(k)}')
     if not all(map(math.isfinite, k)):
-        raise ValueError('gains must be finite')
+        raise ValueError(f'{name} must be finite')
     if len(k) == 3:
         if min(k) <= 0.0:
-            raise ValueError(f'diagonal gains must be positive, got {k}')
+            raise ValueError(f'diagonal {name} must be positive, got {k}')
         return (k[0], 0.0, 0.0, 0.0, k[1], 0.0, 0.0, 0.0, k[2])
     K = np.array(k).reshape(3, 3)
     asymmetry = np.abs(K - K.T).max()
     if asymmetry > _SYMMETRY_TOLERANCE * np.abs(K).max():
         raise ValueError(
-            f'gains: the gain matrix is not symmetric: max |K - K^T| = {asymmetry:.3g}')
+            f'{name}: the gain matrix is not symmetric: max |K - K^T| = {asymmetry:.3g}')
     K = 0.5 * (K + K.T)
     smallest = np.linalg.eigvalsh(K)[0]
     if smallest <= 0.0:
         raise ValueError(
-            f'gains: the gain matrix is not positive definite: smallest eigenvalue '
+            f'{name}: the gain matrix is not positive definite: smallest eigenvalue '
             f'{smallest:.3g}')
     return tuple(K.ravel().tolist())
 

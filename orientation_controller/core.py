@@ -27,7 +27,7 @@ INPUT_TOPICS = ('actual_pose', 'desired_pose', 'desired_twist')
 # order: after that the stream is taken to have restarted (a bag played in a loop).
 OUT_OF_ORDER_WINDOW = 1.0
 
-ZERO = (0.0, 0.0, 0.0)
+ZERO = control_law.ZERO
 
 _OTHER_POSE = {'actual_pose': 'desired_pose', 'desired_pose': 'actual_pose'}
 
@@ -152,11 +152,7 @@ def _integral_gains(values):
         raise ValueError('integral_gains must be 3 or 9 numbers, all 0 for none')
     if not any(values):
         return None
-    try:
-        return control_law.gain_matrix_from_values(values)
-    except ValueError as error:
-        raise ValueError(f'integral_{error}' if str(error).startswith('gains') else
-                         f'integral_gains: {error}') from None
+    return control_law.gain_matrix_from_values(values, 'integral_gains')
 
 
 def _mounting_inverse(values):

@@ -13,7 +13,7 @@ from orientation_controller import control_law, so3
 from orientation_controller.shaping import ReferenceShaper
 from orientation_controller.supervision import DivergenceWatchdog, GoalMonitor
 
-ZERO = (0.0, 0.0, 0.0)
+ZERO = control_law.ZERO
 
 
 def limit_warning(config, inputs, now):

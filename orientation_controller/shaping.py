@@ -14,7 +14,7 @@ import math
 
 from orientation_controller import control_law, so3
 
-ZERO = (0.0, 0.0, 0.0)
+ZERO = control_law.ZERO
 _HALF_SQRT2 = math.sqrt(0.5)
 
 
