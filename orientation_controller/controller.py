@@ -12,13 +12,11 @@ from orientation_controller.controller_endpoints import ControllerEndpoints
 from orientation_controller.core import (
     ControllerConfig, ControllerCore, ControllerState, Halt, ZERO)
 from orientation_controller.diagnostics import (
-    controller_status, InputCounters, NON_FINITE_COMMAND, StatusReporter)
+    controller_status, InputCounters, NON_FINITE_COMMAND, StatusReporter, THROTTLE)
 from orientation_controller.rclpy_private import RCLError
 from orientation_controller.ros_parameters import values_with_changes
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-
-THROTTLE = 1.0
 
 
 class Controller:

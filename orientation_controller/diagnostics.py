@@ -15,6 +15,8 @@ from orientation_controller import conversions, sampled_loop
 from orientation_controller.core import ControllerState, INPUT_TOPICS
 
 NON_FINITE_COMMAND = 'non_finite_command'
+# s between two copies of a warning that repeats (a rejection, a QoS event, a limit).
+THROTTLE = 1.0
 
 
 class GraphCounts(NamedTuple):
@@ -48,14 +50,14 @@ class InputCounters:
     def warn_rejected(self, log, topic, error):
         """Count a conversions.RejectedMessage on topic; warn on log, throttled."""
         count = self.reject(topic, error.reason)
-        log.warning(f'rejected {topic}: {error} ({count} so far)', throttle_duration_sec=1.0)
+        log.warning(f'rejected {topic}: {error} ({count} so far)', throttle_duration_sec=THROTTLE)
 
     def warn_incompatible_qos(self, log, topic, policy):
         """Count an incompatible-QoS event of topic's subscription; warn on log, throttled."""
         count = self.count_incompatible_qos(topic)
         log.warning(
             f'{topic}: a publisher offers an incompatible QoS ({policy}), so nothing it sends '
-            f'arrives ({count} so far)', throttle_duration_sec=1.0)
+            f'arrives ({count} so far)', throttle_duration_sec=THROTTLE)
 
     def rejected_since_report(self):
         """Return how many messages were rejected since the last mark_reported()."""
@@ -164,7 +166,7 @@ def _rounded_up(seconds):
 class StatusReporter:
     """The stability hint and the graph's warnings of a controller, logged as they change."""
 
-    def __init__(self, logger, throttle=1.0):
+    def __init__(self, logger, throttle=THROTTLE):
         """Log to logger (an rclpy logger); repeated graph warnings at most every throttle s."""
         self._log = logger
         self._throttle = throttle
