@@ -53,20 +53,12 @@ def test_the_law_in_closed_loop_is_the_exact_sampled_model(kt, ratio, drift):
     np.testing.assert_allclose(errors, model, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize('ratio, kt, expected', [
-    (1.0, 0.1, MONOTONE), (1.0, 0.25, MONOTONE), (1.0, 0.25 * (1.0 + 1e-4), OSCILLATORY),
-    (1.0, 0.9, OSCILLATORY), (1.0, 1.0, MARGINAL), (1.0, 1.0 + 1e-4, UNSTABLE),
-    (0.0, 0.5, MONOTONE), (0.0, 1.0, MONOTONE), (0.0, 1.0 + 1e-4, OSCILLATORY),
-    (0.0, 2.0 - 1e-4, OSCILLATORY), (0.0, 2.0, MARGINAL), (0.0, 2.0 + 1e-4, UNSTABLE)])
-def test_loop_behaviour_with_one_period_of_delay_and_without(ratio, kt, expected):
-    """With tau = T monotone to k T = 1/4 (double root), stable to 1; tau = 0: to 1 and 2."""
-    assert loop_behaviour(kt / 0.01, 0.01, ratio * 0.01) is expected
-
-
 @pytest.mark.parametrize('ratio', [0.0, 0.1, 0.25, 0.3, 1.0])
-@pytest.mark.parametrize('period', [1e-3, 5.0])
+@pytest.mark.parametrize('period', [1e-3, 0.01, 5.0])
 def test_gain_limits_are_where_the_verdict_changes(period, ratio):
     """largest_monotone_gain and largest_stable_gain are the boundaries of loop_behaviour."""
+    # At T = 0.01 the closed forms below make these k T = 1/4 and 1 (tau = T), 1 and 2 (tau =
+    # 0); between the boundaries the sweep's verdicts, which never improve, pin the rest.
     pose_age = ratio * period
     monotone, stable = largest_monotone_gain(period, pose_age), largest_stable_gain(
         period, pose_age)
@@ -80,12 +72,12 @@ def test_gain_limits_are_where_the_verdict_changes(period, ratio):
 
 def test_gain_limits_closed_forms_at_the_ends():
     """1 / (4 T) and 1 / T with tau = T; 1 / T and 2 / T with tau = 0; 4 / T at tau = T / 4."""
-    period = 0.02
-    assert largest_monotone_gain(period, period) == pytest.approx(12.5, rel=1e-15)
-    assert largest_stable_gain(period, period) == pytest.approx(50.0, rel=1e-15)
-    assert largest_monotone_gain(period, 0.0) == pytest.approx(50.0, rel=1e-15)
-    assert largest_stable_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
-    assert largest_stable_gain(period, period / 4) == pytest.approx(200.0, rel=1e-15)
+    period = 0.01
+    assert largest_monotone_gain(period, period) == pytest.approx(25.0, rel=1e-15)
+    assert largest_stable_gain(period, period) == pytest.approx(100.0, rel=1e-15)
+    assert largest_monotone_gain(period, 0.0) == pytest.approx(100.0, rel=1e-15)
+    assert largest_stable_gain(period, 0.0) == pytest.approx(200.0, rel=1e-15)
+    assert largest_stable_gain(period, period / 4) == pytest.approx(400.0, rel=1e-15)
 
 
 @pytest.mark.parametrize('ratio, lag, prediction', [
