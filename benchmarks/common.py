@@ -189,11 +189,16 @@ def machine_info():
     ]
 
 
+# The axis of every pose of pose_msg: off every plane of the frame.
+POSE_AXIS = (1.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0)
+
+
 def pose_msg(angle):
-    """Return a PoseStamped in frame world, rotated by angle about the axis (1, 2, 2) / 3."""
+    """Return a PoseStamped in frame world, rotated by angle about POSE_AXIS."""
     msg = PoseStamped()
     msg.header.frame_id = 'world'
-    s = math.sin(0.5 * angle) / 3.0
+    s = math.sin(0.5 * angle)
     o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = s, 2.0 * s, 2.0 * s, math.cos(0.5 * angle)
+    o.x, o.y, o.z = (s * a for a in POSE_AXIS)
+    o.w = math.cos(0.5 * angle)
     return msg

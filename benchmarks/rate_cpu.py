@@ -25,10 +25,12 @@ At PREDICTION_RATE the controllers of VARIANTS run in the same order beside the 
 with a few parameters changed: 'predicting' (pose_prediction and input_age_source stamp, fed
 poses stamped POSE_LATENCY before they are sent, so that each step carries the pose forward
 by the commands since its stamp), 'unwatched' (the divergence watchdog off), and those of
-FEATURE_VARIANTS: one for each of FEATURES (a feature that is off by default, on) and
-'features' (all of them at once), which share one process whose parameters are set before
-each of its blocks. The CPU per command of each over the first controller's is what its
-change costs.
+FEATURE_VARIANTS: one for each of FEATURES (a feature that is off by default, on), TRAJECTORY
+(fed one long desired_trajectory in place of the desired_pose stream, sampled at every step)
+and 'features' (those of ALL_AT_ONCE at once), which share one process whose parameters are
+set before each of its blocks. The CPU per command of each over the first controller's is
+what its change costs. A controller that leaves the active state in a block, or is fed a
+trajectory that its /diagnostics do not say it follows, stops the run.
 """
 
 import json
@@ -39,11 +41,13 @@ import sys
 import time
 
 import common
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, Transform, Twist, TwistStamped, Vector3
 import numpy as np
 import psutil
 from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 RATES = (100.0, 500.0, 1000.0, 2000.0)
 
@@ -59,7 +63,8 @@ POSE_LATENCY = 0.01
 # acceleration limit part of the time; the box of 3 rad/s, below the 3.8 rad/s that the
 # command reaches on an axis without it, binds on about a fifth of the steps; the integral
 # runs up to max_integral; the error passes within goal_tolerance at each zero crossing,
-# too briefly for the hold.
+# too briefly for the hold. With 'pointing' the body's z axis is to point along the
+# target's: both circle POSE_AXIS, so the angle between them sweeps 0 to 96 degrees.
 # Each feature that is off by default, with a value that makes it act on the fed streams.
 FEATURES = {
     'shaping': {'max_angular_acceleration': 20.0},
@@ -67,21 +72,51 @@ FEATURES = {
     'body_gains': {'gain_frame': 'body'},
     'integral': {'integral_gains': [0.5, 0.5, 0.5]},
     'goal': {'goal_tolerance': 0.01},
+    'pointing': {'pointing_axis': [0.0, 0.0, 1.0]},
 }
 # Each feature off, as the default has it.
 FEATURES_OFF = {'max_angular_acceleration': 0.0, 'max_body_rates': [0.0, 0.0, 0.0],
-                'gain_frame': 'world', 'integral_gains': [0.0, 0.0, 0.0], 'goal_tolerance': 0.0}
+                'gain_frame': 'world', 'integral_gains': [0.0, 0.0, 0.0], 'goal_tolerance': 0.0,
+                'pointing_axis': [0.0, 0.0, 0.0]}
+# The controller refuses a pointing_axis beside max_angular_acceleration, so 'features' (all
+# at once) leaves pointing out.
+ALL_AT_ONCE = ('shaping', 'box', 'body_gains', 'integral', 'goal')
 # The variants of a process of their own: (parameters at start, the age of the poses' stamps).
 VARIANTS = {
     'predicting': ({'pose_prediction': True, 'input_age_source': 'stamp'}, POSE_LATENCY),
     'unwatched': ({'divergence_time': 0.0}, None),
 }
+
+
+def _turning_on(values):
+    """
+    Return FEATURES_OFF with values in place, the values that turn a feature off first.
+
+    A parameter service sets the parameters of a request one by one, in order: from
+    'shaping' to 'pointing', max_angular_acceleration must be 0 before pointing_axis is set,
+    and the other way round from 'pointing' to 'shaping'.
+    """
+    return {**{k: v for k, v in FEATURES_OFF.items() if k not in values}, **values}
+
+
+# The variant fed, at the start of each of its blocks, ONE desired_trajectory in place of the
+# desired_pose stream: the turning target of the stream as TRAJECTORY_POINTS points, the
+# angular velocity given at each (the tangent-space cubic, the dearer of the two
+# interpolations), over the warm-up, the block and TRAJECTORY_MARGIN, so that every step
+# of the block samples it between two points (2000 over 9 s: 4 or 5 steps between two).
+TRAJECTORY = 'trajectory'
+TRAJECTORY_POINTS = {'full': 2000, 'smoke': 100}
+# s after the block: room for the /diagnostics status that says 'following' (one a second).
+TRAJECTORY_MARGIN = 3.0
 # The variants that share one process, 'featured': the parameters set before each block.
-# A process each would start five more servers for figures that need only a parameter set.
+# A process each would start seven more servers for figures that need only a parameter set.
 FEATURE_VARIANTS = {
-    **{name: {**FEATURES_OFF, **values} for name, values in FEATURES.items()},
-    'features': {k: v for values in FEATURES.values() for k, v in values.items()},
+    **{name: _turning_on(values) for name, values in FEATURES.items()},
+    TRAJECTORY: FEATURES_OFF,
+    'features': _turning_on({k: v for name in ALL_AT_ONCE for k, v in FEATURES[name].items()}),
 }
+# The parameters of the 'featured' process at its start: room for the trajectory's points.
+FEATURED_START = {'max_trajectory_points': TRAJECTORY_POINTS['full']}
 
 PLAIN_LOOP = common.BENCHMARKS / 'plain_loop.py'
 
@@ -118,13 +153,16 @@ class Feeder:
     The probe side of one server: pose publishers on timers, and a command recorder.
 
     The timers run only while the feeder is active, so that the idle feeders of the other
-    servers do not wake the probe.
+    servers do not wake the probe. With trajectory set to (points, seconds), activating
+    publishes one desired_trajectory in place of the desired_pose stream. statuses holds
+    the /diagnostics values of the namespace's controller.
     """
 
     def __init__(self, probe, namespace, stamped=True, pose_latency=None):
-        """Create the publishers, the subscription and the timers, inactive."""
+        """Create the publishers, the subscriptions and the timers, inactive."""
         node = probe.node
         self._clock, self._pose_latency = node.get_clock(), pose_latency
+        self._hardware_id = f'{namespace}/orientation_controller'
         self.actual_pub = node.create_publisher(
             PoseStamped, f'{namespace}/actual_pose',
             QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -136,8 +174,12 @@ class Feeder:
         self.command_sub = node.create_subscription(
             TwistStamped, f'{namespace}/cmd_vel', self._on_command,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.trajectory_pub = node.create_publisher(
+            MultiDOFJointTrajectory, f'{namespace}/desired_trajectory',
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self._start = time.monotonic()
-        self.stamps = []
+        self.stamps, self.statuses, self.trajectory = [], [], None
         self._timers = (node.create_timer(1.0 / POSE_RATE, self._publish_actual),
                         node.create_timer(1.0 / TARGET_RATE, self._publish_desired))
         self.active = False
@@ -151,13 +193,20 @@ class Feeder:
     def active(self, active):
         self._active = active
         for timer in self._timers:
-            if active:
-                timer.reset()
+            timer.cancel()
+        if active:
+            self._timers[0].reset()
+            if self.trajectory is None:
+                self._timers[1].reset()
             else:
-                timer.cancel()
+                self.trajectory_pub.publish(self._trajectory_msg(*self.trajectory))
 
     def _angle(self, angular_velocity):
         return math.fmod(angular_velocity * (time.monotonic() - self._start), 2.0 * math.pi)
+
+    def _on_diagnostics(self, msg):
+        self.statuses += [{v.key: v.value for v in status.values} for status in msg.status
+                          if status.hardware_id == self._hardware_id]
 
     def _on_command(self, msg):
         stamp = msg.header.stamp
@@ -173,14 +222,35 @@ class Feeder:
     def _publish_desired(self):
         self.desired_pub.publish(common.pose_msg(self._angle(TARGET_ANGULAR_VELOCITY)))
 
+    def _trajectory_msg(self, points, seconds):
+        """Return the target of _publish_desired from now on for seconds, as points."""
+        start = time.monotonic() - self._start
+        msg = MultiDOFJointTrajectory(joint_names=['body'])  # stamp 0: from its receipt on
+        msg.header.frame_id = 'world'
+        velocity = Twist(angular=Vector3(
+            **dict(zip('xyz', (TARGET_ANGULAR_VELOCITY * a for a in common.POSE_AXIS)))))
+        for i in range(points):
+            t = seconds * i / (points - 1)
+            msg.points.append(MultiDOFJointTrajectoryPoint(
+                transforms=[Transform(rotation=common.pose_msg(
+                    TARGET_ANGULAR_VELOCITY * (start + t)).pose.orientation)],
+                velocities=[velocity], time_from_start=Duration(seconds=t).to_msg()))
+        return msg
+
 
 class _Server:
     """A server process, its Feeder, and how to set its rate (0 = idle) and its variant."""
 
-    def __init__(self, probe, process, feeder, node_name, parameter, values=None):
-        """Keep the parts; parameter is the node's rate parameter, values set with a rate."""
+    def __init__(self, probe, process, feeder, node_name, parameter, values=None,
+                 trajectory=None):
+        """
+        Keep the parts; parameter is the node's rate parameter, values set with a rate.
+
+        trajectory: the Feeder's trajectory (points, seconds) during the blocks, or None.
+        """
         self.probe, self.process, self.feeder = probe, psutil.Process(process.pid), feeder
         self.node_name, self.parameter, self.values = node_name, parameter, values or {}
+        self.trajectory = trajectory
 
     def set_rate(self, rate, processes):
         """Set the node's rate, and with a rate > 0 its values, through its parameter service."""
@@ -193,22 +263,38 @@ def _block(server, rate, mode, processes):
     """
     Run one server at rate for one block; return (CPU s, wall s, stamps in ns).
 
-    The CPU time is that of the whole process, all threads, DDS's included.
+    The CPU time is that of the whole process, all threads, DDS's included. A controller
+    must stay active throughout (a halt would make its figures those of another loop), and
+    one fed a trajectory must say in /diagnostics that it follows it.
     """
     probe, feeder = server.probe, server.feeder
     server.set_rate(rate, processes)
+    feeder.trajectory = server.trajectory
+    if server.trajectory is not None and not probe.spin_until(
+            feeder.trajectory_pub.get_subscription_count, processes=processes):
+        raise TimeoutError(f'{server.node_name} does not subscribe to desired_trajectory')
     feeder.active = True
     try:
         probe.spin_for(WARM_UP[mode])
         common.check_running(processes)
-        feeder.stamps = []
+        feeder.stamps, feeder.statuses = [], []
         cpu, start = server.process.cpu_times(), time.monotonic()
         probe.spin_for(BLOCK_TIME[mode])
         cpu_end, end = server.process.cpu_times(), time.monotonic()
         stamps = list(feeder.stamps)
         common.check_running(processes)
+        if server.trajectory is not None and not probe.spin_until(
+                lambda: any(s.get('trajectory') == 'following' for s in feeder.statuses),
+                TRAJECTORY_MARGIN, processes):
+            raise RuntimeError(f'{server.node_name} did not follow the trajectory: ' + ', '.join(
+                f'{k} {v}' for status in feeder.statuses[-1:] for k, v in status.items()
+                if k == 'target' or 'trajectory' in k))
+        halted = [s for s in feeder.statuses if s['state'] != 'active']
+        if halted:
+            raise RuntimeError(f'{server.node_name} was {halted[0]["state"]} in the block '
+                               f'(divergence_faults {halted[0].get("divergence_faults")})')
     finally:
-        feeder.active = False
+        feeder.active, feeder.trajectory = False, None
         server.set_rate(0.0, processes)
     used = (cpu_end.user - cpu.user) + (cpu_end.system - cpu.system)
     return used, end - start, stamps
@@ -257,7 +343,7 @@ def run(log_dir, smoke=False):
     prefix = f'/bench_rate_{os.getpid()}'
     # The controller first, as probe_and_servers wants.
     names = ('controller', 'bare') + tuple(VARIANTS) + ('featured',)
-    changes = {'controller': ({}, None), **VARIANTS, 'featured': ({}, None)}
+    changes = {'controller': ({}, None), **VARIANTS, 'featured': (FEATURED_START, None)}
 
     def server(name):
         """Return the namespace, command line, node name and rate parameter of a server."""
@@ -282,9 +368,12 @@ def run(log_dir, smoke=False):
         servers = {name: _Server(probe, process, side, *specs[name][2:])
                    for name, process, side in zip(names, processes, feeders)}
         featured = servers.pop('featured')
-        servers.update({name: _Server(probe, processes[-1], featured.feeder,
-                                      featured.node_name, featured.parameter, values)
-                        for name, values in FEATURE_VARIANTS.items()})
+        trajectory = (TRAJECTORY_POINTS[mode],
+                      WARM_UP[mode] + BLOCK_TIME[mode] + TRAJECTORY_MARGIN)
+        servers.update({name: _Server(
+            probe, processes[-1], featured.feeder, featured.node_name, featured.parameter,
+            values, trajectory if name == TRAJECTORY else None)
+            for name, values in FEATURE_VARIANTS.items()})
         results = []
         for i, rate in enumerate(RATES):
             # The variants run beside the first controller, so that they alternate ABBA too.

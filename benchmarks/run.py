@@ -63,7 +63,8 @@ LOCKSTEP_WALL_PER_SIMULATED = 1.0
 # (what the ratio compares, numerator, denominator, bound), 'controller' being the first.
 FEATURE_LABELS = {'shaping': 'max_angular_acceleration', 'box': 'max_body_rates',
                   'body_gains': 'gain_frame body', 'integral': 'integral_gains',
-                  'goal': 'goal_tolerance'}
+                  'goal': 'goal_tolerance', 'pointing': 'pointing_axis',
+                  rate_cpu.TRAJECTORY: 'desired_trajectory'}
 VARIANT_ROWS = {'predicting': 'prediction on', 'unwatched': 'watchdog off',
                 **{name: f'{label} on' for name, label in FEATURE_LABELS.items()},
                 'features': 'all features on'}
