@@ -3,14 +3,18 @@
 import signal
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PoseStamped, Quaternion, Transform, Twist
 from helpers import (
     angular, Executables, IDENTITY, key_values, parameter_msg, pose_msg, Probe, ProbeNode,
-    Q_ACTUAL, stop)
+    Q_ACTUAL, Q_DESIRED, quaternion_about, stop, TILTED)
+import numpy as np
+from orientation_controller.control_law import error_vector_from_quaternions
 from orientation_controller.core import ZERO
 import pytest
 from rcl_interfaces.srv import SetParameters
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 SIGNALS = {'/sigint': signal.SIGINT, '/sigterm': signal.SIGTERM}
 BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -88,5 +92,45 @@ def test_stamped_command_switched_live_warns_about_cmd_vel_subscribers_of_the_ot
             assert probe.spin_until(lambda: 'expects another message type than this node '
                                     'publishes (see stamped_command)' in process.log())
             stop(process, wait=probe.spin_until)
+        finally:
+            probe.destroy()
+
+
+def test_a_trajectory_published_once_takes_the_mock_plant_to_its_last_point(
+        make_context, ros_env, tmp_path):
+    """Sent as `ros2 topic pub --once` does, 3 points in 1.8 s: 'done', 1e-3 rad from the last."""
+    # A namespace of its own: a test run that drew the same ROS_DOMAIN_ID cannot take the one
+    # message.
+    namespace = '/trajectory_once'
+    probe = Probe(make_context(), namespace, name='trajectory_sender')
+    poses = []
+    probe.node.create_subscription(PoseStamped, 'actual_pose', poses.append, BEST_EFFORT)
+    sender = probe.node.create_publisher(
+        MultiDOFJointTrajectory, 'desired_trajectory',
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    # Three turns about three axes from the plant's identity; stamp 0 is the receipt.
+    points = ((0.6, quaternion_about((0.0, 0.0, 1.0), 0.8)), (1.2, quaternion_about(TILTED, 1.5)),
+              (1.8, Q_DESIRED))
+    msg = MultiDOFJointTrajectory(joint_names=['body'], points=[MultiDOFJointTrajectoryPoint(
+        transforms=[Transform(rotation=Quaternion(**dict(zip('xyzw', q))))],
+        time_from_start=Duration(seconds=t).to_msg()) for t, q in points])
+
+    def angle_to_last():
+        o = poses[-1].pose.orientation
+        return np.linalg.norm(error_vector_from_quaternions(Q_DESIRED, (o.x, o.y, o.z, o.w)))
+
+    def done():
+        return probe.diagnostics and key_values(probe.diagnostics[-1][1])['trajectory'] == 'done'
+    with Executables(ros_env, tmp_path) as executables:
+        processes = [executables.start('mock_plant', '-r', f'__ns:={namespace}'),
+                     executables.start('orientation_controller', '-r', f'__ns:={namespace}', '-p',
+                                       'gains:=[4.0, 4.0, 4.0]', '-p', 'control_rate:=100.0')]
+        try:
+            # --once's --wait-matching-subscriptions: the one message goes to a match.
+            assert probe.spin_until(lambda: sender.get_subscription_count() == 1 and poses)
+            sender.publish(msg)
+            assert probe.spin_until(lambda: done() and angle_to_last() < 1e-3), (
+                angle_to_last(), [s.message for _, s in probe.diagnostics[-1:]])
+            stop(*processes, wait=probe.spin_until)
         finally:
             probe.destroy()
