@@ -63,18 +63,6 @@ def test_an_imu_without_orientation_is_rejected_by_the_rep_145_flag():
     conversions.orientation_from_msg(unused)
 
 
-def test_a_frame_mismatch_needs_two_different_frames_and_names_the_source():
-    """Both frames set and different: frame_mismatch, quoting both and the source."""
-    with pytest.raises(RejectedMessage) as caught:
-        conversions.check_frame_id('map', 'world', 'the frame of actual_pose')
-    assert caught.value.reason == FRAME_MISMATCH
-    assert str(caught.value) == "frame_id 'map' is not 'world' (the frame of actual_pose)"
-    for frame, expected in (('', 'world'), ('map', ''), ('world', 'world')):
-        conversions.check_frame_id(frame, expected, 'anything')
-    with pytest.raises(RejectedMessage, match=r"^frame_id 'a' is not 'b'$"):
-        conversions.check_frame_id('a', 'b')
-
-
 SPECIAL_FLOATS = (0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e-300, 1e-7, 1e-6, 1.0, -1.0,
                   1e300, -1.7976931348623157e308, NAN, INF, -INF)
 any_floats = st.one_of(st.floats(), st.floats(width=32), st.sampled_from(SPECIAL_FLOATS),
@@ -131,8 +119,10 @@ def test_any_twist_gives_its_angular_part_bit_for_bit_or_non_finite(linear, angu
 @FUZZ
 @given(st.one_of(st.text(), st.text(min_size=65, max_size=300)),
        st.one_of(st.text(max_size=100), st.sampled_from(['', 'world'])))
+@example(frame_id='world', expected='world')
 def test_any_frame_pair_is_checked_and_a_long_frame_is_shortened(frame_id, expected):
     """frame_mismatch exactly when both are set and differ; a frame is quoted to 64 chars."""
+    # The message with a source is pinned in test_core.py.
     try:
         conversions.check_frame_id(frame_id, expected)
     except RejectedMessage as error:
@@ -140,5 +130,7 @@ def test_any_frame_pair_is_checked_and_a_long_frame_is_shortened(frame_id, expec
         assert frame_id != expected
         if len(frame_id) > 64:
             assert frame_id not in str(error) and f"'{frame_id[:61]}...'" in str(error)
+        elif len(expected) <= 64:
+            assert str(error) == f"frame_id '{frame_id}' is not '{expected}'"
         return
     assert not (frame_id and expected and frame_id != expected)
