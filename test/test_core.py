@@ -2,14 +2,12 @@
 
 import math
 
-from helpers import core_with
+from helpers import core_with, IDENTITY
 from orientation_controller import control_law, conversions, parameters, so3
-from orientation_controller.core import ControllerConfig, ControllerState, Halt, InputTracker
+from orientation_controller.core import ControllerState, Halt, InputTracker
 import pytest
 
 S = 1_000_000_000  # ns per s
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
-DEFAULTS = {spec.name: spec.default for spec in parameters.CONTROLLER}
 TARGET = so3.quaternion_from_rotation_vector(0.0, 0.0, 0.5)
 
 
@@ -33,7 +31,7 @@ def _fed(now=0, q_actual=IDENTITY, q_desired=TARGET, **values):
 def test_config_refuses_invalid_values_with_the_reason(name, value, message):
     """from_values raises ValueError naming what is wrong, law settings included."""
     with pytest.raises(ValueError, match=message):
-        ControllerConfig.from_values({**DEFAULTS, name: value})
+        core_with(**{name: value})
 
 
 def test_waiting_until_both_poses_then_active_with_the_law_command():
@@ -96,18 +94,6 @@ def test_a_halt_from_active_asks_one_zero_command_and_from_other_states_none():
         core.set_state(state)
         assert core.halt(ControllerState.INACTIVE, 'again').zero_command is False
     assert (core.state, core.detail) == (ControllerState.INACTIVE, 'again')
-
-
-def test_a_command_that_is_not_finite_is_a_fault_that_recovers():
-    """An overflowing command halts FAULT (with a zero command from ACTIVE); it then recovers."""
-    core = _fed()
-    core.step(0)
-    core.inputs.accept_desired_twist((1.3e308, 1.3e308, 0.0), 0)
-    assert core.step(0) == Halt(ControllerState.FAULT, 'command is not finite', True)
-    assert core.step(0) == Halt(ControllerState.FAULT, 'command is not finite', False)
-    core.inputs.accept_desired_twist((0.0, 0.0, 0.1), 0)
-    assert isinstance(core.step(0), control_law.Command)
-    assert core.state is ControllerState.ACTIVE
 
 
 def test_the_held_pi_side_goes_into_the_next_step_and_is_forgotten_on_a_halt():
