@@ -174,19 +174,17 @@ def test_executor_parameter_chooses_the_executor(make_context, executor, use_sim
         node.destroy_node()
 
 
-@pytest.mark.parametrize('received, missing', [
-    ('actual_pose', 'desired_pose'), ('desired_pose', 'actual_pose')])
-def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(
-        make_rig, received, missing):
-    """With only one pose received nothing is published; diagnostics wait for the other."""
+def test_with_one_pose_only_no_command_and_diagnostics_name_the_missing_one(make_rig):
+    """With only actual_pose received nothing is published; diagnostics wait for the other."""
+    # The other way round names actual_pose: test_core.py pins both details.
     rig = make_rig({'control_rate': 100.0})
     rig.set_clock(ms(1505))
-    rig.send(received, pose_msg(Q_ACTUAL))
+    rig.send('actual_pose', pose_msg(Q_ACTUAL))
     rig.set_clock(ms(1600))
     status = rig.diagnostics_at(ms(2000))
     assert status.level == DiagnosticStatus.WARN
     assert key_values(status)['state'] == 'waiting'
-    assert status.message == f'waiting for {missing}'
+    assert status.message == 'waiting for desired_pose'
     assert rig.commands == [] and rig.controller.commands_published == 0
 
 
