@@ -166,21 +166,17 @@ def test_rejections_since_the_last_status_are_warned_with_the_right_plural(make_
         assert (status.level, status.message) == (level, text)
 
 
+# Each source of the expected frame is pinned on the core (test_core.py); here the node's
+# warning, a shortened frame and the body frame of a twist, which the node gives the core.
 @pytest.mark.parametrize('frame_id, first, topic, msg, expected', [
-    ('world', None, 'desired_pose', pose_msg(Q_DESIRED, frame_id='map'),
-     "frame_id 'map' is not 'world' (the frame_id parameter)"),
     ('', ('actual_pose', pose_msg(Q_ACTUAL, frame_id='world')), 'desired_pose',
      pose_msg(Q_DESIRED, frame_id='map'),
      "frame_id 'map' is not 'world' (the frame of actual_pose)"),
-    ('', ('desired_pose', pose_msg(Q_DESIRED, frame_id='map')), 'actual_pose',
-     pose_msg(Q_ACTUAL, frame_id='world'),
-     "frame_id 'world' is not 'map' (the frame of desired_pose)"),
     ('world', None, 'desired_twist', twist_msg(W_D, frame_id=LONG_FRAME),
      f"frame_id '{'f' * 61}...' is not 'world' (the frame_id parameter)"),
     ('world', ('desired_twist', twist_msg(W_D, frame_id='base_link')), 'desired_twist',
      twist_msg(W_D, frame_id='world'), "frame_id 'world' is not 'base_link' (the body frame)"),
-], ids=['frame_id', 'frame_of_actual_pose', 'frame_of_desired_pose', 'long_frame_shortened',
-        'body_frame_twist'])
+], ids=['frame_of_actual_pose', 'long_frame_shortened', 'body_frame_twist'])
 def test_frame_mismatch_warning_names_where_the_expected_frame_came_from(
         make_rig, capfd, frame_id, first, topic, msg, expected):
     """The warning names both frames (to 64 characters) and the expected's source or body."""
