@@ -42,8 +42,8 @@ CONVERGED = 1e-3
 TARGET_RATE = 500.0
 TRACKING_RATE = (0.0, 0.18, 0.24)
 # s the trajectory's start (its receipt) and its points' commands may come late: 1 to 3 ms
-# on an idle machine, up to 11 ms seen with a load average of 6 on two cores.
-LOOP_DELAY = 0.02
+# on an idle machine, 9 to 23 ms seen with a load average of 9 on two cores.
+LOOP_DELAY = 0.03
 # The look-at's bound on its lag |v| / (k r) = 0.05 rad: from pi the initial error is below
 # 2e-3 rad after the settling time, and the point reaches the controller late by its
 # staircase (2 ms) and its way there (1 ms), 5e-4 rad at 0.15 rad/s; the rest, 1e-2 rad, is
@@ -393,9 +393,9 @@ PHASES = (
     Phase('rotating target, feed-forward', math.radians(45.0), (1.0, 0.0, 0.0), 4.0,
           TRACKING_RATE),
     TrajectoryPhase('trajectory, 3 slerps', (
-        (1.5, math.radians(90.0), (0.0, 0.0, 1.0)),
-        (1.5, math.radians(90.0), (1.0, 0.0, 0.0)),
-        (1.5, math.radians(60.0), (0.0, -1.0, 0.0))), hold=2.0),
+        (1.2, math.radians(90.0), (0.0, 0.0, 1.0)),
+        (1.2, math.radians(90.0), (1.0, 0.0, 0.0)),
+        (1.2, math.radians(60.0), (0.0, -1.0, 0.0))), hold=1.7),
     LookAtPhase('look-at, point passing at 2 m', (1.0, 0.0, 0.0), (2.0, -0.9, 0.0),
                 (0.0, 0.3, 0.0), duration=6.0, settle=2.5),
 )
