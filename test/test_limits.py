@@ -74,12 +74,20 @@ def test_with_w_d_inside_the_box_the_command_fits_it_and_v_decreases(gain_frame)
 
 
 def test_a_w_d_outside_the_box_is_commanded_clipped_and_warned_about():
-    """No room for feedback: w = w_d clipped to the box; limit_warning names the axis."""
-    core = core_with(max_body_rates=[0.5, 0.0, 0.0], twist_timeout=0.0)
+    """No room for feedback: w = w_d clipped; limit_warning and settings_changed name the axis."""
+    core, log = core_with(max_body_rates=[0.5, 0.0, 0.0], twist_timeout=0.0), Mock()
+    boxed, report = core.config, StatusReporter(log)
     core.accept_actual_pose((0.0, 0.0, 0.0, 1.0), '', '', 0)
     core.accept_desired_pose(quaternion_about((0.0, 0.0, 1.0), 0.5), '', 0)
     assert core.limit_warning(0) is None
+    core.config = core_with(twist_timeout=0.0).config
     core.accept_twist((0.8, 0.2, 0.0), '', 0, 0)
+    report.settings_changed(core, 0)
+    log.warning.assert_not_called()
+    core.config = boxed
+    report.settings_changed(core, 0)
+    [(warning,), _] = log.warning.call_args
+    assert 'reaches max_body_rates on x' in warning and 'no feedback' in warning
     w = core.step(0)
     assert w.angular_velocity == (0.5, 0.2, 0.0) and w.saturated
     assert 'max_body_rates on x' in core.limit_warning(0)
@@ -171,19 +179,3 @@ def test_shaping_holds_the_acceleration_on_poses_that_arrive_unevenly():
     assert len(set(np.round(gaps, 4))) == 3
     changes = np.linalg.norm(np.diff(commands, axis=0), axis=1)
     assert np.all(changes <= 2.0 * gaps + 1e-9) and np.max(changes / gaps) > 1.99
-
-
-def test_setting_a_box_that_excludes_the_current_w_d_is_warned_about():
-    """settings_changed logs why: w_d at the box on x leaves no room for feedback."""
-    core = core_with(twist_timeout=0.0)
-    core.accept_actual_pose((0.0, 0.0, 0.0, 1.0), '', '', 0)
-    core.accept_desired_pose(quaternion_about((0.0, 0.0, 1.0), 0.5), '', 0)
-    core.accept_twist((0.8, 0.0, 0.0), '', 0, 0)
-    log = Mock()
-    report = StatusReporter(log)
-    report.settings_changed(core, 0)
-    log.warning.assert_not_called()
-    core.config = core_with(max_body_rates=[0.5, 0.0, 0.0]).config
-    report.settings_changed(core, 0)
-    [(warning,), _] = log.warning.call_args
-    assert 'reaches max_body_rates on x' in warning and 'no feedback' in warning
