@@ -52,6 +52,17 @@
     goal_tolerance: 0.0
     # s the error must stay below goal_tolerance (0.0 to 3600.0)
     goal_hold_time: 0.5
+    # body-frame axis b to aim at the target direction (R_d b, desired_direction, or the line to
+    # desired_point); all 0 = full attitude control (3 numbers, all 0 or not)
+    pointing_axis: [0.0, 0.0, 0.0]
+    # with a pointing_axis and a desired orientation, the weight of the rotation about the axis:
+    # 0 = free, 1 = the full-attitude law (0.0 to 1.0)
+    twist_weight: 0.0
+    # a desired_trajectory with more points is refused (1 to 1000000)
+    max_trajectory_points: 1000
+    # rad; a desired_trajectory whose tracking error exceeds this is aborted, with one zero
+    # command, until a new target; 0 = never (0.0 to pi)
+    path_tolerance: 0.0
     # where an input's age counts from: receive (its arrival) or stamp (header.stamp, a zero
     # stamp counting as its arrival) (receive, stamp)
     input_age_source: 'receive'

@@ -334,13 +334,17 @@ def _limited(settings, command):
     return command, False
 
 
-def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integral=None):
+def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integral=None,
+                      free_axis=None):
     """
     Return the Command w = w_d + K eps (+ R xi) for an error eps and a world-frame w_d.
 
     error, alpha, axis: as error_with_side returns them. integral: xi in the body frame,
     added to the feedback, or None. The norm limit projects w_d + K eps in the K^-1 metric
     (_saturated); max_body_rates then scales the feedback as a whole into the body box.
+    free_axis: a world-frame unit vector b_w along which the command, once within the norm
+    limit, loses its component (a pointed axis whose twist is free: w_d must come without
+    it, pointing.without_component), or None.
     With gain_frame body the law is computed in the body axes, R K R^T eps = R (K R^T eps).
     Raises ValueError when the command is not finite (inputs of absurd magnitude).
     """
@@ -364,6 +368,10 @@ def command_for_error(settings, q_actual, error, alpha, axis, w_desired, integra
         ix, iy, iz = integral if body else so3.rotate(q_actual, integral)
         ux, uy, uz = ux + ix, uy + iy, uz + iz
     w, saturated = _limited(settings, (dx + ux, dy + uy, dz + uz))
+    if free_axis is not None:
+        free = so3.rotate(to_body, free_axis) if body else free_axis
+        dot = w[0] * free[0] + w[1] * free[1] + w[2] * free[2]
+        w = (w[0] - dot * free[0], w[1] - dot * free[1], w[2] - dot * free[2])
     w_body, world = (w, None) if body else (None, w)
     box = settings.body_box
     if box is not None:

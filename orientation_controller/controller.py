@@ -13,8 +13,8 @@ from orientation_controller.core import (
     ControllerConfig, ControllerCore, ControllerState, Halt, ZERO)
 from orientation_controller.diagnostics import (
     controller_status, InputCounters, NON_FINITE_COMMAND, StatusReporter, THROTTLE)
-from orientation_controller.rclpy_private import RCLError
 from orientation_controller.ros_parameters import values_with_changes
+from orientation_controller.target_inputs import TargetInputs
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 
@@ -35,6 +35,7 @@ class Controller:
         self.refused_at_startup = dict(refused_at_startup or {})
         self.core = ControllerCore(config)
         self.counters = InputCounters()
+        self.target_inputs = TargetInputs(node, self.core, self.counters)
         self.endpoints = ControllerEndpoints(node)
         self.commands_published = 0
         self.commanding = False
@@ -52,7 +53,8 @@ class Controller:
         self.endpoints.create(
             config.actual_pose_type, config.stamped_command, {
                 'actual_pose': self._on_actual_pose, 'desired_pose': self._on_desired_pose,
-                'desired_twist': self._on_desired_twist, 'diagnostics': self._on_diagnostics},
+                'desired_twist': self._on_desired_twist, 'diagnostics': self._on_diagnostics,
+                **self.target_inputs.callbacks},
             lambda topic, policy: self.counters.warn_incompatible_qos(self._log, topic, policy))
         self._log.info(self.endpoints.summary(config.control.command_frame))
         self._goal_published = None
@@ -95,14 +97,10 @@ class Controller:
             return SetParametersResult(successful=False, reason=str(error))
         old = self.core.config
         if self.endpoints.created and config.stamped_command != old.stamped_command:
-            # Done here rather than after the change so that a failure can refuse it: one
-            # process cannot hold cmd_vel with two message types (Fast DDS refuses it).
-            try:
-                self.endpoints.replace_command_publisher(config.stamped_command)
-            except RCLError as error:
-                self.endpoints.replace_command_publisher(old.stamped_command)
-                return SetParametersResult(
-                    successful=False, reason=f'cannot change the type of cmd_vel: {error}')
+            # Done here rather than after the change so that a failure can refuse it.
+            refused = self.endpoints.switch_command_type(config.stamped_command)
+            if refused:
+                return SetParametersResult(successful=False, reason=refused)
         self._pending_config = config
         return SetParametersResult(successful=True)
 
@@ -135,6 +133,7 @@ class Controller:
                 core.accept_twist(w, msg.header.frame_id, stamp, now)
             else:
                 core.accept_orientation(topic, *conversions.orientation_from_msg(msg), stamp, now)
+                core.inputs.latest_messages[topic] = msg  # a point target's body position
         except conversions.RejectedMessage as error:
             self.counters.warn_rejected(self._log, topic, error)
             return False

@@ -7,15 +7,17 @@ when each is made.
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped, Vector3Stamped
 from orientation_controller import conversions
 from orientation_controller.core import INPUT_TOPICS
 from orientation_controller.diagnostics import GraphCounts
+from orientation_controller.rclpy_private import RCLError
 from orientation_controller.runtime import without_timer_info
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, qos_policy_name_from_kind, QoSProfile, ReliabilityPolicy)
 from std_msgs.msg import Bool
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 # In event-driven mode (control_rate 0) a watchdog notices inputs that stop arriving; at
 # 20 Hz the zero command follows the pose timeout within 50 ms.
@@ -44,12 +46,16 @@ def type_name(msg_type):
 
 
 class ControllerEndpoints:
-    """The subscriptions, publishers and timers of a controller on one rclpy node."""
+    """
+    The subscriptions, publishers and timers of a controller on one rclpy node.
+
+    inputs: the subscriptions of core.INPUT_TOPICS, targets: of conversions.TARGET_TOPICS.
+    """
 
     def __init__(self, node):
         """Hold nothing yet; create() makes the endpoints."""
         self._node = node
-        self.inputs = {}
+        self.inputs, self.targets = {}, {}
         self.command_publisher = self.error_publisher = self._diagnostics_publisher = None
         self.goal_publisher = None
         self._diagnostics_timer = self._control_timer = None
@@ -60,7 +66,8 @@ class ControllerEndpoints:
         """
         Create the inputs, the outputs and the diagnostics timer.
 
-        callbacks: {topic: callback} for the three inputs and 'diagnostics' for the timer;
+        callbacks: {topic: callback} for the inputs, conversions.TARGET_TOPICS included, and
+        'diagnostics' for the timer;
         on_incompatible_qos(topic, policy name) is called on such an event of an input.
         """
         node = self._node
@@ -68,13 +75,16 @@ class ControllerEndpoints:
             depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
         reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         types = {'actual_pose': conversions.MESSAGE_TYPES[actual_pose_type],
-                 'desired_pose': PoseStamped, 'desired_twist': TwistStamped}
-        for topic in INPUT_TOPICS:
+                 'desired_pose': PoseStamped, 'desired_twist': TwistStamped,
+                 'desired_direction': Vector3Stamped, 'desired_point': PointStamped,
+                 'desired_trajectory': MultiDOFJointTrajectory}
+        for topic in INPUT_TOPICS + conversions.TARGET_TOPICS:
             events = SubscriptionEventCallbacks(
                 incompatible_qos=lambda info, topic=topic: on_incompatible_qos(
                     topic, qos_policy_name_from_kind(info.last_policy_kind)),
                 use_default_callbacks=False)
-            self.inputs[topic] = node.create_subscription(
+            endpoints = self.inputs if topic in INPUT_TOPICS else self.targets
+            endpoints[topic] = node.create_subscription(
                 types[topic], topic, callbacks[topic],
                 best_effort if topic == 'actual_pose' else reliable, event_callbacks=events)
         self.error_publisher = node.create_publisher(
@@ -94,7 +104,7 @@ class ControllerEndpoints:
         """Destroy every endpoint and timer that exists."""
         node = self._node
         self.stop_control_timer()
-        for sub in self.inputs.values():
+        for sub in (*self.inputs.values(), *self.targets.values()):
             node.destroy_subscription(sub)
         for pub in (self.error_publisher, self._diagnostics_publisher, self.command_publisher,
                     self.goal_publisher):
@@ -102,7 +112,7 @@ class ControllerEndpoints:
                 node.destroy_publisher(pub)
         if self._diagnostics_timer is not None:
             node.destroy_timer(self._diagnostics_timer)
-        self.inputs = {}
+        self.inputs, self.targets = {}, {}
         self.command_publisher = self.error_publisher = self._diagnostics_publisher = None
         self.goal_publisher = self._diagnostics_timer = None
 
@@ -128,6 +138,20 @@ class ControllerEndpoints:
             msg_type, 'cmd_vel', 10, event_callbacks=_NO_PUBLISHER_EVENTS)
         self._command_msg = msg_type()
         self._command_twist = self._command_msg.twist if stamped else self._command_msg
+
+    def switch_command_type(self, stamped):
+        """
+        Publish cmd_vel as TwistStamped (stamped) or Twist; return why not, or None.
+
+        One process cannot hold cmd_vel with two message types (Fast DDS refuses it), so the
+        old publisher goes first, and comes back when the new one cannot be made.
+        """
+        try:
+            self.replace_command_publisher(stamped)
+        except RCLError as error:
+            self.replace_command_publisher(not stamped)
+            return f'cannot change the type of cmd_vel: {error}'
+        return None
 
     def start_control_timer(self, rate, on_tick, on_watchdog):
         """Call on_tick at rate Hz; at rate 0 call on_watchdog every WATCHDOG_PERIOD instead."""
@@ -184,7 +208,7 @@ class ControllerEndpoints:
         """
         node = self._node
         unmatched = {}
-        for topic, sub in self.inputs.items():
+        for topic, sub in (*self.inputs.items(), *self.targets.items()):
             reliable = sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
             unmatched[topic] = sum(
                 info.topic_type != type_name(sub.msg_type) or (

@@ -19,8 +19,11 @@ FRAME_MISMATCH = 'frame_mismatch'
 NO_ORIENTATION = 'no_orientation'
 FUTURE_STAMP = 'future_stamp'
 OUT_OF_ORDER = 'out_of_order'
+ZERO_NORM_VECTOR = 'zero_norm_vector'
 REASONS = (NON_FINITE, ZERO_NORM_QUATERNION, FRAME_MISMATCH, NO_ORIENTATION, FUTURE_STAMP,
-           OUT_OF_ORDER)
+           OUT_OF_ORDER, ZERO_NORM_VECTOR)
+# The targets beside desired_pose: where to aim a pointed axis, and trajectories (targets).
+TARGET_TOPICS = ('desired_direction', 'desired_point', 'desired_trajectory')
 
 # The message types a measured orientation can come as (the actual_pose_type parameter).
 POSE_STAMPED, ODOMETRY, IMU = 'pose_stamped', 'odometry', 'imu'
@@ -192,3 +195,62 @@ def twist_msg_from_angular_velocity(w, stamp=None, frame_id=''):
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     return msg
+
+
+def direction_from_vector3_msg(msg):
+    """Return the unit direction of a Vector3; RejectedMessage when zero or not finite."""
+    v = (msg.x, msg.y, msg.z)
+    if not all(map(math.isfinite, v)):
+        raise RejectedMessage(NON_FINITE, 'direction has a non-finite component')
+    m = max(map(abs, v))
+    if m == 0.0:
+        raise RejectedMessage(ZERO_NORM_VECTOR, 'direction is the zero vector')
+    # Scaled first: the norm of a vector of 1e-320 underflows, of 1e308 overflows.
+    x, y, z = v[0] / m, v[1] / m, v[2] / m
+    n = math.hypot(x, y, z)
+    return (x / n, y / n, z / n)
+
+
+def point_from_msg(msg):
+    """Return (x, y, z) of a geometry_msgs/Point; RejectedMessage(NON_FINITE) if not finite."""
+    p = (msg.x, msg.y, msg.z)
+    if not all(map(math.isfinite, p)):
+        raise RejectedMessage(NON_FINITE, 'point has a non-finite component')
+    return p
+
+
+def position_of(msg):
+    """Return the body position (x, y, z) of an accepted PoseStamped or Odometry."""
+    if msg is None or isinstance(msg, Imu):
+        raise ValueError('no actual_pose with a position has arrived')
+    p = msg.pose.position if isinstance(msg, PoseStamped) else msg.pose.pose.position
+    return (p.x, p.y, p.z)
+
+
+def trajectory_points_from_msg(msg, not_one_joint):
+    """
+    Return (start in ns, [(time_from_start ns, raw quaternion, w or None)]) of a trajectory.
+
+    msg: a trajectory_msgs/MultiDOFJointTrajectory. Only the rotation of each point's
+    transform is read, with the angular part of its velocity where it has one; a non-finite
+    velocity or acceleration raises RejectedMessage(NON_FINITE), and more than one joint, or
+    a point with more than one transform, velocity or acceleration, RejectedMessage
+    (not_one_joint). Quaternions and times are checked by trajectory.trajectory_from_points.
+    """
+    if len(msg.joint_names) > 1:
+        raise RejectedMessage(not_one_joint, f'{len(msg.joint_names)} joints: one is followed')
+    points = []
+    for point in msg.points:
+        if len(point.transforms) != 1 or len(point.velocities) > 1 or len(
+                point.accelerations) > 1:
+            raise RejectedMessage(
+                not_one_joint, 'a point needs one transform and at most one velocity and '
+                'acceleration: one joint is followed')
+        r = point.transforms[0].rotation
+        for acceleration in point.accelerations:  # checked, but not interpolated
+            angular_velocity_from_twist_msg(acceleration)
+        velocity = (angular_velocity_from_twist_msg(point.velocities[0])
+                    if point.velocities else None)
+        t = point.time_from_start
+        points.append((t.sec * 1_000_000_000 + t.nanosec, (r.x, r.y, r.z, r.w), velocity))
+    return nanoseconds_from_stamp(msg.header.stamp), points

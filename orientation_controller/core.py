@@ -14,7 +14,7 @@ import enum
 import math
 from typing import NamedTuple
 
-from orientation_controller import control_law, conversions, feedback, so3
+from orientation_controller import control_law, conversions, feedback, pointing, so3, targets
 from orientation_controller.feedback import FeedbackLoop
 from orientation_controller.parameters import (
     AGE_SOURCES, check_choice, check_present_and_finite, EXECUTOR_NAMES, MAX_CONTROL_RATE)
@@ -58,7 +58,8 @@ class ControllerConfig:
     The validated parameters of the node; control holds those of the control law.
 
     sensor_mounting_inverse is M^-1 of the sensor_mounting parameter M, None for identity;
-    integral_gains is Gamma as a row-major 9-tuple, None when off.
+    integral_gains is Gamma as a row-major 9-tuple, None when off; pointing_axis the unit
+    body axis b to aim, None for full attitude.
     """
 
     control: control_law.ControlSettings
@@ -82,6 +83,10 @@ class ControllerConfig:
     divergence_tolerance: float = 0.1
     goal_tolerance: float = 0.0
     goal_hold_time: float = 0.0
+    pointing_axis: tuple = None
+    twist_weight: float = 0.0
+    max_trajectory_points: int = 1000
+    path_tolerance: float = 0.0
 
     @property
     def stamped(self):
@@ -123,7 +128,7 @@ class ControllerConfig:
             max_body_rates=list(values['max_body_rates']))
         for name in ('control_rate', 'pose_timeout', 'desired_pose_timeout', 'twist_timeout',
                      'future_stamp_tolerance', 'rate_loop_lag', 'max_angular_acceleration',
-                     'divergence_time', 'goal_tolerance', 'goal_hold_time'):
+                     'divergence_time', 'goal_tolerance', 'goal_hold_time', 'path_tolerance'):
             if values[name] < 0.0:
                 raise ValueError(f'{name} must be >= 0, got {values[name]}')
         if values['control_rate'] > MAX_CONTROL_RATE:
@@ -134,6 +139,14 @@ class ControllerConfig:
         for name in ('max_integral', 'divergence_tolerance'):
             if not values[name] > 0.0:
                 raise ValueError(f'{name} must be > 0, got {values[name]}')
+        if not 0.0 <= values['twist_weight'] <= 1.0:
+            raise ValueError(f"twist_weight must be in [0, 1], got {values['twist_weight']}")
+        if values['max_trajectory_points'] < 1:
+            raise ValueError('max_trajectory_points must be >= 1')
+        axis = _pointing_axis(values['pointing_axis'])
+        if axis is not None and values['max_angular_acceleration'] > 0.0:
+            raise ValueError('max_angular_acceleration shapes a full orientation: it cannot '
+                             'be set with a pointing_axis; set one of them to 0')
         return cls(control, values['control_rate'], values['pose_timeout'],
                    values['desired_pose_timeout'], values['twist_timeout'], values['frame_id'],
                    values['body_frame_id'], values['stamped_command'],
@@ -143,7 +156,16 @@ class ControllerConfig:
                    values['max_angular_acceleration'],
                    _integral_gains(values['integral_gains']), values['max_integral'],
                    values['divergence_time'], values['divergence_tolerance'],
-                   values['goal_tolerance'], values['goal_hold_time'])
+                   values['goal_tolerance'], values['goal_hold_time'], axis,
+                   values['twist_weight'], values['max_trajectory_points'],
+                   values['path_tolerance'])
+
+
+def _pointing_axis(values):
+    """Return the unit pointing axis, or None for [0, 0, 0] (full attitude)."""
+    if isinstance(values, str) or len(values) != 3:
+        raise ValueError('pointing_axis must be 3 numbers, all 0 for full attitude')
+    return pointing.unit_vector(values, 'pointing_axis') if any(values) else None
 
 
 def _integral_gains(values):
@@ -209,6 +231,9 @@ class InputTracker:
         self.stamped = stamped
         self.future_stamp_tolerance = future_stamp_tolerance
         self.actual = self.desired = self.twist = None
+        self.latest_messages = {}
+        # The topic of the latest target, which problem() names when it is stale.
+        self.target_topic = 'desired_pose'
         self.received = dict.fromkeys(INPUT_TOPICS)
         self.taken = dict.fromkeys(INPUT_TOPICS)
         self.frames = {'actual_pose': '', 'desired_pose': '', 'body': ''}
@@ -262,8 +287,18 @@ class InputTracker:
                 f'stamped {(stamp - now) * 1e-9:.3g} s ahead of the node clock')
         return stamp
 
-    def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0):
-        """Store a measured orientation received at now, taken at taken (default now)."""
+    def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0,
+                           mounting_inverse=None):
+        """
+        Store a measured orientation received at now, taken at taken (default now).
+
+        It is the body's, or with a sensor_mounting M (body to sensor; mounting_inverse
+        M^-1) the sensor's q_s = q M, and the body's q = q_s M^-1 is stored; the frame the
+        message names is then the sensor's, so a stamped body-frame command names
+        body_frame_id.
+        """
+        if mounting_inverse is not None:
+            q, body_frame = so3.quaternion_multiply(q, mounting_inverse), ''
         taken = now if taken is None else taken
         self.actual = q
         self.frames['actual_pose'], self.frames['body'] = frame, body_frame
@@ -280,10 +315,23 @@ class InputTracker:
 
     def accept_desired_pose(self, q, frame, now, taken=None):
         """Store a target orientation received at now, taken at taken (default now)."""
-        self.desired = q
+        self.desired, self.target_topic = q, 'desired_pose'
         self.frames['desired_pose'] = frame
         self.received['desired_pose'] = now
         self.taken['desired_pose'] = now if taken is None else taken
+
+    def check_twist_frame(self, frame, config):
+        """
+        Raise RejectedMessage when a desired_twist's frame is not the one it must name.
+
+        A w_d in the desired frame (desired_twist_frame body) names the body frame; one in
+        the world frame is checked against frame_id, as the poses are.
+        """
+        if config.control.desired_twist_frame == 'body':
+            conversions.check_frame_id(
+                frame, self.frames['body'] or config.body_frame_id, 'the body frame')
+        else:
+            conversions.check_frame_id(frame, config.frame_id, 'the frame_id parameter')
 
     def accept_desired_twist(self, w, now, taken=None):
         """Store a feed-forward angular velocity received at now, taken at taken."""
@@ -320,12 +368,16 @@ class InputTracker:
         if missing:
             return ControllerState.WAITING, 'waiting for ' + ', '.join(missing)
         stale = []
+        # A trajectory is a plan, sent once: it does not go stale.
+        target_timeout = (config.desired_pose_timeout
+                          if self.target_topic != 'desired_trajectory' else 0.0)
         for topic, timeout in (('actual_pose', config.pose_timeout),
-                               ('desired_pose', config.desired_pose_timeout)):
+                               ('desired_pose', target_timeout)):
             if timeout > 0.0:
                 age = self.age(topic, now)
                 if age > timeout:
-                    stale.append(f'{topic} ({age:.3g} s old)')
+                    name = self.target_topic if topic == 'desired_pose' else topic
+                    stale.append(f'{name} ({age:.3g} s old)')
         if stale:
             return ControllerState.STALE, 'stale: ' + ', '.join(stale)
         return None
@@ -377,12 +429,14 @@ class ControllerCore:
         self.inputs.future_stamp_tolerance = config.future_stamp_tolerance
         self.divergence = None
         self.loop.configure(old, config)
+        self.targets.configure(config, self.inputs)
 
     def reset(self):
         """Forget every input, the loop's state (FeedbackLoop), the commands sent."""
         config = self._config
         self.inputs = InputTracker(config is not None and config.stamped,
                                    0.0 if config is None else config.future_stamp_tolerance)
+        self.targets = targets.TargetTracker()
         self.state = ControllerState.WAITING
         self.detail = 'waiting for actual_pose, desired_pose'
         self.loop.reset()
@@ -422,30 +476,14 @@ class ControllerCore:
             self.accept_desired_pose(q, frame, now, taken)
 
     def accept_twist(self, w, frame, stamp, now):
-        """
-        Check and store a desired_twist's w received at now, or raise RejectedMessage.
-
-        A w_d in the desired frame (desired_twist_frame body) names the body frame; one in
-        the world frame is checked against frame_id, as the poses are.
-        """
-        if self.config.control.desired_twist_frame == 'body':
-            conversions.check_frame_id(frame, self.body_frame_id(), 'the body frame')
-        else:
-            conversions.check_frame_id(frame, self.config.frame_id, 'the frame_id parameter')
+        """Check and store a desired_twist's w received at now (InputTracker.check_twist_frame)."""
+        self.inputs.check_twist_frame(frame, self.config)
         self.inputs.accept_desired_twist(w, now, self.taken_at('desired_twist', stamp, now))
 
     def accept_actual_pose(self, q, frame, body_frame, now, taken=None, stamp=0):
-        """
-        Store a measured orientation: of the body, or of a sensor mounted on it.
-
-        With a sensor_mounting M (body to sensor), the sensor's q_s = q M is measured, and
-        the body's q = q_s M^-1 is stored; the frame the message names is then the
-        sensor's, so a stamped body-frame command names body_frame_id.
-        """
-        inverse = self.config.sensor_mounting_inverse
-        if inverse is not None:
-            q, body_frame = so3.quaternion_multiply(q, inverse), ''
-        self.inputs.accept_actual_pose(q, frame, body_frame, now, taken, stamp)
+        """Store a measured orientation of the body or of a sensor on it (InputTracker)."""
+        self.inputs.accept_actual_pose(q, frame, body_frame, now, taken, stamp,
+                                       self.config.sensor_mounting_inverse)
 
     def accept_desired_pose(self, q, frame, now, taken=None):
         """
@@ -456,13 +494,25 @@ class ControllerCore:
         than divergence_tolerance from the target of a divergence fault ends the fault.
         """
         previous = self.inputs.desired
-        if previous is not None and self.loop.held_pi_axis is not None:
-            if _angle_between(previous, q) > self.config.control.pi_hysteresis:
-                self.loop.held_pi_axis = None
-        if self.divergence is not None and _angle_between(
-                self.divergence[1], q) > self.config.divergence_tolerance:
+        loop = self.loop
+        if previous is not None and (loop.held_pi_axis or loop.held_pointing_side) and (
+                _angle_between(previous, q) > self.config.control.pi_hysteresis):
+            self.loop.held_pi_axis = self.loop.held_pointing_side = None
+        if self.divergence is not None and (self.divergence[1] is None or _angle_between(
+                self.divergence[1], q) > self.config.divergence_tolerance):
             self.divergence = None
         self.inputs.accept_desired_pose(q, frame, now, taken)
+        self.targets.replace(targets.POSE)
+
+    def accept_target(self, topic, value, frame, stamp, now):
+        """
+        Store a direction, a point or a trajectory (targets.TargetTracker.accept) at now.
+
+        It ends a fault and lets go of a held side; raises conversions.RejectedMessage.
+        """
+        self.targets.accept(topic, value, frame, self.config, self.inputs, now,
+                            lambda: self.taken_at(topic, stamp, now))
+        self.divergence = self.loop.held_pi_axis = self.loop.held_pointing_side = None
 
     def record_command(self, w, now):
         """Note a command published at now (in command_frame), for the pose prediction."""
@@ -486,10 +536,6 @@ class ControllerCore:
         self.state, self.detail = state, state.value if detail is None else detail
         self.loop.reset()
 
-    def input_problem(self, now):
-        """Return None when both poses are fresh, else (state, what is wrong)."""
-        return self.inputs.problem(self.config, now)
-
     def halt(self, state, detail):
         """Enter state without output; return the Halt, with a zero command if it left ACTIVE."""
         zero_command = self.state is ControllerState.ACTIVE
@@ -500,34 +546,33 @@ class ControllerCore:
 
     def check_inputs(self, now):
         """Return the Halt that stale or missing inputs call for at now, else None."""
-        problem = self.input_problem(now)
+        problem = self.inputs.problem(self.config, now)
         return None if problem is None else self.halt(*problem)
 
     def step(self, now):
         """Return the control_law.Command of one control step at now, or a Halt."""
-        problem = self.input_problem(now)
+        problem = self.inputs.problem(self.config, now)
         if problem is not None:
             return self.halt(*problem)
         if self.divergence is not None:
             return self.halt(ControllerState.FAULT, self.divergence[0])
-        inputs, config = self.inputs, self.config
-        twist_fresh = inputs.received['desired_twist'] is not None and (
-            config.twist_timeout == 0.0
-            or inputs.age('desired_twist', now) <= config.twist_timeout)
+        inputs, config, aims = self.inputs, self.config, self.targets
         actual = inputs.actual
         if config.pose_prediction:
             taken = inputs.taken['actual_pose']
             self.commands_sent.forget_before(taken)
             actual = self.commands_sent.predict(actual, taken, now)
         try:
+            desired, twist, direction = aims.aim(config, inputs, actual, now)
             command, divergence = self.loop.command(
-                config, actual, inputs.actual, inputs.desired,
-                inputs.twist if twist_fresh else ZERO, now)
+                config, actual, inputs.actual, desired, twist, now, direction)
         except ValueError as error:
             return self.halt(ControllerState.FAULT, str(error))
+        self.divergence_faults += divergence is not None
+        if divergence is None and aims.kind == targets.TRAJECTORY:
+            divergence = aims.followed(config, command.error_angle, now, self.loop.goal)
         if divergence is not None:
-            self.divergence, self.divergence_faults = (divergence, inputs.desired), (
-                self.divergence_faults + 1)
+            self.divergence = (divergence, desired if aims.kind == targets.POSE else None)
             return self.halt(ControllerState.FAULT, divergence)
         self.state, self.detail = ControllerState.ACTIVE, 'active'
         self.last_command = command

@@ -11,7 +11,7 @@ import math
 from typing import Dict, NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from orientation_controller import conversions, sampled_loop
+from orientation_controller import conversions, sampled_loop, targets
 from orientation_controller.core import ControllerState, INPUT_TOPICS
 
 NON_FINITE_COMMAND = 'non_finite_command'
@@ -132,18 +132,25 @@ def controller_status(name, hardware_id, core, counters, hint, graph, commands_p
         'goal_reached': str(core.goal_reached) if config.goal_tolerance > 0.0 else 'off',
         'integral': 'off' if config.integral_gains is None else ', '.join(
             f'{v:.6g}' for v in core.loop.integral.value),
+        'target': core.targets.kind or 'none',
+        'trajectory': str(core.targets.progress),
+        'trajectory_time_left': f'{core.targets.time_left:.6g}',
+        'path_error': f'{core.targets.path_error:.6g}',
         'pose_interval': 'none' if pose_interval is None else f'{pose_interval:.6g}',
         'commands_published': str(commands_published),
         'cmd_vel_publishers': str(graph.command_publishers),
         'cmd_vel_subscribers_of_other_type': str(graph.command_subscribers_of_other_type),
     }
-    for topic in INPUT_TOPICS:
-        for reason in conversions.rejection_reasons(
-                topic, config.actual_pose_type, config.stamped):
+    reasons = {topic: conversions.rejection_reasons(
+        topic, config.actual_pose_type, config.stamped) for topic in INPUT_TOPICS}
+    reasons.update({topic: targets.rejection_reasons(
+        topic, config.actual_pose_type, config.stamped) for topic in conversions.TARGET_TOPICS})
+    for topic, topic_reasons in reasons.items():
+        for reason in topic_reasons:
             values[f'rejected/{topic}/{reason}'] = str(counters.rejected[f'{topic}/{reason}'])
     values[f'rejected/command/{NON_FINITE_COMMAND}'] = str(
         counters.rejected[f'command/{NON_FINITE_COMMAND}'])
-    for topic in INPUT_TOPICS:
+    for topic in INPUT_TOPICS + conversions.TARGET_TOPICS:
         values[f'unmatched_publishers/{topic}'] = str(graph.unmatched_publishers.get(topic, 0))
         values[f'incompatible_qos/{topic}'] = str(counters.incompatible_qos[topic])
     return DiagnosticStatus(

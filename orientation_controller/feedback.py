@@ -9,7 +9,7 @@ costs an attribute test. No rclpy.
 
 import math
 
-from orientation_controller import control_law, so3
+from orientation_controller import control_law, pointing, so3
 from orientation_controller.shaping import ReferenceShaper
 from orientation_controller.supervision import DivergenceWatchdog, GoalMonitor
 
@@ -88,8 +88,9 @@ class FeedbackLoop:
     """
     The state one control step leaves to the next, and the step.
 
-    held_pi_axis: the side the pi band holds, or None. world_command: the last command in
-    the world frame, or None. step_time: ns of the last step, or None.
+    held_pi_axis: the side the pi band holds, or None; held_pointing_side: the same for a
+    pointed axis near its antipode. world_command: the last command in the world frame, or
+    None. step_time: ns of the last step, or None.
     """
 
     def __init__(self):
@@ -102,7 +103,7 @@ class FeedbackLoop:
 
     def reset(self):
         """Forget the pi side, the reference, the integral, the watchdog's sums, the goal."""
-        self.held_pi_axis = None
+        self.held_pi_axis = self.held_pointing_side = None
         self.world_command = None
         self.step_time = None
         self.shaper.reset()
@@ -128,24 +129,28 @@ class FeedbackLoop:
                                                         config.goal_hold_time):
             self.goal.reset()
 
-    def command(self, config, actual, measured, desired, twist, now):
+    def command(self, config, actual, measured, desired, twist, now, direction=None):
         """
         Return (Command, why it diverges or None) for a step at now.
 
         actual: the orientation the law uses (predicted or measured), measured: the one
-        measured, desired: the target, twist: w_d in desired_twist_frame. Raises ValueError
+        measured, desired: the target orientation (None for a direction), twist: w_d in the
+        world frame, direction: where to aim pointing_axis (None: R_d b). Raises ValueError
         when the command is not finite.
         """
         control = config.control
         previous, self.step_time = self.step_time, now
         dt = (now - previous) * 1e-9 if previous is not None and now > previous else 0.0
         integral = None if config.integral_gains is None else self.integral.value
-        if config.max_angular_acceleration > 0.0:
+        if config.pointing_axis is not None:
+            command = self._pointed(config, actual, desired, twist, direction, integral)
+        elif config.max_angular_acceleration > 0.0:
             command = self._shaped(config, actual, desired, twist, dt, integral)
         else:
-            command = control_law.control_step(
-                control, actual, desired, twist, self.held_pi_axis, integral)
-        self.held_pi_axis = command.axis
+            error, alpha, self.held_pi_axis = control_law.error_with_side(
+                control, desired, actual, self.held_pi_axis)
+            command = control_law.command_for_error(
+                control, actual, error, alpha, self.held_pi_axis, twist, integral)
         if integral is not None:
             self.integral.update(config, command, actual, dt)
         if config.max_angular_acceleration > 0.0:  # the error to the target, not the reference
@@ -167,15 +172,38 @@ class FeedbackLoop:
     def _shaped(self, config, actual, desired, twist, dt, integral):
         """Return the Command that tracks the shaped reference (shaping)."""
         control = config.control
-        if control.desired_twist_frame == 'body':
-            twist = so3.rotate(desired, twist)
         shaper = self.shaper
         if not shaper.started:
             shaper.start(actual, self.world_command or ZERO, twist)
             dt = 0.0
         reference, rate = shaper.step(
             control, config.max_angular_acceleration, desired, twist, dt)
-        error, alpha, axis = control_law.error_with_side(
+        error, alpha, self.held_pi_axis = control_law.error_with_side(
             control, reference, actual, self.held_pi_axis)
         return control_law.command_for_error(
-            control, actual, error, alpha, axis, rate, integral)
+            control, actual, error, alpha, self.held_pi_axis, rate, integral)
+
+    def _pointed(self, config, actual, desired, twist, direction, integral):
+        """
+        Return the Command that aims pointing_axis b at direction, or at R_d b (pointing).
+
+        With a desired orientation and twist_weight w_t > 0 the error is (1 - w_t) eps_p +
+        w_t eps; otherwise the rotation about b_w is free: w_d and the command lose their
+        component along it.
+        """
+        control, axis = config.control, config.pointing_axis
+        if direction is None:
+            direction = so3.rotate(desired, axis)
+        error, alpha, side = pointing.pointing_error(
+            control, actual, axis, direction, self.held_pointing_side)
+        self.held_pointing_side, free = side, None
+        if desired is not None and config.twist_weight > 0.0:
+            full, _, self.held_pi_axis = control_law.error_with_side(
+                control, desired, actual, self.held_pi_axis)
+            error, alpha = pointing.blended(error, full, config.twist_weight)
+            side = side or self.held_pi_axis
+        else:
+            free = so3.rotate(actual, axis)
+            twist = pointing.without_component(twist, free)
+        return control_law.command_for_error(
+            control, actual, error, alpha, side, twist, integral, free)

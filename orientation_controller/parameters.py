@@ -124,6 +124,25 @@ CONTROLLER = (
         's the error must stay below goal_tolerance',
         (0.0, 3600.0)),
     ParameterSpec(
+        'pointing_axis', [0.0, 0.0, 0.0],
+        'body-frame axis b to aim at the target direction (R_d b, desired_direction, or the '
+        'line to desired_point); all 0 = full attitude control',
+        constraints='3 numbers, all 0 or not'),
+    ParameterSpec(
+        'twist_weight', 0.0,
+        'with a pointing_axis and a desired orientation, the weight of the rotation about the '
+        'axis: 0 = free, 1 = the full-attitude law',
+        (0.0, 1.0)),
+    ParameterSpec(
+        'max_trajectory_points', 1000,
+        'a desired_trajectory with more points is refused',
+        (1, 1000000)),
+    ParameterSpec(
+        'path_tolerance', 0.0,
+        'rad; a desired_trajectory whose tracking error exceeds this is aborted, with one zero '
+        'command, until a new target; 0 = never',
+        (0.0, math.pi)),
+    ParameterSpec(
         'input_age_source', 'receive',
         "where an input's age counts from: receive (its arrival) or stamp (header.stamp, "
         'a zero stamp counting as its arrival)',

@@ -240,7 +240,9 @@ BAD_PARAMETERS = {
     'max_body_rates': [[-1.0, 0.0, 0.0], [1.0, 1.0], [NAN, 0.0, 0.0]],
     'max_angular_acceleration': [-1.0, 10000.5, NAN], 'divergence_time': [-1.0, 3600.5, NAN],
     'divergence_tolerance': [0.0, -0.1, 3.2], 'goal_tolerance': [-0.1, 3.2, NAN],
-    'goal_hold_time': [-1.0, 3600.5, NAN]}
+    'goal_hold_time': [-1.0, 3600.5, NAN], 'pointing_axis': [[1.0, 0.0], [NAN, 0.0, 1.0], 'z'],
+    'twist_weight': [-0.1, 1.5, NAN], 'max_trajectory_points': [0, 1.5],
+    'path_tolerance': [-0.1, 3.2, NAN]}
 CASES = [(name, value) for name, values in BAD_PARAMETERS.items() for value in values]
 # Valid values of the read-only parameters: refused only while the node runs.
 READ_ONLY_CHANGES = [('actual_pose_type', 'imu'), ('executor', 'events')]

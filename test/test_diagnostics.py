@@ -59,7 +59,15 @@ def test_only_keys_that_can_be_non_zero_are_reported(actual_pose_type, source):
         'rejected/desired_pose/non_finite', 'rejected/desired_pose/zero_norm_quaternion',
         'rejected/desired_pose/frame_mismatch', 'rejected/desired_twist/non_finite',
         'rejected/desired_twist/frame_mismatch', f'rejected/command/{NON_FINITE_COMMAND}'} | {
-        f'rejected/{topic}/future_stamp' for topic in INPUT_TOPICS if source == 'stamp'}
+        f'rejected/{topic}/future_stamp' for topic in INPUT_TOPICS if source == 'stamp'} | {
+        f'rejected/{topic}/{reason}' for topic, reasons in (
+            ('desired_direction', 'non_finite zero_norm_vector frame_mismatch no_pointing_axis'
+             + (' future_stamp' if source == 'stamp' else '')),
+            ('desired_point', 'non_finite frame_mismatch no_pointing_axis'
+             + (' future_stamp' if source == 'stamp' else '') + (' no_position' if imu else '')),
+            ('desired_trajectory', 'non_finite frame_mismatch not_one_joint zero_norm_quaternion '
+             'times_not_increasing too_many_points no_points partial_velocities'))
+        for reason in reasons.split()}
 
 
 def test_the_values_report_the_last_command_the_settings_and_the_pose_interval():
