@@ -340,7 +340,7 @@ class LookAtPhase(Phase):
             print(f'pointing_axis refused: {self.refusal}')
             return
         self.start_time = demo.node.get_clock().now().nanoseconds * 1e-9
-        demo.moving_point = self
+        demo.start_moving_point(self)
 
     def record_error(self, stamp, angle):
         """Ignore ~/error: the angle is measured from actual_pose."""
@@ -420,12 +420,11 @@ class Demo:
             Vector3Stamped, 'orientation_controller/error', self.on_error, 100)
         self.node.create_subscription(PoseStamped, 'actual_pose', self.on_pose, QoSProfile(
             depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.node.create_timer(1.0 / TARGET_RATE, self.publish_point)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.target)
         self.actual = None
-        self.phase = self.moving_point = None
+        self.phase = self.moving_point = self.point_timer = None
 
     def on_error(self, msg):
         """Hand the error angle to the current phase."""
@@ -441,11 +440,15 @@ class Demo:
             self.phase.record_pose(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                                    self.actual, (p.x, p.y, p.z))
 
+    def start_moving_point(self, phase):
+        """Publish phase.point_at at TARGET_RATE from now until the phase ends."""
+        # A timer of its own, so that the phases before do not pay for its callbacks.
+        self.moving_point = phase
+        self.point_timer = self.node.create_timer(1.0 / TARGET_RATE, self.publish_point)
+
     def publish_point(self):
-        """Publish the moving point of the look-at phase, if one is on."""
+        """Publish the moving point of the look-at phase."""
         phase = self.moving_point
-        if phase is None:
-            return
         now = self.node.get_clock().now()
         msg = PointStamped()
         msg.header.stamp = now.to_msg()
@@ -483,7 +486,9 @@ class Demo:
                 t = phase.times[-1] - phase.origin
                 print(f'{t:7.2f} {phase.angles[-1]:12.3e} {phase.theory(t):13.3e}')
                 printed += 0.5
-        self.moving_point = None
+        if self.point_timer is not None:
+            self.node.destroy_timer(self.point_timer)
+            self.point_timer = self.moving_point = None
         print(phase.summary())
 
     def close(self):
