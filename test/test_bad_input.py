@@ -216,33 +216,37 @@ def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
 
 
 MATRIX = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-BAD_PARAMETERS = {
+
+
+def outside(low, high, integer):
+    """Return values just outside [low, high] and NaN (rclpy takes 1e-6 relative of a bound)."""
+    if integer:
+        return [low - 1, high + 1, NAN]
+    return [low - 0.01, high + (0.01 if high <= 10.0 else 0.5), NAN]
+
+
+# Outside each range; then what a range cannot say.
+OUT_OF_RANGE = {spec.name: outside(*spec.value_range, isinstance(spec.default, int))
+                for spec in parameters.CONTROLLER if spec.value_range}
+OTHER_BAD = {
     'gains': ['fast', [True] * 3, ['1.0'] * 3, [], [1.0], [1.0, 2.0], [1.0] * 4, [1.0] * 8,
               [1.0] * 10, [1.0, 1.0, 0.0], [1.0, -1.0, 1.0], [1.0, NAN, 1.0], [INF, 1.0, 1.0],
               [-c for c in MATRIX], [1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
               [1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], MATRIX[:8] + [NAN]],
-    'control_rate': [-1.0, 5000.5, 1e9, NAN, '50', True, []],
-    'max_angular_velocity': [-1.0, 1000.5, NAN, False],
-    'error_deadband': [-0.1, 3.2, math.pi - 0.05, NAN, '0'],
-    'pi_hysteresis': [-0.01, control_law.MAX_PI_HYSTERESIS + 0.01, NAN],
-    'pose_timeout': [-1.0, 3600.5, NAN, INF, True], 'desired_pose_timeout': [-1.0, 3600.5, '1.0'],
-    'twist_timeout': [-1.0, 3600.5, NAN], 'frame_id': [1],
-    'command_frame': ['sideways', 'World', ''], 'body_frame_id': [1.5],
-    'desired_twist_frame': ['map'], 'stamped_command': ['yes', 1],
-    'input_age_source': ['header', ''], 'future_stamp_tolerance': [-0.1, 10.5, NAN],
-    'pose_prediction': ['on', 0], 'rate_loop_lag': [-0.01, 10.5, INF],
+    'control_rate': [1e9, '50', True, []], 'max_angular_velocity': [False],
+    'error_deadband': [math.pi - 0.05, '0'], 'pose_timeout': [INF, True],
+    'desired_pose_timeout': ['1.0'], 'frame_id': [1], 'command_frame': ['sideways', 'World', ''],
+    'body_frame_id': [1.5], 'desired_twist_frame': ['map'], 'stamped_command': ['yes', 1],
+    'input_age_source': ['header', ''], 'pose_prediction': ['on', 0], 'rate_loop_lag': [INF],
     'sensor_mounting': [[0.0, 0.0, 0.0], [0.0] * 4, [1e-7, 0.0, 0.0, 0.0], [NAN, 0.0, 0.0, 1.0],
                         'identity', [1.0] * 5],
-    'actual_pose_type': ['laser', 'imu'],
-    'executor': ['multi_threaded', 'events'],
+    'actual_pose_type': ['laser', 'imu'], 'executor': ['multi_threaded', 'events'],
     'gain_frame': ['map', 1], 'integral_gains': [[1.0, -1.0, 1.0], [1.0, 2.0], [NAN, 0.0, 0.0]],
-    'max_integral': [0.0, -1.0, 1000.5, NAN],
-    'max_body_rates': [[-1.0, 0.0, 0.0], [1.0, 1.0], [NAN, 0.0, 0.0]],
-    'max_angular_acceleration': [-1.0, 10000.5, NAN], 'divergence_time': [-1.0, 3600.5, NAN],
-    'divergence_tolerance': [0.0, -0.1, 3.2], 'goal_tolerance': [-0.1, 3.2, NAN],
-    'goal_hold_time': [-1.0, 3600.5, NAN], 'pointing_axis': [[1.0, 0.0], [NAN, 0.0, 1.0], 'z'],
-    'twist_weight': [-0.1, 1.5, NAN], 'max_trajectory_points': [0, 1.5],
-    'path_tolerance': [-0.1, 3.2, NAN]}
+    'max_integral': [0.0], 'max_body_rates': [[-1.0, 0.0, 0.0], [1.0, 1.0], [NAN, 0.0, 0.0]],
+    'divergence_tolerance': [0.0], 'pointing_axis': [[1.0, 0.0], [NAN, 0.0, 1.0], 'z'],
+    'max_trajectory_points': [1.5]}
+BAD_PARAMETERS = {name: OUT_OF_RANGE.get(name, []) + OTHER_BAD.get(name, [])
+                  for name in {**OUT_OF_RANGE, **OTHER_BAD}}
 CASES = [(name, value) for name, values in BAD_PARAMETERS.items() for value in values]
 # Valid values of the read-only parameters: refused only while the node runs.
 READ_ONLY_CHANGES = [('actual_pose_type', 'imu'), ('executor', 'events')]
