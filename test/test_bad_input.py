@@ -216,18 +216,10 @@ def test_rejection_warnings_come_at_most_once_a_second(make_rig, capfd):
 
 
 MATRIX = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-
-
-def outside(low, high, integer):
-    """Return values just outside [low, high] and NaN (rclpy takes 1e-6 relative of a bound)."""
-    if integer:
-        return [low - 1, high + 1, NAN]
-    return [low - 0.01, high + (0.01 if high <= 10.0 else 0.5), NAN]
-
-
-# Outside each range; then what a range cannot say.
-OUT_OF_RANGE = {spec.name: outside(*spec.value_range, isinstance(spec.default, int))
-                for spec in parameters.CONTROLLER if spec.value_range}
+# Outside each range (rclpy takes a value within 1e-6 relative of a bound), NaN; then the rest.
+OUT_OF_RANGE = {spec.name: [low - 0.01, high + (0.01 if high <= 10.0 else 0.5), NAN]
+                for spec in parameters.CONTROLLER if spec.value_range
+                for low, high in [spec.value_range]}
 OTHER_BAD = {
     'gains': ['fast', [True] * 3, ['1.0'] * 3, [], [1.0], [1.0, 2.0], [1.0] * 4, [1.0] * 8,
               [1.0] * 10, [1.0, 1.0, 0.0], [1.0, -1.0, 1.0], [1.0, NAN, 1.0], [INF, 1.0, 1.0],
@@ -244,7 +236,7 @@ OTHER_BAD = {
     'gain_frame': ['map', 1], 'integral_gains': [[1.0, -1.0, 1.0], [1.0, 2.0], [NAN, 0.0, 0.0]],
     'max_integral': [0.0], 'max_body_rates': [[-1.0, 0.0, 0.0], [1.0, 1.0], [NAN, 0.0, 0.0]],
     'divergence_tolerance': [0.0], 'pointing_axis': [[1.0, 0.0], [NAN, 0.0, 1.0], 'z'],
-    'max_trajectory_points': [1.5]}
+    'max_trajectory_points': [0, 1000001, 1.5]}
 BAD_PARAMETERS = {name: OUT_OF_RANGE.get(name, []) + OTHER_BAD.get(name, [])
                   for name in {**OUT_OF_RANGE, **OTHER_BAD}}
 CASES = [(name, value) for name, values in BAD_PARAMETERS.items() for value in values]
