@@ -82,7 +82,7 @@ def rig_of(make_module_rig):
     """Return a function of actual_pose_type: a node of the module, reset, targets sent."""
     made = {}
 
-    def rig_of(actual_pose_type='pose_stamped', input_age_source='receive'):
+    def rig_of(actual_pose_type='pose_stamped', input_age_source='receive', targets=True):
         key = (actual_pose_type, input_age_source)
         if key not in made:
             made[key] = make_module_rig({**EVENT_DRIVEN, 'actual_pose_type': actual_pose_type,
@@ -91,8 +91,9 @@ def rig_of(make_module_rig):
                 made[key].set_clock(NOW)
         rig = made[key]
         rig.controller.core.reset()
-        rig.send('desired_pose', pose_msg(Q_DESIRED))
-        rig.send('desired_twist', twist_msg(W_D))
+        if targets:
+            rig.send('desired_pose', pose_msg(Q_DESIRED))
+            rig.send('desired_twist', twist_msg(W_D))
         return rig
     return rig_of
 
@@ -252,18 +253,20 @@ def test_the_bad_values_cover_every_parameter():
 @pytest.mark.parametrize('name, value', CASES + [('pi_hysteresis', 0.1)])
 def test_bad_value_through_the_service_is_refused_naming_the_parameter(rig_of, name, value):
     """set_parameters refuses the value naming it; nothing changes (pi_hysteresis 0.1: by 2.9)."""
-    rig = rig_of()
-    names = [spec.name for spec in parameters.CONTROLLER]
+    rig = rig_of(targets=False)
+
+    def values():  # read in the process: the service's writes are what is tested
+        return [rig.node.get_parameter(spec.name).value for spec in parameters.CONTROLLER]
     if (name, value) == ('pi_hysteresis', 0.1):
         rig.assert_set(error_deadband=2.9)
     try:
-        before, config = rig.get_parameters(names), rig.controller.core.config
+        before, config = values(), rig.controller.core.config
         [result] = rig.set_parameters(**{name: value})
         assert not result.successful, f'{name} = {value!r} was accepted'
         assert name in result.reason, result.reason
         if (name, value) in READ_ONLY_CHANGES:
             assert 'read-only' in result.reason
-        assert rig.get_parameters(names) == before
+        assert values() == before
         assert rig.controller.core.config is config
     finally:
         if name == 'pi_hysteresis':
