@@ -1,17 +1,13 @@
 """
 The divergence watchdog: a loop that is wrong halts in FAULT; a correct one never does.
 
-Wrong loops on the lockstep harness and through the executables; correct ones on the
-harness and, by the dozen, on the core with an exact delayed plant (doc/theory.md, The
-divergence watchdog).
+Wrong loops on the lockstep harness; correct ones on the harness and, by the dozen, on the
+core with an exact delayed plant (doc/theory.md, The divergence watchdog).
 """
 
 import math
 
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
-from helpers import (
-    core_with, Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop, TILTED)
+from helpers import core_with, key_values, quaternion_about, TILTED
 import numpy as np
 from orientation_controller import sampled_loop, so3
 from orientation_controller.core import ZERO
@@ -44,8 +40,8 @@ def wrong_loop(case):
 
 
 @pytest.mark.parametrize('case', sorted(WRONG))
-def test_a_wrong_loop_halts_with_one_zero_command_and_says_why(case):
-    """In FAULT within divergence_time + 0.3 s, one zero command last, the causes named."""
+def test_a_wrong_loop_halts_with_one_zero_command_and_says_why(case, capfd):
+    """In FAULT within divergence_time + 0.3 s, one zero command last, the causes logged."""
     harness, target = wrong_loop(case)
     with harness as h:
         h.set_target(target)
@@ -54,11 +50,14 @@ def test_a_wrong_loop_halts_with_one_zero_command_and_says_why(case):
         start = h.commands()[0][0]
         h.advance(0.3)
         times, commands = zip(*h.commands())
-        assert core.state.value == 'fault' and core.divergence_faults == 1
+        status = key_values(h.controller.controller.diagnostic_status())
+        assert core.state.value == status['state'] == 'fault' and core.divergence_faults == 1
+        assert status['divergence_faults'] == '1'
     assert 1.0 <= times[-1] - start <= 1.3  # detected in, at K = I from 0.5 rad
     assert commands[-1] == ZERO and ZERO not in commands[:-1]
+    log = [line for line in capfd.readouterr().err.splitlines() if 'diverging' in line]
     for cause in ('command_frame', 'sign of some axes', 'sensor_mounting'):
-        assert cause in core.divergence[0]
+        assert cause in core.divergence[0] and len(log) == 1 and cause in log[0], log
 
 
 @pytest.mark.parametrize('resume', ['new target', 'parameter change', 'same target'])
@@ -154,23 +153,3 @@ def test_no_stable_delayed_loop_trips_the_watchdog_and_every_inverted_one_does(d
             assert faults_with_delay(fraction * k_max, delay, axis, angle) == 0, (
                 fraction, axis, angle)
     assert faults_with_delay(1.0, delay, TILTED, 0.3, turn=np.negative) == 1
-
-
-def test_the_installed_nodes_report_an_inverted_consumer(make_context, ros_env, tmp_path):
-    """ros2 run of both, the plant negating cmd_vel: FAULT in diagnostics and in the log."""
-    probe = ProbeNode(make_context(), 'watchdog_probe')
-    target = probe.node.create_publisher(PoseStamped, 'desired_pose', 10)
-    statuses = []
-    probe.node.create_subscription(
-        DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(msg.status), 10)
-    with Executables(ros_env, tmp_path) as executables:
-        plant = executables.start('mock_plant', '-p', 'command_signs:=[-1.0, -1.0, -1.0]')
-        controller = executables.start('orientation_controller')
-        try:
-            assert probe.spin_until(lambda: any(
-                key_values(s).get('divergence_faults') == '1' for s in statuses), timeout=20.0,
-                feed=lambda: target.publish(pose_msg(quaternion_about(TILTED, 0.5))))
-            assert 'diverging' in controller.log() and 'sensor_mounting' in controller.log()
-            stop(plant, controller, wait=probe.spin_until)
-        finally:
-            probe.destroy()
