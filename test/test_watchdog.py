@@ -77,43 +77,34 @@ def test_the_fault_ends_on_a_new_target_or_a_parameter_change_only(resume):
         assert (len(h.commands()) > count + 10) == (resume != 'same target')
 
 
-def lockstep_quiet(controller, plant, target, seconds, w_d=None, feed_forward=True):
-    """Run a correct loop on the lockstep harness; return its core."""
+def lockstep_quiet(controller, plant, angle=1.0, seconds=2.0, w_d=None, feed_forward=True):
+    """Run a correct loop on the lockstep harness, angle about TILTED; return its core."""
     with Harness(controller=controller, plant={'rate': 100.0, **plant}, sim_time=True) as h:
-        h.set_target(target, w_d, feed_forward)
+        h.set_target(quaternion_about(TILTED, angle), w_d, feed_forward)
         h.advance(seconds)
         return h.controller.controller.core
 
 
-NEAR_PI = quaternion_about(TILTED, math.pi - 1e-3)
-# (controller, plant, target, seconds, w_d, feed forward): noise, the pi band under noise,
+# (controller, plant[, angle, seconds, w_d, feed forward]): noise, the pi band under noise,
 # saturation with a turning target, a 0.31 s dropout, a rate loop that lags, a late pose, a
 # bias with no integral, a turning target without feed-forward.
 CORRECT = {
-    'noise': ({'gains': [3.0] * 3}, {'orientation_noise': 0.05}, quaternion_about(
-        TILTED, 1.0), 2.0, None, True),
-    'pi band': ({'max_angular_velocity': 0.2}, {'orientation_noise': 0.03}, NEAR_PI, 2.0, None,
-                True),
-    'saturation with w_d': ({'gains': [2.0] * 3, 'max_angular_velocity': 0.6}, {},
-                            quaternion_about(TILTED, 2.5), 4.0, (0.0, 0.0, 0.3), True),
-    'dropout': ({'gains': [3.0] * 3}, {'publish_pattern': [1.0] * 20 + [31.0]},
-                quaternion_about(TILTED, 1.0), 2.0, None, True),
-    'lag': ({'gains': [8.0] * 3}, {'rate_loop_lag': 0.05}, quaternion_about(TILTED, 1.0), 2.0,
-            None, True),
-    'latency': ({'gains': [20.0] * 3}, {'pose_latency': 0.02}, quaternion_about(TILTED, 1.0),
-                2.0, None, True),
-    'bias': ({'gains': [2.0] * 3}, {'body_rate_bias': [0.1, -0.1, 0.05]},
-             quaternion_about(TILTED, 1.0), 2.0, None, True),
-    'no feed-forward': ({'gains': [2.0] * 3}, {}, quaternion_about(TILTED, 0.3), 3.0,
-                        (0.4, 0.0, 0.3), False),
+    'noise': ({'gains': [3.0] * 3}, {'orientation_noise': 0.05}),
+    'pi band': ({'max_angular_velocity': 0.2}, {'orientation_noise': 0.03}, math.pi - 1e-3),
+    'saturation with w_d': ({'gains': [2.0] * 3, 'max_angular_velocity': 0.6}, {}, 2.5, 4.0,
+                            (0.0, 0.0, 0.3)),
+    'dropout': ({'gains': [3.0] * 3}, {'publish_pattern': [1.0] * 20 + [31.0]}),
+    'lag': ({'gains': [8.0] * 3}, {'rate_loop_lag': 0.05}),
+    'latency': ({'gains': [20.0] * 3}, {'pose_latency': 0.02}),
+    'bias': ({'gains': [2.0] * 3}, {'body_rate_bias': [0.1, -0.1, 0.05]}),
+    'no feed-forward': ({'gains': [2.0] * 3}, {}, 0.3, 3.0, (0.4, 0.0, 0.3), False),
 }
 
 
 @pytest.mark.parametrize('case', sorted(CORRECT))
 def test_the_watchdog_is_silent_in_correct_loops(case):
     """Each runs its whole time without a fault, and is not unstable by the hint."""
-    controller, plant, target, seconds, w_d, feed_forward = CORRECT[case]
-    core = lockstep_quiet(controller, plant, target, seconds, w_d, feed_forward)
+    core = lockstep_quiet(*CORRECT[case])
     assert core.divergence_faults == 0 and core.state.value == 'active'
     hint = sampled_loop.stability_hint(core.config.control, core.loop_timing())
     assert hint is None or hint.verdict.name != 'UNSTABLE', hint.message
