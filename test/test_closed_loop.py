@@ -211,20 +211,21 @@ def test_two_loops_in_namespaces_of_one_graph_each_record_what_they_record_alone
     executors = {'/r1': 'events', '/r2': 'single_threaded'}
 
     def alone(ns):
-        with lockstep(3.0, namespace=ns, executor=executors[ns]) as h:
+        with lockstep(6.0, namespace=ns, executor=executors[ns]) as h:
             h.set_target(targets[ns])
-            h.advance(3.0)
+            h.advance(1.5)
             return h.errors(), h.commands()
     context = isolated_context()
     try:
         with contextlib.ExitStack() as stack:
             loops = {ns: stack.enter_context(lockstep(
-                3.0, namespace=ns, context=context, executor=executors[ns])) for ns in targets}
+                6.0, namespace=ns, context=context, executor=executors[ns])) for ns in targets}
             for ns, h in loops.items():
                 h.set_target(targets[ns])
-            # Each scheduler moves its own loop; the other's nodes wait on the same graph.
+            # Each scheduler moves its own loop; the other's nodes wait on the same graph. At
+            # k = 6 the 2 rad of /r2 are below 1e-3 rad after 1.3 s.
             for ns in ('/r1', '/r2', '/r1', '/r2'):
-                loops[ns].advance(1.5)
+                loops[ns].advance(0.75)
             for ns, h in loops.items():
                 assert (h.plant.count_publishers(f'{ns}/cmd_vel'),
                         h.controller.count_publishers(f'{ns}/desired_pose'),
