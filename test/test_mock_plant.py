@@ -257,7 +257,9 @@ def test_non_finite_commands_change_nothing_and_the_reset_service_restores_the_s
 def test_orientation_noise_scatters_the_poses_but_not_the_state(make_rig):
     """With noise 0.01 rad per component the poses scatter with an RMS angle of 0.01 sqrt(3)."""
     initial = unit([0.1, 0.2, 0.3, 0.9])
-    rig = make_rig({'orientation_noise': 0.01, 'initial_orientation': list(initial)}).connect()
+    # At 1 kHz the 200 poses take 0.2 s of the wall clock.
+    rig = make_rig({'orientation_noise': 0.01, 'initial_orientation': list(initial),
+                    'rate': 1000.0}).connect()
     poses = rig.poses_after(rig.poses[0][0], 200, 'noisy poses')
     truth = Rotation.from_quat(initial)
     errors = np.array([(Rotation.from_quat(q) * truth.inv()).as_rotvec() for _, q in poses])
