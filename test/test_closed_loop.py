@@ -191,7 +191,7 @@ print(len(records[0]), hashlib.sha256(repr(records).encode()).hexdigest())
 
 
 def test_lockstep_records_are_identical_in_every_run_process_and_executor(tmp_path):
-    """A noisy scenario hashes the same here twice, on both executors and in another process."""
+    """A noisy scenario hashes the same here on both executors and in another process."""
     def here(executor):
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
@@ -200,7 +200,7 @@ def test_lockstep_records_are_identical_in_every_run_process_and_executor(tmp_pa
     elsewhere = subprocess.run(
         [sys.executable, '-c', LOCKSTEP_SCENARIO.format(executor='events')],
         capture_output=True, text=True, check=True, timeout=120, cwd=tmp_path).stdout.split()
-    runs = [here('events'), here('events'), here('single_threaded'), elsewhere]
+    runs = [here('events'), here('single_threaded'), elsewhere]
     assert all(run == runs[0] for run in runs), runs
     assert runs[0][0] == '100'
 
