@@ -160,8 +160,8 @@ class Trajectory:
         return self._has_velocities
 
     def sample(self, now):
-        """Return (q, w) at now (ns): the first waypoint before start, the last after end."""
-        if now <= self._times[0]:
+        """Return (q, w) at now in ns: before start the first waypoint at rest, at end the last."""
+        if now < self._times[0]:
             return self._quaternions[0], ZERO
         if now >= self._times[-1]:
             return self._quaternions[-1], ZERO

@@ -66,7 +66,7 @@ def test_sample_at_each_waypoint_returns_it_and_holds_it_at_rest_beyond_the_ends
     traj, times, quaternions, velocities = _random(1, kind)
     for t, q in zip(times, quaternions):
         assert traj.sample(t)[0] == q
-    assert traj.sample(T0 - S) == (quaternions[0], ZERO) == traj.sample(T0)
+    assert traj.sample(T0 - S) == (quaternions[0], ZERO) != traj.sample(T0)  # moving at T0
     assert traj.sample(times[-1]) == (quaternions[-1], ZERO) == traj.sample(times[-1] + S)
 
 
