@@ -53,8 +53,10 @@ def test_the_loop_follows_the_sampled_model_at_every_step(case):
     k, plant_rate, pose_first, tau, alpha0 = SAMPLED_CASES[case]
     with lockstep(k, plant_rate, pose_first) as h:
         h.set_target(quaternion_about(TILTED, alpha0))
-        # error_angle() is inf before the first error.
-        h.wait_for(lambda: bool(h.errors()) and h.error_angle() > DIVERGED, timeout=5.0)
+        # Until it diverges, or ten errors in a row are below 1e-7 rad: from there the model and
+        # the loop agree to far better than EXACT, whatever they do.
+        h.wait_for(lambda: len(h.errors()) >= 30 and (h.error_angle() > DIVERGED or max(
+            h.error_history()[1][-10:]) < 1e-7), timeout=5.0)
         times, y = measured_along(h, TILTED)
         final = true_angle(h)
     model = sampled_error_model(alpha0, k, PERIOD, tau, len(y))
