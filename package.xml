@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>orientation_controller</name>
-  <version>0.5.0</version>
+  <version>0.6.0</version>
   <description>
     Orientation feedback controller for a rigid body using the angle-axis (log-map) law
     w = w_d + K eps, with eps = vee(log(R_d R^T)), together with a mock plant that integrates
