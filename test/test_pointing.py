@@ -6,14 +6,16 @@ import math
 import random
 
 from geometry_msgs.msg import PointStamped, Vector3Stamped
-from helpers import core_with, quaternion_about
-from orientation_controller import control_law, pointing, so3
+from helpers import core_with, pose_msg, quaternion_about
+from orientation_controller import control_law, conversions, pointing, so3
+from orientation_controller.core import ControllerState
 from orientation_controller.testing import Harness
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 EPS = 2.0 ** -52
 Z = (0.0, 0.0, 1.0)
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
 def _exact_error(b, d):
@@ -171,3 +173,22 @@ def test_at_the_antipode_noise_cannot_reverse_the_command(hysteresis, reverses):
         assert (min(dots) < 0.0) is reverses
         if not reverses:
             assert _aim(h)[0][2] > math.cos(math.pi - 0.5)  # it left the antipode
+
+
+def test_a_point_at_the_body_keeps_the_last_direction_and_an_imu_cannot_look_at_one():
+    """No direction from a point at the body; an Imu has no position; axis off: waiting."""
+    core = core_with(pointing_axis=[1.0, 0.0, 0.0])
+    core.accept_actual_pose(IDENTITY, 'world', '', 0)
+    core.inputs.latest_messages['actual_pose'] = pose_msg(IDENTITY, position=(1.0, 2.0, 3.0))
+    core.accept_target('desired_point', (1.0, 2.0, 3.0), 'world', 0, 0)
+    assert core.step(1).world_velocity == (0.0, 0.0, 0.0)  # the axis held where it points
+    core.accept_target('desired_point', (1.0, 3.0, 3.0), 'world', 0, 2)
+    w = core.step(3).world_velocity
+    core.inputs.latest_messages['actual_pose'] = pose_msg(IDENTITY, position=(1.0, 3.0, 3.0))
+    assert core.step(4).world_velocity == w  # the last direction, +y
+    core.config = core_with().config  # pointing_axis [0, 0, 0]: the point is dropped
+    assert core.step(5).state is ControllerState.WAITING
+    imu = core_with(pointing_axis=[1.0, 0.0, 0.0], actual_pose_type='imu')
+    with pytest.raises(conversions.RejectedMessage, match='position') as refused:
+        imu.accept_target('desired_point', (1.0, 2.0, 3.0), '', 0, 0)
+    assert refused.value.reason == 'no_position'
