@@ -62,7 +62,7 @@ class TargetTracker:
         self.direction = value if kind == DIRECTION else None
         self.point = value if kind == POINT else None
         self.trajectory = value if kind == TRAJECTORY else None
-        self.progress = 'waiting' if kind == TRAJECTORY else NO_TRAJECTORY
+        self.progress = trajectory.TrajectoryState.WAITING if kind == TRAJECTORY else NO_TRAJECTORY
         self.time_left = self.path_error = 0.0
 
     def accept(self, topic, value, frame, config, inputs, now, taken_at):
@@ -96,6 +96,7 @@ class TargetTracker:
         if self.kind in (DIRECTION, POINT) and config.pointing_axis is None:
             self.replace(None)
             inputs.desired = inputs.received['desired_pose'] = inputs.taken['desired_pose'] = None
+            inputs.target_topic = 'desired_pose'
 
     def aim(self, config, inputs, actual, now):
         """
@@ -140,10 +141,11 @@ class TargetTracker:
         path = self.trajectory
         self.progress, self.time_left = path.state(now), path.time_left(now)
         self.path_error = error_angle
-        if self.progress != 'done':
+        if self.progress != trajectory.TrajectoryState.DONE:
             goal.reset()
         tolerance = config.path_tolerance
-        if tolerance > 0.0 and error_angle > tolerance and self.progress == 'following':
+        following = self.progress == trajectory.TrajectoryState.FOLLOWING
+        if tolerance > 0.0 and error_angle > tolerance and following:
             self.progress = ABORTED
             return (f'path error {error_angle:.3g} rad exceeds path_tolerance {tolerance:g}: '
                     'trajectory aborted; send a new target')
