@@ -51,20 +51,27 @@ def _pose_with_error(q_desired, error_rotation_vector):
 
 LENGTH = r'3 \(diagonal\) or 9 \(row-major\) entries, got '
 NOT_NUMBERS = 'must be a list of 3 or 9 numbers'
-INVALID_GAINS = [
+INVALID_SETTINGS = [('gains', values, message) for values, message in [
     ([1.0, 2.0], LENGTH + '2'), ([], LENGTH + '0'), (None, NOT_NUMBERS), ('1 2 3', 'not a string'),
     (['a', 'b', 'c'], NOT_NUMBERS), ([1.0, math.nan, 1.0], 'gains must be finite'),
     ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -math.inf], 'gains must be finite'),
     ([1.0, 0.0, 1.0], 'diagonal gains must be positive'),
     ([1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not symmetric'),
-    ([1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not positive definite')]
+    ([1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0], 'gain matrix is not positive definite')]] + [
+    *[(name, value, f'{name} must be finite and >= 0') for name, value in (
+        ('max_angular_velocity', -1.0), ('max_angular_velocity', math.inf),
+        ('error_deadband', math.nan), ('pi_hysteresis', -0.01))],
+    ('pi_hysteresis', 0.16, 'pi_hysteresis must be <= 0.15'),
+    ('error_deadband', math.pi - 0.15, 'error_deadband must be below pi - 3 pi_hysteresis'),
+    ('command_frame', 'map', 'command_frame must be one of'),
+    ('desired_twist_frame', 'World', 'desired_twist_frame must be one of')]
 
 
-@pytest.mark.parametrize('values, message', INVALID_GAINS)
-def test_invalid_gains_are_refused_with_the_reason(values, message):
-    """Wrong length, non-numbers, non-finite, non-positive, asymmetric, indefinite K."""
+@pytest.mark.parametrize('name, value, message', INVALID_SETTINGS)
+def test_invalid_gains_scalars_and_frames_are_refused_with_the_reason(name, value, message):
+    """K of a wrong length or type, not finite, positive, SPD; bad numbers, band, frames."""
     with pytest.raises(ValueError, match=message):
-        control_law.ControlSettings(gains=values)
+        control_law.ControlSettings(**{name: value})
 
 
 def test_gains_become_a_symmetrised_row_major_matrix_and_the_widest_deadband_is_accepted():
@@ -79,20 +86,6 @@ def test_gains_become_a_symmetrised_row_major_matrix_and_the_widest_deadband_is_
         settings_ = control_law.ControlSettings(error_deadband=widest, pi_hysteresis=hysteresis)
     with pytest.raises(dataclasses.FrozenInstanceError):
         settings_.error_deadband = 0.0
-
-
-@pytest.mark.parametrize('name, value, message', [
-    *[(name, value, 'must be finite and >= 0') for name, value in (
-        ('max_angular_velocity', -1.0), ('max_angular_velocity', math.inf),
-        ('error_deadband', math.nan), ('pi_hysteresis', -0.01))],
-    ('pi_hysteresis', 0.16, 'must be <= 0.15'),
-    ('error_deadband', math.pi - 0.15, 'must be below pi - 3 pi_hysteresis'),
-    ('command_frame', 'map', 'must be one of'),
-    ('desired_twist_frame', 'World', 'must be one of')])
-def test_invalid_scalars_and_frames_are_refused_with_the_reason(name, value, message):
-    """Negative or non-finite numbers, a band too wide, a deadband into it, unknown frames."""
-    with pytest.raises(ValueError, match=f'{name} {message}'):
-        control_law.ControlSettings(**{name: value})
 
 
 def test_error_and_command_match_scipy_on_random_inputs():
