@@ -33,6 +33,7 @@ FIRST_ANSWER_WAIT = 1.0  # s, for the reply to a repeatable service call before 
 ROOT = Path(__file__).resolve().parents[1]  # the package's source tree
 PNG = b'\x89PNG\r\n\x1a\n'  # the signature a PNG file starts with
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
+MS = 1_000_000  # ns
 TILTED = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])  # off every plane
 
 

@@ -1,11 +1,10 @@
 """Goal reached: the error within goal_tolerance for goal_hold_time, on a latched topic."""
 
-from helpers import EVENT_DRIVEN, IDENTITY, quaternion_about, TILTED
+from helpers import EVENT_DRIVEN, IDENTITY, MS, quaternion_about, TILTED
 from orientation_controller.supervision import GoalMonitor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
-MS = 1_000_000
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 

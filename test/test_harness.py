@@ -1,16 +1,14 @@
 """The harness's contract: isolated from the shell's ROS graph, loud on a refusal."""
 
-import math
 import threading
 
 from geometry_msgs.msg import PoseStamped, Twist, Vector3Stamped
-from helpers import ProbeNode, quaternion_about
+from helpers import ProbeNode, quaternion_about, TILTED
 from orientation_controller.testing import Harness, ParameterRefused
 import pytest
 
 FOREIGN_RATE = 200.0  # Hz, of each foreign message
 MARKER = (7.0, -7.0, 7.0)  # the foreign error and command: no loop of the harness gives it
-TILTED = (0.0, math.sqrt(0.5), math.sqrt(0.5))
 TOPIC_TYPES = {'cmd_vel': Twist, 'orientation_controller/error': Vector3Stamped,
                'actual_pose': PoseStamped}
 ALL_TOPICS = tuple(TOPIC_TYPES)

@@ -7,7 +7,7 @@ anti-windup and the resets on the core (doc/theory.md, Integral action).
 
 import math
 
-from helpers import core_with, quaternion_about, TILTED
+from helpers import core_with, MS, quaternion_about, TILTED
 import numpy as np
 from orientation_controller.core import ControllerState
 from orientation_controller.diagnostics import controller_status, GraphCounts, InputCounters
@@ -15,7 +15,6 @@ from orientation_controller.testing import Harness
 import pytest
 
 BIAS = (0.05, -0.02, 0.03)  # rad/s, body frame
-MS = 1_000_000
 
 
 @pytest.mark.parametrize('integral_gains', [[0.0] * 3, [16.0] * 3])

@@ -6,8 +6,8 @@ import uuid
 
 from geometry_msgs.msg import Twist, TwistStamped
 from helpers import (
-    assert_close, call_service, parameter_msg, ProbeNode, spin_until, stamp_ns, stamp_of,
-    twist_msg, unit)
+    assert_close, call_service, IDENTITY, parameter_msg, ProbeNode, spin_until, stamp_ns,
+    stamp_of, twist_msg, unit)
 from nav_msgs.msg import Odometry
 import numpy as np
 from orientation_controller import conversions
@@ -28,7 +28,6 @@ EXACT = 1e-9
 SECOND = 1_000_000_000
 PERIOD_NS = 5_000_000  # of the default rate, 200 Hz
 HOLD_NS = 200_000_000
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
 QUARTER_TURN_X = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
 W = (0.3, -0.2, 0.4)
 TOPIC_TYPES = {'pose_stamped': 'geometry_msgs/msg/PoseStamped',

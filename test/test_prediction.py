@@ -1,13 +1,12 @@
 """Pose prediction against scipy's composition of exp(S(w tau)) over each held command."""
 
-from helpers import quaternion_about, TILTED
+from helpers import MS, quaternion_about, TILTED
 import numpy as np
 from orientation_controller.prediction import CommandHistory, MAX_COMMANDS
 from orientation_controller.testing import Harness
 import pytest
 from scipy.spatial.transform import Rotation
 
-MS = 1_000_000
 Q0 = tuple(Rotation.from_rotvec([0.3, -1.1, 0.5]).as_quat())
 
 
