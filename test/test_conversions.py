@@ -117,7 +117,7 @@ def test_any_twist_gives_its_angular_part_bit_for_bit_or_non_finite(linear, angu
 
 
 @FUZZ
-@given(st.one_of(st.text(), st.text(min_size=65, max_size=100)),
+@given(st.one_of(st.text(), st.text(min_size=65, max_size=300)),
        st.one_of(st.text(max_size=100), st.sampled_from(['', 'world'])))
 @example(frame_id='world', expected='world')
 def test_any_frame_pair_is_checked_and_a_long_frame_is_shortened(frame_id, expected):
