@@ -37,30 +37,38 @@ sys.exit(runtime.run_node(lambda: rclpy.create_node('hanging'), sys.argv[:1]))
 EXIT_WAIT = 30.0
 
 
-@pytest.mark.parametrize('where, status, when, frame', [
-    ('teardown', 0, 'after the node stopped', 'shutdown'),
-    ('spin', 1, 'before the node stopped', 'spin_once')])
-def test_a_hang_after_the_signal_ends_the_process_with_a_stack_dump(
-        ros_env, where, status, when, frame, tmp_path):
+# (where it hangs, exit status, when the deadline passed, the frame the stack dump names)
+HANGS = [('teardown', 0, 'after the node stopped', 'shutdown'),
+         ('spin', 1, 'before the node stopped', 'spin_once')]
+
+
+def test_a_hang_after_the_signal_ends_the_process_with_a_stack_dump(ros_env, tmp_path):
     """A hang in teardown exits 0 (the node had stopped), in spin_once 1; both say where."""
-    log_path = tmp_path / 'hanging.log'
-    with open(log_path, 'w') as log:
-        proc = subprocess.Popen(
-            [sys.executable, '-c', HANGING_NODE, where], env=ros_env, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=log, text=True, cwd=tmp_path)
+    # The two run side by side, each waiting out its own deadline.
+    procs = {}
     try:
-        assert proc.stdout.readline() == 'spinning\n', log_path.read_text()
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=EXIT_WAIT) == status, log_path.read_text()
-        log = log_path.read_text()
-        assert f'the process did not end within 1 s of the signal ({when})' in log, log
-        # The stack dump names where the main thread hung.
-        assert f' in {frame}\n' in log, log
+        for where, *_ in HANGS:
+            with open(tmp_path / f'{where}.log', 'w') as log:
+                procs[where] = subprocess.Popen(
+                    [sys.executable, '-c', HANGING_NODE, where], env=ros_env,
+                    stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=log, text=True,
+                    cwd=tmp_path)
+        for where, proc in procs.items():
+            assert proc.stdout.readline() == 'spinning\n', (tmp_path / f'{where}.log').read_text()
+            proc.send_signal(signal.SIGINT)
+        for where, status, when, frame in HANGS:
+            exit_status, log = procs[where].wait(timeout=EXIT_WAIT), (
+                tmp_path / f'{where}.log').read_text()
+            assert exit_status == status, log
+            assert f'the process did not end within 1 s of the signal ({when})' in log, log
+            # The stack dump names where the main thread hung.
+            assert f' in {frame}\n' in log, log
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
 
 
 @pytest.mark.parametrize('arguments, message', [
