@@ -3,6 +3,7 @@
 import contextlib
 import io
 import math
+import random
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ import numpy as np
 from orientation_controller import control_law
 from orientation_controller.sampled_loop import delayed_error_model, sampled_error_model
 from orientation_controller.testing import Harness, isolated_context
+from orientation_controller.testing.harness import ISOLATED_DOMAINS
 import pytest
 
 CONTROL_RATE = 100.0
@@ -184,7 +186,7 @@ LOCKSTEP_SCENARIO = """
 import hashlib, math
 from orientation_controller.testing import Harness
 with Harness(controller={{'gains': [3.0] * 3}}, plant={{'orientation_noise': 1e-3}},
-             sim_time=True, executor='{executor}') as h:
+             sim_time=True, executor='{executor}', domain_id={domain}) as h:
     h.set_target((0.0, 0.0, math.sin(1.25), math.cos(1.25)), angular_velocity=(0.0, 0.0, 0.3))
     h.advance(1.0)
     records = h.errors(), h.commands(), h.true_errors()
@@ -194,15 +196,22 @@ print(len(records[0]), hashlib.sha256(repr(records).encode()).hexdigest())
 
 def test_lockstep_records_are_identical_in_every_run_process_and_executor(tmp_path):
     """A noisy scenario hashes the same here on both executors and in another process."""
+    low, high = ISOLATED_DOMAINS  # two apart, drawn as a harness draws one
+    here_domain, other_domain = random.SystemRandom().sample(range(low, high + 1), 2)
+
     def here(executor):
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
-            exec(LOCKSTEP_SCENARIO.format(executor=executor), {})
+            exec(LOCKSTEP_SCENARIO.format(executor=executor, domain=here_domain), {})
         return out.getvalue().split()
-    elsewhere = subprocess.run(
-        [sys.executable, '-c', LOCKSTEP_SCENARIO.format(executor='events')],
-        capture_output=True, text=True, check=True, timeout=120, cwd=tmp_path).stdout.split()
-    runs = [here('events'), here('single_threaded'), elsewhere]
+    # The other process runs meanwhile, on a domain apart from the one here.
+    elsewhere = subprocess.Popen(
+        [sys.executable, '-c', LOCKSTEP_SCENARIO.format(executor='events', domain=other_domain)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    runs = [here('events'), here('single_threaded')]
+    out, err = elsewhere.communicate(timeout=120)
+    assert elsewhere.returncode == 0, err
+    runs.append(out.split())
     assert all(run == runs[0] for run in runs), runs
     assert runs[0][0] == '100'
 
