@@ -1,13 +1,17 @@
 """
 The divergence watchdog: a loop that is wrong halts in FAULT; a correct one never does.
 
-Wrong loops on the lockstep harness; correct ones on the harness and, by the dozen, on the
-core with an exact delayed plant (doc/theory.md, The divergence watchdog).
+Wrong loops on the lockstep harness and through the executables; correct ones on the
+harness and, by the dozen, on the core with an exact delayed plant (doc/theory.md, The
+divergence watchdog).
 """
 
 import math
 
-from helpers import core_with, key_values, quaternion_about, TILTED
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from helpers import (
+    core_with, Executables, key_values, pose_msg, ProbeNode, quaternion_about, stop, TILTED)
 import numpy as np
 from orientation_controller import sampled_loop, so3
 from orientation_controller.core import ZERO
@@ -144,3 +148,23 @@ def test_no_stable_delayed_loop_trips_the_watchdog_and_every_inverted_one_does(d
             assert faults_with_delay(fraction * k_max, delay, axis, angle) == 0, (
                 fraction, axis, angle)
     assert faults_with_delay(1.0, delay, TILTED, 0.3, turn=np.negative) == 1
+
+
+def test_the_installed_nodes_report_an_inverted_consumer(make_context, ros_env, tmp_path):
+    """ros2 run of both, the plant negating cmd_vel: FAULT in diagnostics and in the log."""
+    probe = ProbeNode(make_context(), 'watchdog_probe')
+    target = probe.node.create_publisher(PoseStamped, 'desired_pose', 10)
+    statuses = []
+    probe.node.create_subscription(
+        DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(msg.status), 10)
+    with Executables(ros_env, tmp_path) as executables:
+        plant = executables.start('mock_plant', '-p', 'command_signs:=[-1.0, -1.0, -1.0]')
+        controller = executables.start('orientation_controller')
+        try:
+            assert probe.spin_until(lambda: any(
+                key_values(s).get('divergence_faults') == '1' for s in statuses), timeout=20.0,
+                feed=lambda: target.publish(pose_msg(quaternion_about(TILTED, 0.5))))
+            assert 'diverging' in controller.log() and 'sensor_mounting' in controller.log()
+            stop(plant, controller, wait=probe.spin_until)
+        finally:
+            probe.destroy()
