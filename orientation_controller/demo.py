@@ -396,8 +396,8 @@ PHASES = (
         (1.2, math.radians(90.0), (0.0, 0.0, 1.0)),
         (1.2, math.radians(90.0), (1.0, 0.0, 0.0)),
         (1.2, math.radians(60.0), (0.0, -1.0, 0.0))), hold=1.7),
-    LookAtPhase('look-at, point passing at 2 m', (1.0, 0.0, 0.0), (2.0, -0.9, 0.0),
-                (0.0, 0.3, 0.0), duration=6.0, settle=2.5),
+    LookAtPhase('look-at, point passing at 2 m', (1.0, 0.0, 0.0), (2.0, -0.8, 0.0),
+                (0.0, 0.3, 0.0), duration=4.5, settle=2.5),
 )
 
 
