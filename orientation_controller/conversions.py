@@ -10,7 +10,7 @@ import math
 
 from geometry_msgs.msg import PoseStamped, Quaternion, Twist, TwistStamped, Vector3
 from nav_msgs.msg import Odometry
-from orientation_controller import so3
+from orientation_controller import pointing, so3
 from sensor_msgs.msg import Imu
 
 NON_FINITE = 'non_finite'
@@ -202,13 +202,10 @@ def direction_from_vector3_msg(msg):
     v = (msg.x, msg.y, msg.z)
     if not all(map(math.isfinite, v)):
         raise RejectedMessage(NON_FINITE, 'direction has a non-finite component')
-    m = max(map(abs, v))
-    if m == 0.0:
-        raise RejectedMessage(ZERO_NORM_VECTOR, 'direction is the zero vector')
-    # Scaled first: the norm of a vector of 1e-320 underflows, of 1e308 overflows.
-    x, y, z = v[0] / m, v[1] / m, v[2] / m
-    n = math.hypot(x, y, z)
-    return (x / n, y / n, z / n)
+    try:
+        return pointing.unit_vector(v, 'direction')
+    except ValueError as error:
+        raise RejectedMessage(ZERO_NORM_VECTOR, str(error)) from None
 
 
 def point_from_msg(msg):

@@ -18,30 +18,27 @@ ZERO = (0.0, 0.0, 0.0)
 
 
 def unit_vector(v, name):
-    """Return v / |v| for 3 finite numbers v; raise ValueError for a zero or non-finite v."""
+    """
+    Return v / |v| for 3 numbers v; raise ValueError for a zero or non-finite v, naming it.
+
+    Scaled by the largest component first, so that the norm of a v of 1e-320 does not
+    underflow nor that of one of 1e308 overflow.
+    """
     x, y, z = (float(c) for c in v)
-    norm = math.hypot(x, y, z)
-    if not math.isfinite(norm):
+    m = max(abs(x), abs(y), abs(z))
+    if not math.isfinite(m):
         raise ValueError(f'{name} must be finite')
-    if norm == 0.0:
+    if m == 0.0:
         raise ValueError(f'{name} must not be zero')
+    x, y, z = x / m, y / m, z / m
+    norm = math.hypot(x, y, z)
     return (x / norm, y / norm, z / norm)
 
 
 def direction_to(position, point):
-    """
-    Return the unit direction from position to point, or raise ValueError when they coincide.
-
-    Scaled by the largest component first, so that neither a distance of 1e-300 m
-    underflows nor one of 1e300 m overflows.
-    """
-    x, y, z = point[0] - position[0], point[1] - position[1], point[2] - position[2]
-    m = max(abs(x), abs(y), abs(z))
-    if not math.isfinite(m):
-        raise ValueError('desired_point is too far from the body to give a direction')
-    if m == 0.0:
-        raise ValueError('desired_point is at the body position: no direction to point in')
-    return unit_vector((x / m, y / m, z / m), 'the direction to desired_point')
+    """Return the unit direction from position to point; ValueError when they coincide."""
+    return unit_vector((point[0] - position[0], point[1] - position[1],
+                        point[2] - position[2]), 'the direction from the body to desired_point')
 
 
 def _perpendicular(b, held):

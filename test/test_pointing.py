@@ -5,7 +5,7 @@ from fractions import Fraction
 import math
 import random
 
-from geometry_msgs.msg import PointStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, Vector3, Vector3Stamped
 from helpers import core_with, pose_msg, quaternion_about
 from orientation_controller import control_law, conversions, pointing, so3
 from orientation_controller.core import ControllerState
@@ -192,3 +192,14 @@ def test_a_point_at_the_body_keeps_the_last_direction_and_an_imu_cannot_look_at_
     with pytest.raises(conversions.RejectedMessage, match='position') as refused:
         imu.accept_target('desired_point', (1.0, 2.0, 3.0), '', 0, 0)
     assert refused.value.reason == 'no_position'
+
+
+@pytest.mark.parametrize('v, reason', [((0.0, 0.0, 0.0), 'zero_norm_vector'),
+                                       ((math.nan, 0.0, 1.0), 'non_finite')])
+def test_a_zero_or_non_finite_direction_is_refused_and_any_other_is_normalised(v, reason):
+    with pytest.raises(conversions.RejectedMessage) as refused:
+        conversions.direction_from_vector3_msg(Vector3(x=v[0], y=v[1], z=v[2]))
+    assert refused.value.reason == reason
+    for big in (1e-320, 1e308):
+        assert conversions.direction_from_vector3_msg(Vector3(x=big, y=big)) == pytest.approx(
+            (2 ** -0.5, 2 ** -0.5, 0.0), rel=1e-15)
