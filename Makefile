@@ -39,8 +39,9 @@ $(STAMP): setup.py setup.cfg package.xml requirements.txt requirements-dev.txt
 	$(VPY) -m pip install -q --no-build-isolation --use-pep517 -e .
 	touch $@
 
+# The end-to-end demo (marker demo) is make demo's: .ci/run runs both.
 test: venv
-	$(PYTEST) test/ -q --durations=10
+	$(PYTEST) test/ -q --durations=10 -m "not demo"
 
 lint: venv
 	$(PYTEST) test/test_flake8.py test/test_pep257.py -q

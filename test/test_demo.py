@@ -104,6 +104,7 @@ def test_make_demo_writes_its_plot_into_an_ignored_directory():
 
 
 @pytest.mark.slow
+@pytest.mark.demo
 def test_demo_converges_every_phase_and_writes_the_plot(tmp_path, capsys):
     """The demo returns 0 with every phase converged and both nodes exited 0, and plots."""
     plot = tmp_path / 'plots' / 'demo.png'
