@@ -328,8 +328,7 @@ class InputTracker:
         the world frame is checked against frame_id, as the poses are.
         """
         if config.control.desired_twist_frame == 'body':
-            conversions.check_frame_id(
-                frame, self.frames['body'] or config.body_frame_id, 'the body frame')
+            conversions.check_frame_id(frame, self.body_frame_id(config), 'the body frame')
         else:
             conversions.check_frame_id(frame, config.frame_id, 'the frame_id parameter')
 
@@ -390,8 +389,12 @@ class InputTracker:
         body_frame_id; the world frame is frame_id, else the frame of the poses.
         """
         if config.control.command_frame == 'body':
-            return self.frames['body'] or config.body_frame_id
+            return self.body_frame_id(config)
         return self.world_frame_id(config.frame_id)
+
+    def body_frame_id(self, config):
+        """Return the body frame: named by the measurement (Odometry, Imu), else body_frame_id."""
+        return self.frames['body'] or config.body_frame_id
 
     def world_frame_id(self, frame_id):
         """Return the world frame's name: frame_id, else that of actual_pose or desired_pose."""
@@ -583,8 +586,8 @@ class ControllerCore:
         return self.inputs.world_frame_id(self.config.frame_id)
 
     def body_frame_id(self):
-        """Return the body frame: named by the measurement (Odometry, Imu), else body_frame_id."""
-        return self.inputs.frames['body'] or self.config.body_frame_id
+        """Return the body frame (InputTracker.body_frame_id)."""
+        return self.inputs.body_frame_id(self.config)
 
     def command_frame_id(self):
         """Return the header.frame_id of a stamped command (InputTracker.command_frame_id)."""
