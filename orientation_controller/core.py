@@ -320,6 +320,21 @@ class InputTracker:
         self.received['desired_pose'] = now
         self.taken['desired_pose'] = now if taken is None else taken
 
+    def world_twist(self, config, now):
+        """
+        Return the fresh w_d in the world frame, or None: none, stale or no target yet.
+
+        Fresh is at most twist_timeout old (0: always); with desired_twist_frame body it is
+        in the desired frame and comes back as R_d w_d.
+        """
+        twist = self.twist
+        if twist is None or self.desired is None or config.twist_timeout and (
+                self.age('desired_twist', now) > config.twist_timeout):
+            return None
+        if config.control.desired_twist_frame == 'body':
+            return so3.rotate(self.desired, twist)
+        return twist
+
     def check_twist_frame(self, frame, config):
         """
         Raise RejectedMessage when a desired_twist's frame is not the one it must name.

@@ -24,13 +24,10 @@ def limit_warning(config, inputs, now):
     max_angular_velocity, or outside the box of max_body_rates at the measured orientation,
     is commanded clipped and with no feedback: nothing then makes the error decrease.
     """
-    settings, w_desired, q_actual = config.control, inputs.twist, inputs.actual
-    if (not config.limits_can_exclude or w_desired is None or q_actual is None
-            or inputs.desired is None or config.twist_timeout
-            and inputs.age('desired_twist', now) > config.twist_timeout):
+    settings, q_actual = config.control, inputs.actual
+    w_desired = inputs.world_twist(config, now) if config.limits_can_exclude else None
+    if w_desired is None or q_actual is None:
         return None
-    if settings.desired_twist_frame == 'body':
-        w_desired = so3.rotate(inputs.desired, w_desired)
     problems = []
     speed = math.hypot(*w_desired)
     if 0.0 < settings.max_angular_velocity < speed:

@@ -122,13 +122,7 @@ class TargetTracker:
             return None, ZERO, self.direction
         if kind == DIRECTION:
             return None, ZERO, self.direction
-        twist = inputs.twist
-        if twist is None or config.twist_timeout and (
-                inputs.age('desired_twist', now) > config.twist_timeout):
-            return inputs.desired, ZERO, None
-        if config.control.desired_twist_frame == 'body':
-            twist = so3.rotate(inputs.desired, twist)
-        return inputs.desired, twist, None
+        return inputs.desired, inputs.world_twist(config, now) or ZERO, None
 
     def followed(self, config, error_angle, now, goal):
         """
