@@ -515,7 +515,7 @@ class ControllerCore:
         loop = self.loop
         if previous is not None and (loop.held_pi_axis or loop.held_pointing_side) and (
                 _angle_between(previous, q) > self.config.control.pi_hysteresis):
-            self.loop.held_pi_axis = self.loop.held_pointing_side = None
+            loop.held_pi_axis = loop.held_pointing_side = None
         if self.divergence is not None and (self.divergence[1] is None or _angle_between(
                 self.divergence[1], q) > self.config.divergence_tolerance):
             self.divergence = None
