@@ -13,8 +13,7 @@ the pi band of the full law applies to theta, with a held side. No rclpy.
 import math
 
 from orientation_controller import so3
-
-ZERO = (0.0, 0.0, 0.0)
+from orientation_controller.control_law import ZERO
 
 
 def unit_vector(v, name):

@@ -8,9 +8,9 @@ trajectory is sampled at the step's instant (trajectory); its progress and path 
 kept for diagnostics. No rclpy.
 """
 
-from orientation_controller import conversions, pointing, so3, trajectory
+from orientation_controller import control_law, conversions, pointing, so3, trajectory
 
-ZERO = (0.0, 0.0, 0.0)
+ZERO = control_law.ZERO
 POSE, DIRECTION, POINT, TRAJECTORY = 'pose', 'direction', 'point', 'trajectory'
 KIND_OF_TOPIC = {'desired_pose': POSE, 'desired_direction': DIRECTION,
                  'desired_point': POINT, 'desired_trajectory': TRAJECTORY}
