@@ -205,8 +205,9 @@ class Feeder:
         return math.fmod(angular_velocity * (time.monotonic() - self._start), 2.0 * math.pi)
 
     def _on_diagnostics(self, msg):
-        self.statuses += [{v.key: v.value for v in status.values} for status in msg.status
-                          if status.hardware_id == self._hardware_id]
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.statuses += [{'stamp': stamp, **{v.key: v.value for v in status.values}}
+                          for status in msg.status if status.hardware_id == self._hardware_id]
 
     def _on_command(self, msg):
         stamp = msg.header.stamp
@@ -278,6 +279,9 @@ def _block(server, rate, mode, processes):
         probe.spin_for(WARM_UP[mode])
         common.check_running(processes)
         feeder.stamps, feeder.statuses = [], []
+        # A status stamped before the block (the one a waiting controller sent as the feed
+        # began) can arrive in it: the node clock is the wall clock, so it is told apart.
+        block_start = time.time_ns()
         cpu, start = server.process.cpu_times(), time.monotonic()
         probe.spin_for(BLOCK_TIME[mode])
         cpu_end, end = server.process.cpu_times(), time.monotonic()
@@ -289,7 +293,8 @@ def _block(server, rate, mode, processes):
             raise RuntimeError(f'{server.node_name} did not follow the trajectory: ' + ', '.join(
                 f'{k} {v}' for status in feeder.statuses[-1:] for k, v in status.items()
                 if k == 'target' or 'trajectory' in k))
-        halted = [s for s in feeder.statuses if s['state'] != 'active']
+        halted = [s for s in feeder.statuses
+                  if s['stamp'] >= block_start and s['state'] != 'active']
         if halted:
             raise RuntimeError(f'{server.node_name} was {halted[0]["state"]} in the block '
                                f'(divergence_faults {halted[0].get("divergence_faults")})')
